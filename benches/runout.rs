@@ -1,0 +1,37 @@
+//! Run-out speed: µs per run-out and integration steps per second (Throughput = steps).
+//!
+//! `cargo bench --bench runout`
+
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+
+use crashfit::case::{parse_case, Case};
+use crashfit::motion::{simulate_runout, RunoutBuffers};
+
+fn load(name: &str) -> Case {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures").join(name);
+    let text = std::fs::read_to_string(path).expect("fixture");
+    Case::try_from(parse_case(&text).expect("parse")).expect("valid")
+}
+
+fn runouts(c: &mut Criterion) {
+    let mut group = c.benchmark_group("runout");
+    for name in ["spin_check.json", "spin_check_cg_height.json", "braked_steered.json"] {
+        let case = load(name);
+        let m = &case.motions[0];
+        let mut buffers = RunoutBuffers::default();
+        let steps = simulate_runout(&m.model, case.friction, &m.state, &m.controls, &case.settings, &mut buffers)
+            .expect("run")
+            .steps;
+        group.throughput(Throughput::Elements(steps));
+        group.bench_function(name.trim_end_matches(".json"), |b| {
+            b.iter(|| {
+                simulate_runout(&m.model, case.friction, &m.state, &m.controls, &case.settings, &mut buffers)
+                    .expect("run")
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, runouts);
+criterion_main!(benches);

@@ -1,0 +1,743 @@
+//! A case (`crashfit.case/1`): vehicles, the collision, what happens after impact, evidence and
+//! the fit request; and [`simulate_case`], which runs it.
+//!
+//! Parsing is strict: unknown keys are rejected, every number must be finite and inside its
+//! documented range, and every problem names the JSON pointer of its field.
+
+use serde::{Deserialize, Serialize};
+
+use crate::collision::{collide, Body, BrachRatio, CollisionError, CollisionModel, Contact, Outcome, Regime};
+use crate::geom::{unit, world_to_body, Vec2};
+use crate::motion::{
+    simulate_runout, BrakeFactors, Controls, InitialState, RunoutBuffers, RunoutError, RunoutResult, RunoutSettings,
+    SteeringProgramme, VehicleModel,
+};
+use crate::validate::Problems;
+use crate::vehicle::VehicleSpec;
+
+/// The case format identifier.
+pub const CASE_FORMAT: &str = "crashfit.case/1";
+/// The result format identifier.
+pub const RESULT_FORMAT: &str = "crashfit.result/1";
+
+/// Road surface.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RoadSpec {
+    /// Tyre–road friction coefficient µ, dimensionless. Required; valid (0, 2].
+    pub friction: f64,
+}
+
+/// A vehicle's state at the instant of impact (for a run-out case: just after it).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AtImpactSpec {
+    /// CG position [x, y], m, world frame.
+    pub position_m: [f64; 2],
+    /// Heading, degrees CCW from +X (east).
+    pub heading_deg: f64,
+    /// CG speed, m/s. Valid [0, 100].
+    pub speed_mps: f64,
+    /// Direction of the CG velocity, degrees CCW from +X. Default: the heading.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub course_deg: Option<f64>,
+    /// Yaw rate, deg/s, CCW positive. Default 0; valid [−3600, 3600].
+    #[serde(default)]
+    pub yaw_rate_dps: f64,
+}
+
+/// Brake factor per wheel, fraction of µ·F_z requested as braking force; 1 = locked.
+/// Each defaults to 0 (the rolling-resistance floor `simulation.min_brake_factor` still applies);
+/// valid [0, 1].
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BrakeFactorsSpec {
+    /// Front left.
+    #[serde(default)]
+    pub front_left: f64,
+    /// Front right.
+    #[serde(default)]
+    pub front_right: f64,
+    /// Rear left.
+    #[serde(default)]
+    pub rear_left: f64,
+    /// Rear right.
+    #[serde(default)]
+    pub rear_right: f64,
+}
+
+impl BrakeFactorsSpec {
+    fn to_array(&self) -> [f64; 4] {
+        [self.front_left, self.front_right, self.rear_left, self.rear_right]
+    }
+}
+
+/// What acts on a vehicle after impact.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AfterImpactSpec {
+    /// Brake factors per wheel.
+    #[serde(default)]
+    pub brake_factors: BrakeFactorsSpec,
+    /// Steering-wheel programme: `[time_after_impact_s, angle_deg]` points with strictly
+    /// increasing times ≥ 0, linear between points and held after the last. Angle CCW (left)
+    /// positive; divided by `steering_ratio` for the front road wheels. Default: straight ahead.
+    #[serde(default)]
+    pub steering_wheel_deg: Vec<[f64; 2]>,
+}
+
+/// One vehicle's motion inputs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MotionSpec {
+    /// Id of the vehicle in `vehicles`.
+    pub vehicle: String,
+    /// State at impact.
+    pub at_impact: AtImpactSpec,
+    /// Brakes and steering after impact.
+    #[serde(default)]
+    pub after_impact: AfterImpactSpec,
+}
+
+/// Which collision model (`collision.model`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CollisionModelName {
+    /// Kudlich–Slibar (default): the impulse ratio is a friction bound.
+    #[default]
+    KudlichSlibar,
+    /// Brach planar impact mechanics: the impulse ratio J_t/J_n is prescribed.
+    Brach,
+}
+
+/// The impulse ratio: a number, or (Brach only) a fraction of the critical ratio µ0.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum ImpulseRatioSpec {
+    /// Kudlich–Slibar: the friction bound µ ≥ 0 on |J_t|/J_n (valid [0, 5]). Brach: µ_B, signed
+    /// in the contact frame (t̂ = n̂ rotated 90° CCW), valid [−5, 5].
+    Value(f64),
+    /// Brach only: µ_B = f·µ0, f ∈ [0, 1]; 1 ("100 % of critical") leaves no tangential slip.
+    FractionOfCritical {
+        /// The fraction f.
+        fraction_of_critical: f64,
+    },
+}
+
+/// The collision configuration (`collision`). Positions and headings come from
+/// `motion[].at_impact`; vehicle 1 is `vehicles[0]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CollisionSpec {
+    /// The model. Default `kudlich_slibar`.
+    #[serde(default)]
+    pub model: CollisionModelName,
+    /// Impulse point C [x, y], m, world frame.
+    pub point_m: [f64; 2],
+    /// Direction of the contact normal, degrees CCW from +X, pointing from vehicle 1 into
+    /// vehicle 2. Give exactly one of `normal_deg`, `normal` and `tangent_deg`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub normal_deg: Option<f64>,
+    /// The contact normal as a vector [x, y] (any non-zero length), from vehicle 1 into vehicle 2.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub normal: Option<[f64; 2]>,
+    /// Direction of the contact plane, degrees; the normal is the perpendicular pointing towards
+    /// vehicle 2's CG.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tangent_deg: Option<f64>,
+    /// Restitution e, dimensionless. Valid [0, 1]; above 0.5 is accepted with a warning.
+    pub restitution: f64,
+    /// Impulse ratio (see [`ImpulseRatioSpec`]).
+    pub impulse_ratio: ImpulseRatioSpec,
+}
+
+/// Numerical settings (`simulation`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimulationSpec {
+    /// Simulated-time limit per run-out, s. Default 30; valid (0, 120].
+    pub max_time_s: f64,
+    /// RK4 step, s. Default 0.001; valid [1e-5, 0.002].
+    pub time_step_s: f64,
+    /// Quasi-static load transfer from CG height. Default true (false: static loads).
+    pub load_transfer: bool,
+    /// Rolling-resistance floor applied to every brake factor. Default 0.01; valid [0, 1].
+    pub min_brake_factor: f64,
+    /// Interval between trajectory samples, s. Default 0.01; valid [time_step_s, 1].
+    pub trajectory_interval_s: f64,
+}
+
+impl Default for SimulationSpec {
+    fn default() -> Self {
+        let d = RunoutSettings::default();
+        Self {
+            max_time_s: d.max_time_s,
+            time_step_s: d.time_step_s,
+            load_transfer: d.load_transfer,
+            min_brake_factor: d.min_brake_factor,
+            trajectory_interval_s: d.trajectory_interval_s,
+        }
+    }
+}
+
+impl SimulationSpec {
+    /// The run-out settings these stand for.
+    pub fn settings(&self) -> RunoutSettings {
+        RunoutSettings {
+            time_step_s: self.time_step_s,
+            max_time_s: self.max_time_s,
+            load_transfer: self.load_transfer,
+            min_brake_factor: self.min_brake_factor,
+            trajectory_interval_s: self.trajectory_interval_s,
+        }
+    }
+}
+
+/// A whole case as submitted (`crashfit.case/1`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CaseSpec {
+    /// Must be `crashfit.case/1`.
+    pub format: String,
+    /// Free-text name.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    /// Road surface.
+    pub road: RoadSpec,
+    /// The vehicles; `vehicles[0]` is vehicle 1 of the collision.
+    pub vehicles: Vec<VehicleSpec>,
+    /// The collision; absent for a run-out case (then `at_impact` is the post-impact state).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub collision: Option<CollisionSpec>,
+    /// Motion inputs, one per vehicle.
+    pub motion: Vec<MotionSpec>,
+    /// Numerical settings.
+    #[serde(default)]
+    pub simulation: SimulationSpec,
+}
+
+/// Why a case could not be run.
+#[derive(Debug, thiserror::Error)]
+pub enum CaseError {
+    /// The document is not valid JSON or does not match the schema (message names the pointer).
+    #[error("{0}")]
+    Malformed(String),
+    /// Values are out of range or inconsistent.
+    #[error("invalid case:\n{0}")]
+    Invalid(Problems),
+    /// The collision could not be computed (degenerate geometry or a failed invariant).
+    #[error("collision: {0}")]
+    Collision(CollisionError),
+    /// A run-out failed numerically.
+    #[error("vehicle {vehicle}: {source}")]
+    Numeric {
+        /// The vehicle whose run-out failed.
+        vehicle: String,
+        /// The failure.
+        source: RunoutError,
+    },
+}
+
+/// Parse a case from JSON text. Schema errors name the JSON pointer of the bad field.
+pub fn parse_case(text: &str) -> Result<CaseSpec, CaseError> {
+    let de = &mut serde_json::Deserializer::from_str(text);
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let pointer = json_pointer(e.path(), &e.inner().to_string());
+        CaseError::Malformed(format!("{pointer}: {}", e.inner()))
+    })
+}
+
+/// JSON pointer for a serde path; an unknown key is appended so the pointer names it.
+fn json_pointer(path: &serde_path_to_error::Path, message: &str) -> String {
+    use serde_path_to_error::Segment;
+    let mut out = String::new();
+    for seg in path.iter() {
+        match seg {
+            Segment::Seq { index } => out.push_str(&format!("/{index}")),
+            Segment::Map { key } => out.push_str(&format!("/{}", key.replace('~', "~0").replace('/', "~1"))),
+            Segment::Enum { .. } | Segment::Unknown => {}
+        }
+    }
+    if let Some(rest) = message.strip_prefix("unknown field `") {
+        if let Some(key) = rest.split('`').next() {
+            if !out.ends_with(&format!("/{key}")) {
+                out.push('/');
+                out.push_str(key);
+            }
+        }
+    }
+    if out.is_empty() {
+        out.push('/');
+    }
+    out
+}
+
+/// A vehicle's motion inputs, validated and in SI.
+#[derive(Clone, Debug, PartialEq)]
+pub struct VehicleMotion {
+    /// The prepared vehicle model.
+    pub model: VehicleModel,
+    /// State at impact (run-out case: just after impact).
+    pub state: InitialState,
+    /// Brakes and steering after impact.
+    pub controls: Controls,
+}
+
+/// A validated collision: where, which way, and the model.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CollisionSetup {
+    /// Impulse point and unit normal.
+    pub contact: Contact,
+    /// Model and parameters.
+    pub model: CollisionModel,
+}
+
+/// A validated case, ready to simulate.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Case {
+    /// The submitted document, kept for reports.
+    pub spec: CaseSpec,
+    /// Road friction µ.
+    pub friction: f64,
+    /// The collision, for a two-vehicle case.
+    pub collision: Option<CollisionSetup>,
+    /// Per vehicle, in `vehicles` order.
+    pub motions: Vec<VehicleMotion>,
+    /// Run-out settings.
+    pub settings: RunoutSettings,
+}
+
+impl TryFrom<CaseSpec> for Case {
+    type Error = Problems;
+
+    fn try_from(spec: CaseSpec) -> Result<Self, Problems> {
+        let mut problems = Problems::default();
+        validate_spec(&spec, &mut problems);
+        problems.into_result()?;
+        let motions = spec
+            .vehicles
+            .iter()
+            .map(|v| {
+                let m = spec.motion.iter().find(|m| m.vehicle == v.id).expect("validated: every vehicle has motion");
+                let at = &m.at_impact;
+                let heading = at.heading_deg.to_radians();
+                let course = at.course_deg.unwrap_or(at.heading_deg).to_radians();
+                VehicleMotion {
+                    model: VehicleModel::new(v),
+                    state: InitialState {
+                        position_m: Vec2::new(at.position_m[0], at.position_m[1]),
+                        heading_rad: heading,
+                        velocity_mps: unit(course) * at.speed_mps,
+                        yaw_rate_rps: at.yaw_rate_dps.to_radians(),
+                    },
+                    controls: Controls {
+                        brake_factors: BrakeFactors(m.after_impact.brake_factors.to_array()),
+                        steering: SteeringProgramme::new(
+                            m.after_impact.steering_wheel_deg.iter().map(|p| (p[0], p[1].to_radians())).collect(),
+                        ),
+                    },
+                }
+            })
+            .collect::<Vec<_>>();
+        let collision = spec.collision.as_ref().map(|c| collision_setup(c, &motions));
+        Ok(Case { friction: spec.road.friction, collision, settings: spec.simulation.settings(), motions, spec })
+    }
+}
+
+/// The contact and model of a validated collision block.
+fn collision_setup(c: &CollisionSpec, motions: &[VehicleMotion]) -> CollisionSetup {
+    let normal = if let Some(deg) = c.normal_deg {
+        unit(deg.to_radians())
+    } else if let Some(n) = c.normal {
+        Vec2::new(n[0], n[1]).normalize()
+    } else {
+        let t = unit(c.tangent_deg.unwrap_or(0.0).to_radians());
+        let n = Vec2::new(t.y, -t.x);
+        let towards_2 = motions[1].state.position_m - motions[0].state.position_m;
+        if n.dot(&towards_2) > 0.0 {
+            n
+        } else {
+            -n
+        }
+    };
+    let model = match (c.model, c.impulse_ratio) {
+        (CollisionModelName::KudlichSlibar, ImpulseRatioSpec::Value(mu)) => {
+            CollisionModel::KudlichSlibar { restitution: c.restitution, impulse_ratio: mu }
+        }
+        (CollisionModelName::Brach, ImpulseRatioSpec::Value(mu)) => {
+            CollisionModel::Brach { restitution: c.restitution, ratio: BrachRatio::Signed(mu) }
+        }
+        (_, ImpulseRatioSpec::FractionOfCritical { fraction_of_critical }) => CollisionModel::Brach {
+            restitution: c.restitution,
+            ratio: BrachRatio::FractionOfCritical(fraction_of_critical),
+        },
+    };
+    CollisionSetup { contact: Contact { point_m: Vec2::new(c.point_m[0], c.point_m[1]), normal }, model }
+}
+
+fn validate_collision(spec: &CaseSpec, c: &CollisionSpec, problems: &mut Problems) {
+    if spec.vehicles.len() != 2 {
+        problems.push("/collision", "a collision needs exactly two vehicles");
+    }
+    problems.finite("/collision/point_m/0", c.point_m[0]);
+    problems.finite("/collision/point_m/1", c.point_m[1]);
+    let given = [c.normal_deg.is_some(), c.normal.is_some(), c.tangent_deg.is_some()];
+    if given.iter().filter(|&&g| g).count() != 1 {
+        problems.push("/collision/normal_deg", "give exactly one of normal_deg, normal and tangent_deg");
+    }
+    if let Some(d) = c.normal_deg {
+        problems.range("/collision/normal_deg", d, -3600.0, 3600.0, "deg");
+    }
+    if let Some(n) = c.normal {
+        if !(n[0].is_finite() && n[1].is_finite()) {
+            problems.push("/collision/normal", "must be finite");
+        } else if n[0].hypot(n[1]) < 1e-9 {
+            problems.push("/collision/normal", "a zero-length normal has no direction");
+        }
+    }
+    if let Some(d) = c.tangent_deg {
+        problems.range("/collision/tangent_deg", d, -3600.0, 3600.0, "deg");
+        let pos = |id: &str| spec.motion.iter().find(|m| m.vehicle == id).map(|m| Vec2::from(m.at_impact.position_m));
+        if let (Some(v1), Some(v2)) = (spec.vehicles.first(), spec.vehicles.get(1)) {
+            if let (Some(p1), Some(p2)) = (pos(&v1.id), pos(&v2.id)) {
+                let t = unit(d.to_radians());
+                let towards_2 = p2 - p1;
+                if (t.y * towards_2.x - t.x * towards_2.y).abs() < 1e-6 * towards_2.norm().max(1e-9) {
+                    problems.push(
+                        "/collision/tangent_deg",
+                        "the tangent passes through both CGs: the normal's side is undefined",
+                    );
+                }
+            }
+        }
+    }
+    problems.range("/collision/restitution", c.restitution, 0.0, 1.0, "");
+    match (c.model, c.impulse_ratio) {
+        (CollisionModelName::KudlichSlibar, ImpulseRatioSpec::Value(mu)) => {
+            problems.range("/collision/impulse_ratio", mu, 0.0, 5.0, "")
+        }
+        (CollisionModelName::Brach, ImpulseRatioSpec::Value(mu)) => {
+            problems.range("/collision/impulse_ratio", mu, -5.0, 5.0, "")
+        }
+        (CollisionModelName::KudlichSlibar, ImpulseRatioSpec::FractionOfCritical { .. }) => problems.push(
+            "/collision/impulse_ratio",
+            "fraction_of_critical applies to the brach model; kudlich_slibar takes a number",
+        ),
+        (CollisionModelName::Brach, ImpulseRatioSpec::FractionOfCritical { fraction_of_critical }) => {
+            problems.range("/collision/impulse_ratio/fraction_of_critical", fraction_of_critical, 0.0, 1.0, "")
+        }
+    }
+}
+
+/// Every value check of a case; problems are appended with their JSON pointers.
+pub fn validate_spec(spec: &CaseSpec, problems: &mut Problems) {
+    if spec.format != CASE_FORMAT {
+        problems.push("/format", format!("must be \"{CASE_FORMAT}\""));
+    }
+    problems.above("/road/friction", spec.road.friction, 0.0, 2.0, "");
+    if spec.vehicles.is_empty() || spec.vehicles.len() > 2 {
+        problems.push("/vehicles", "a case has one or two vehicles");
+    }
+    for (i, v) in spec.vehicles.iter().enumerate() {
+        v.validate(&format!("/vehicles/{i}"), problems);
+        if spec.vehicles[..i].iter().any(|w| w.id == v.id) {
+            problems.push(format!("/vehicles/{i}/id"), format!("duplicate vehicle id \"{}\"", v.id));
+        }
+    }
+    for (i, m) in spec.motion.iter().enumerate() {
+        let base = format!("/motion/{i}");
+        if !spec.vehicles.iter().any(|v| v.id == m.vehicle) {
+            problems.push(format!("{base}/vehicle"), format!("no vehicle with id \"{}\" in /vehicles", m.vehicle));
+        }
+        if spec.motion[..i].iter().any(|o| o.vehicle == m.vehicle) {
+            problems.push(format!("{base}/vehicle"), format!("second motion entry for \"{}\"", m.vehicle));
+        }
+        let at = &m.at_impact;
+        problems.finite(&format!("{base}/at_impact/position_m/0"), at.position_m[0]);
+        problems.finite(&format!("{base}/at_impact/position_m/1"), at.position_m[1]);
+        problems.range(&format!("{base}/at_impact/heading_deg"), at.heading_deg, -3600.0, 3600.0, "deg");
+        problems.range(&format!("{base}/at_impact/speed_mps"), at.speed_mps, 0.0, 100.0, "m/s");
+        if let Some(c) = at.course_deg {
+            problems.range(&format!("{base}/at_impact/course_deg"), c, -3600.0, 3600.0, "deg");
+        }
+        problems.range(&format!("{base}/at_impact/yaw_rate_dps"), at.yaw_rate_dps, -3600.0, 3600.0, "deg/s");
+        let b = &m.after_impact.brake_factors;
+        for (name, value) in ["front_left", "front_right", "rear_left", "rear_right"].iter().zip(b.to_array()) {
+            problems.range(&format!("{base}/after_impact/brake_factors/{name}"), value, 0.0, 1.0, "");
+        }
+        let programme = &m.after_impact.steering_wheel_deg;
+        if programme.len() > 1000 {
+            problems.push(format!("{base}/after_impact/steering_wheel_deg"), "at most 1000 points");
+        }
+        for (j, p) in programme.iter().enumerate() {
+            let pointer = format!("{base}/after_impact/steering_wheel_deg/{j}");
+            problems.range(&format!("{pointer}/0"), p[0], 0.0, 120.0, "s");
+            problems.range(&format!("{pointer}/1"), p[1], -3600.0, 3600.0, "deg");
+            if j > 0 && p[0].is_finite() && programme[j - 1][0].is_finite() && p[0] <= programme[j - 1][0] {
+                problems.push(format!("{pointer}/0"), "steering times must be strictly increasing");
+            }
+        }
+    }
+    for v in &spec.vehicles {
+        if !spec.motion.iter().any(|m| m.vehicle == v.id) {
+            problems.push("/motion", format!("no motion entry for vehicle \"{}\"", v.id));
+        }
+    }
+    if let Some(c) = &spec.collision {
+        validate_collision(spec, c, problems);
+    } else if spec.vehicles.len() == 2 {
+        problems.push("/collision", "a two-vehicle case needs a collision block");
+    }
+    let s = &spec.simulation;
+    problems.above("/simulation/max_time_s", s.max_time_s, 0.0, 120.0, "s");
+    problems.range("/simulation/time_step_s", s.time_step_s, 1e-5, 0.002, "s");
+    problems.range("/simulation/min_brake_factor", s.min_brake_factor, 0.0, 1.0, "");
+    problems.range("/simulation/trajectory_interval_s", s.trajectory_interval_s, s.time_step_s.max(1e-5), 1.0, "s");
+}
+
+/// One vehicle's side of the collision, as reported.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct CollisionVehicleOut {
+    /// Vehicle id.
+    pub vehicle: String,
+    /// Pre-impact CG speed, m/s.
+    pub impact_speed_mps: f64,
+    /// Post-impact CG speed, m/s (also in km/h and mph).
+    pub speed_mps: f64,
+    /// Post-impact speed, km/h.
+    pub speed_kmh: f64,
+    /// Post-impact speed, mph.
+    pub speed_mph: f64,
+    /// Post-impact direction of the CG velocity, degrees CCW from +X.
+    pub course_deg: f64,
+    /// Post-impact yaw rate, deg/s, CCW positive.
+    pub yaw_rate_dps: f64,
+    /// |ΔV|, m/s.
+    pub delta_v_mps: f64,
+    /// ΔV along the vehicle's forward axis, m/s (an EDR's longitudinal ΔV).
+    pub delta_v_longitudinal_mps: f64,
+    /// ΔV along the vehicle's left axis, m/s (an EDR's lateral ΔV).
+    pub delta_v_lateral_mps: f64,
+    /// Principal direction of force: the side the force comes from, degrees **clockwise** from
+    /// forward, (−180, 180]; absent when there is no impulse.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pdof_deg: Option<f64>,
+    /// Clock position of the PDOF (12 = frontal).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub clock: Option<u8>,
+    /// Energy-equivalent speed under the default split (deformation energy shared in proportion
+    /// to the other vehicle's mass: springs in series with stiffness ∝ mass), m/s.
+    pub ees_mps: f64,
+}
+
+/// The collision block of `crashfit.result/1`.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct CollisionOut {
+    /// `kudlich_slibar` or `brach`.
+    pub model: &'static str,
+    /// `full`, `sliding`, `sliding_clamped` or `separating`.
+    pub regime: Regime,
+    /// Impulse on vehicle 2 [x, y], N·s, world frame (vehicle 1 receives the opposite).
+    pub impulse_ns: [f64; 2],
+    /// Normal component J_n, N·s (> 0 compressive).
+    pub impulse_normal_ns: f64,
+    /// Tangential component J_t along n̂ rotated 90° CCW, N·s.
+    pub impulse_tangential_ns: f64,
+    /// Kinetic energy dissipated, J (≥ 0).
+    pub energy_loss_j: f64,
+    /// Normal (crush) part of the loss, J.
+    pub crush_energy_j: f64,
+    /// Tangential (inter-vehicle sliding) part, J; may be negative in a full impact (bookkeeping).
+    pub sliding_energy_j: f64,
+    /// Signed ratio J_t/J_n a sticking impact would need.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub required_impulse_ratio: Option<f64>,
+    /// Brach's critical ratio µ0 (no tangential slip at separation).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub critical_impulse_ratio: Option<f64>,
+    /// Realised J_t/J_n.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub realised_impulse_ratio: Option<f64>,
+    /// Normal and tangential relative contact velocity before impact, m/s.
+    pub approach_velocity_mps: [f64; 2],
+    /// The same after impact, m/s.
+    pub separation_velocity_mps: [f64; 2],
+    /// Per vehicle, in `vehicles` order.
+    pub vehicles: Vec<CollisionVehicleOut>,
+    /// Model warnings (`clamp_exceeds_mu`, `mu_sign_opposes_slip`, `slip_reversal`,
+    /// `restitution_above_half`).
+    pub warnings: Vec<String>,
+}
+
+/// The result of simulating a case (`crashfit.result/1`).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct CaseResult {
+    /// Always `crashfit.result/1`.
+    pub format: &'static str,
+    /// The case's name.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    /// The collision (two-vehicle cases).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub collision: Option<CollisionOut>,
+    /// One run-out per vehicle, in `vehicles` order.
+    pub vehicles: Vec<RunoutResult>,
+    /// Case-level warnings.
+    pub warnings: Vec<String>,
+}
+
+/// POI farther than this outside either vehicle's outline raises `poi_outside_outline`, m.
+pub const POI_OUTSIDE_TOLERANCE_M: f64 = 0.3;
+/// Contact planes within this angle of the relative velocity raise `grazing_normal`, degrees.
+pub const GRAZING_ANGLE_DEG: f64 = 10.0;
+/// Energy loss below this share of the most a plastic sticking impact could dissipate
+/// (½·VᵀMV) raises `energy_loss_small`.
+pub const ENERGY_LOSS_SMALL_SHARE: f64 = 0.05;
+/// Energy loss above this share of the pre-impact kinetic energy raises `energy_loss_large`.
+pub const ENERGY_LOSS_LARGE_SHARE: f64 = 0.9;
+
+/// The collision's rigid body for vehicle `i` of a case.
+pub fn collision_body(m: &VehicleMotion) -> Body {
+    Body {
+        mass_kg: m.model.mass_kg,
+        yaw_inertia_kgm2: m.model.yaw_inertia_kgm2,
+        position_m: m.state.position_m,
+        heading_rad: m.state.heading_rad,
+        velocity_mps: m.state.velocity_mps,
+        yaw_rate_rps: m.state.yaw_rate_rps,
+    }
+}
+
+/// Collide the two vehicles of a case; returns the outcome and the two post-impact states.
+pub fn apply_collision(case: &Case, setup: &CollisionSetup) -> Result<(Outcome, [InitialState; 2]), CollisionError> {
+    let bodies = [collision_body(&case.motions[0]), collision_body(&case.motions[1])];
+    let outcome = collide(&bodies[0], &bodies[1], &setup.contact, &setup.model)?;
+    let post = std::array::from_fn(|i| InitialState {
+        velocity_mps: outcome.vehicles[i].velocity_mps,
+        yaw_rate_rps: outcome.vehicles[i].yaw_rate_rps,
+        ..case.motions[i].state
+    });
+    Ok((outcome, post))
+}
+
+/// Plausibility warnings on the collision geometry and energy (not errors).
+fn collision_warnings(case: &Case, setup: &CollisionSetup, outcome: &Outcome) -> Vec<String> {
+    let mut warnings = Vec::new();
+    for (spec, m) in case.spec.vehicles.iter().zip(&case.motions) {
+        let c_body = world_to_body(setup.contact.point_m - m.state.position_m, m.state.heading_rad);
+        let outside = spec.distance_outside_outline_m(c_body);
+        if outside > POI_OUTSIDE_TOLERANCE_M {
+            warnings.push(format!(
+                "poi_outside_outline: the impulse point lies {outside:.2} m outside {}'s outline",
+                spec.id
+            ));
+        }
+    }
+    let (vn, vt) = (outcome.normal_velocity_mps, outcome.tangential_velocity_mps);
+    let plane_angle = vn.abs().atan2(vt.abs()).to_degrees();
+    if vn.hypot(vt) > 0.0 && plane_angle < GRAZING_ANGLE_DEG {
+        warnings.push(format!(
+            "grazing_normal: the relative velocity is within {plane_angle:.1}° of the contact plane (normal nearly perpendicular to it)"
+        ));
+    }
+    if outcome.regime == Regime::Separating {
+        warnings.push("separating: the contact points are not approaching; no impulse was applied".into());
+        return warnings;
+    }
+    let bodies = [collision_body(&case.motions[0]), collision_body(&case.motions[1])];
+    let ke: f64 = bodies
+        .iter()
+        .map(|b| 0.5 * b.mass_kg * b.velocity_mps.norm_squared() + 0.5 * b.yaw_inertia_kgm2 * b.yaw_rate_rps.powi(2))
+        .sum();
+    // ½·VᵀMV = ½·S·V with S the sticking impulse MV: the plastic (e = 0) sticking loss.
+    let plastic_loss = 0.5 * (outcome.sticking_normal_ns * vn + outcome.sticking_tangential_ns * vt);
+    if outcome.energy_loss_j < ENERGY_LOSS_SMALL_SHARE * plastic_loss {
+        warnings.push(format!(
+            "energy_loss_small: {:.0} J is under {:.0} % of the {plastic_loss:.0} J a plastic sticking impact would dissipate",
+            outcome.energy_loss_j,
+            100.0 * ENERGY_LOSS_SMALL_SHARE
+        ));
+    }
+    if outcome.energy_loss_j > ENERGY_LOSS_LARGE_SHARE * ke {
+        warnings.push(format!(
+            "energy_loss_large: {:.0} J is over {:.0} % of the {ke:.0} J kinetic energy before impact",
+            outcome.energy_loss_j,
+            100.0 * ENERGY_LOSS_LARGE_SHARE
+        ));
+    }
+    warnings
+}
+
+fn collision_out(case: &Case, outcome: &Outcome) -> CollisionOut {
+    let vehicles = case
+        .spec
+        .vehicles
+        .iter()
+        .zip(&case.motions)
+        .zip(&outcome.vehicles)
+        .map(|((spec, m), o)| {
+            let speed = o.velocity_mps.norm();
+            CollisionVehicleOut {
+                vehicle: spec.id.clone(),
+                impact_speed_mps: m.state.velocity_mps.norm(),
+                speed_mps: speed,
+                speed_kmh: crate::units::mps_to_kmh(speed),
+                speed_mph: crate::units::mps_to_mph(speed),
+                course_deg: o.velocity_mps.y.atan2(o.velocity_mps.x).to_degrees(),
+                yaw_rate_dps: o.yaw_rate_rps.to_degrees(),
+                delta_v_mps: o.delta_v_mps,
+                delta_v_longitudinal_mps: o.delta_velocity_body_mps.x,
+                delta_v_lateral_mps: o.delta_velocity_body_mps.y,
+                pdof_deg: o.pdof_deg,
+                clock: o.clock,
+                ees_mps: o.ees_mps,
+            }
+        })
+        .collect();
+    CollisionOut {
+        model: outcome.model.as_str(),
+        regime: outcome.regime,
+        impulse_ns: [outcome.impulse_ns.x, outcome.impulse_ns.y],
+        impulse_normal_ns: outcome.impulse_normal_ns,
+        impulse_tangential_ns: outcome.impulse_tangential_ns,
+        energy_loss_j: outcome.energy_loss_j,
+        crush_energy_j: outcome.crush_energy_j,
+        sliding_energy_j: outcome.sliding_energy_j,
+        required_impulse_ratio: outcome.required_ratio,
+        critical_impulse_ratio: outcome.critical_ratio,
+        realised_impulse_ratio: outcome.realised_ratio,
+        approach_velocity_mps: [outcome.normal_velocity_mps, outcome.tangential_velocity_mps],
+        separation_velocity_mps: [outcome.post_normal_velocity_mps, outcome.post_tangential_velocity_mps],
+        vehicles,
+        warnings: outcome.warnings.iter().map(|w| w.as_str().to_string()).collect(),
+    }
+}
+
+/// Simulate a validated case: the collision (when there is one), then each vehicle's run-out from
+/// its post-impact state. The run-outs are independent of each other.
+pub fn simulate_case(case: &Case) -> Result<CaseResult, CaseError> {
+    let mut warnings = Vec::new();
+    let mut collision = None;
+    let mut starts: Vec<InitialState> = case.motions.iter().map(|m| m.state).collect();
+    if let Some(setup) = &case.collision {
+        let (outcome, post) = apply_collision(case, setup).map_err(CaseError::Collision)?;
+        warnings = collision_warnings(case, setup, &outcome);
+        starts.copy_from_slice(&post);
+        collision = Some(collision_out(case, &outcome));
+    }
+    let mut buffers = RunoutBuffers::default();
+    let mut vehicles = Vec::with_capacity(case.motions.len());
+    for ((spec, m), start) in case.spec.vehicles.iter().zip(&case.motions).zip(&starts) {
+        let summary = simulate_runout(&m.model, case.friction, start, &m.controls, &case.settings, &mut buffers)
+            .map_err(|source| CaseError::Numeric { vehicle: spec.id.clone(), source })?;
+        vehicles.push(RunoutResult::new(&spec.id, &m.model, case.friction, &summary, &buffers));
+    }
+    Ok(CaseResult { format: RESULT_FORMAT, name: case.spec.name.clone(), collision, vehicles, warnings })
+}
+
+/// Parse, validate and simulate a case given as JSON text.
+pub fn simulate_case_json(text: &str) -> Result<CaseResult, CaseError> {
+    let spec = parse_case(text)?;
+    let case = Case::try_from(spec).map_err(CaseError::Invalid)?;
+    simulate_case(&case)
+}

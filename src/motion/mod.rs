@@ -1,0 +1,19 @@
+//! The post-impact run-out: a planar four-wheel vehicle model integrated from the post-impact
+//! state to rest (physics.md §6–§8).
+//!
+//! [`simulate_runout`] is the inner loop of every fit; [`RunoutResult`] turns its summary and
+//! buffers into the per-vehicle block of `crashfit.result/1`.
+
+pub mod controls;
+pub mod marks;
+pub mod model;
+pub mod output;
+pub mod runout;
+
+pub use controls::{BrakeFactors, Controls, SteeringProgramme};
+pub use model::VehicleModel;
+pub use output::RunoutResult;
+pub use runout::{
+    simulate_runout, InitialState, RunoutBuffers, RunoutError, RunoutSettings, RunoutSummary, TrajectorySample,
+    WheelPathPoint,
+};

@@ -1,0 +1,234 @@
+//! The planar four-wheel vehicle model (physics.md §6): one force evaluation per RK stage.
+//!
+//! State layout, world frame: `[X, Y, ψ, V_X, V_Y, ω, s_cg, s_FL, s_FR, s_RL, s_RR, W_friction]`
+//! (m, m, rad, m/s, m/s, rad/s, m…, J). The path lengths and the friction work are integrated
+//! alongside the motion so that they share its accuracy.
+
+use crate::geom::Vec2;
+use crate::tire::{TireModel, WheelInput};
+use crate::vehicle::VehicleSpec;
+
+/// Number of integrated states.
+pub const N_STATES: usize = 12;
+/// The integrated state vector (see the module docs for its layout).
+pub type State = [f64; N_STATES];
+
+/// Index of each quantity in [`State`].
+pub mod idx {
+    /// CG position X, m.
+    pub const X: usize = 0;
+    /// CG position Y, m.
+    pub const Y: usize = 1;
+    /// Heading ψ, rad, unwrapped.
+    pub const PSI: usize = 2;
+    /// CG velocity V_X, m/s.
+    pub const VX: usize = 3;
+    /// CG velocity V_Y, m/s.
+    pub const VY: usize = 4;
+    /// Yaw rate ω, rad/s.
+    pub const OMEGA: usize = 5;
+    /// CG path length, m.
+    pub const S_CG: usize = 6;
+    /// First wheel path length (then FR, RL, RR), m.
+    pub const S_WHEEL: usize = 7;
+    /// Work done by the tyre forces against the motion (dissipated), J.
+    pub const W_FRICTION: usize = 11;
+}
+
+/// A vehicle prepared for simulation: every quantity the inner loop needs, precomputed in SI.
+#[derive(Clone, Debug, PartialEq)]
+pub struct VehicleModel {
+    /// Mass m, kg.
+    pub mass_kg: f64,
+    /// Yaw inertia I_z, kg·m².
+    pub yaw_inertia_kgm2: f64,
+    /// Wheel contact positions in the body frame, m.
+    pub wheel_body_m: [Vec2; 4],
+    /// Static wheel loads, N.
+    pub static_fz_n: [f64; 4],
+    /// Wheelbase l, m.
+    pub wheelbase_m: f64,
+    /// Front and rear tracks, m.
+    pub tracks_m: [f64; 2],
+    /// CG height h, m (load transfer off when 0).
+    pub cg_height_m: f64,
+    /// Front share of roll stiffness κ_f.
+    pub front_roll_share: f64,
+    /// Steering ratio i_s.
+    pub steering_ratio: f64,
+    /// Road-wheel lock δ_max, rad.
+    pub max_road_wheel_rad: f64,
+    /// Largest CG-to-wheel distance, m (rest detection).
+    pub max_wheel_radius_m: f64,
+    /// Tyre law.
+    pub tire: TireModel,
+}
+
+impl VehicleModel {
+    /// Prepare a validated [`VehicleSpec`].
+    pub fn new(spec: &VehicleSpec) -> Self {
+        Self {
+            mass_kg: spec.mass_kg,
+            yaw_inertia_kgm2: spec.yaw_inertia_kgm2,
+            wheel_body_m: spec.wheel_positions_body_m(),
+            static_fz_n: spec.static_wheel_loads_n(),
+            wheelbase_m: spec.wheelbase_m,
+            tracks_m: [spec.front_track_m, spec.rear_track_m],
+            cg_height_m: spec.effective_cg_height_m(),
+            front_roll_share: spec.effective_front_roll_share(),
+            steering_ratio: spec.steering_ratio,
+            max_road_wheel_rad: spec.max_road_wheel_deg.to_radians(),
+            max_wheel_radius_m: spec.max_wheel_radius_m(),
+            tire: spec.tire.model(),
+        }
+    }
+
+    /// Wheel loads F_z, N, for body-frame accelerations (a_x, a_y) (physics.md §6.2), clamped at 0.
+    #[inline]
+    pub fn wheel_loads_n(&self, a_body: (f64, f64)) -> [f64; 4] {
+        let h = self.cg_height_m;
+        let m = self.mass_kg;
+        let dx = 0.5 * m * a_body.0 * h / self.wheelbase_m;
+        let dyf = m * a_body.1 * h * self.front_roll_share / self.tracks_m[0];
+        let dyr = m * a_body.1 * h * (1.0 - self.front_roll_share) / self.tracks_m[1];
+        let s = &self.static_fz_n;
+        [(s[0] - dx - dyf).max(0.0), (s[1] - dx + dyf).max(0.0), (s[2] + dx - dyr).max(0.0), (s[3] + dx + dyr).max(0.0)]
+    }
+}
+
+/// The frozen inputs of one run-out, shared by every stage.
+#[derive(Clone, Copy, Debug)]
+pub struct StageInputs<'a> {
+    /// The vehicle.
+    pub vehicle: &'a VehicleModel,
+    /// Road friction µ.
+    pub friction: f64,
+    /// Brake factors after the rolling-resistance floor.
+    pub brake_factors: [f64; 4],
+    /// Whether loads follow the accelerations (false: static loads).
+    pub load_transfer: bool,
+}
+
+/// What one force evaluation found at a step's start, besides the derivative.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StageReport {
+    /// Wheel loads used, N.
+    pub fz_n: [f64; 4],
+    /// Per wheel: leaving a tyre mark (load above 20 % of static and locked or past the peak).
+    pub marking: [bool; 4],
+    /// Per wheel: mark intensity clamp(F_z/F_z,static, 0, 2)·slip intensity.
+    pub mark_intensity: [f64; 4],
+    /// Some wheel's load was clamped at zero.
+    pub wheel_lift: bool,
+}
+
+/// The front road-wheel angle δ of a stage, as its sine and cosine (computed once per angle).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Steer {
+    /// sin δ.
+    pub sin: f64,
+    /// cos δ.
+    pub cos: f64,
+}
+
+impl Steer {
+    /// The steer of road-wheel angle `delta_rad` (left positive); 0 costs no trigonometry.
+    #[inline]
+    pub fn new(delta_rad: f64) -> Self {
+        if delta_rad == 0.0 {
+            Steer { sin: 0.0, cos: 1.0 }
+        } else {
+            let (sin, cos) = delta_rad.sin_cos();
+            Steer { sin, cos }
+        }
+    }
+}
+
+/// The state derivative at `y` with front road-wheel steer `steer`; `a_guess` starts the load
+/// fixed point (physics.md §6.2: three iterations when load transfer is on). Mark state is
+/// written to `report` only when one is passed (the integrator asks once per step).
+#[inline]
+pub fn derivative(
+    inputs: &StageInputs<'_>,
+    y: &State,
+    steer: Steer,
+    a_guess: (f64, f64),
+    mut report: Option<&mut StageReport>,
+) -> (State, (f64, f64)) {
+    let v = inputs.vehicle;
+    let (sin_psi, cos_psi) = y[idx::PSI].sin_cos();
+    let (vx_w, vy_w, omega) = (y[idx::VX], y[idx::VY], y[idx::OMEGA]);
+    // Body-frame CG velocity.
+    let u = vx_w * cos_psi + vy_w * sin_psi;
+    let w = -vx_w * sin_psi + vy_w * cos_psi;
+    let Steer { sin: sin_d, cos: cos_d } = steer;
+
+    // Contact-point velocities in the body frame and in each wheel's frame.
+    let mut c_body = [(0.0, 0.0); 4];
+    let mut v_wheel = [(0.0, 0.0); 4];
+    for k in 0..4 {
+        let r = v.wheel_body_m[k];
+        let cx = u - omega * r.y;
+        let cy = w + omega * r.x;
+        c_body[k] = (cx, cy);
+        v_wheel[k] = if k < 2 { (cx * cos_d + cy * sin_d, -cx * sin_d + cy * cos_d) } else { (cx, cy) };
+    }
+
+    let iterations = if inputs.load_transfer && v.cg_height_m > 0.0 { 3 } else { 1 };
+    let mut a_body = a_guess;
+    let mut fx = 0.0;
+    let mut fy = 0.0;
+    let mut moment = 0.0;
+    let mut power = 0.0;
+    for _ in 0..iterations {
+        let fz = if iterations > 1 { v.wheel_loads_n(a_body) } else { v.static_fz_n };
+        fx = 0.0;
+        fy = 0.0;
+        moment = 0.0;
+        power = 0.0;
+        for k in 0..4 {
+            let force = v.tire.wheel_force(&WheelInput {
+                v_x_mps: v_wheel[k].0,
+                v_y_mps: v_wheel[k].1,
+                fz_n: fz[k],
+                friction: inputs.friction,
+                brake_factor: inputs.brake_factors[k],
+            });
+            // Wheel frame → body frame.
+            let (fxk, fyk) = if k < 2 {
+                (force.fx_n * cos_d - force.fy_n * sin_d, force.fx_n * sin_d + force.fy_n * cos_d)
+            } else {
+                (force.fx_n, force.fy_n)
+            };
+            let r = v.wheel_body_m[k];
+            fx += fxk;
+            fy += fyk;
+            moment += r.x * fyk - r.y * fxk + force.mz_nm;
+            power += fxk * c_body[k].0 + fyk * c_body[k].1 + force.mz_nm * omega;
+            if let Some(report) = report.as_deref_mut() {
+                let load_ratio = fz[k] / v.static_fz_n[k];
+                report.marking[k] = load_ratio > 0.2 && (force.locked || force.past_peak);
+                report.mark_intensity[k] = load_ratio.clamp(0.0, 2.0) * force.slip_intensity;
+                report.fz_n[k] = fz[k];
+            }
+        }
+        a_body = (fx / v.mass_kg, fy / v.mass_kg);
+    }
+    if let Some(report) = report {
+        report.wheel_lift = report.fz_n.iter().any(|&f| f <= 0.0);
+    }
+
+    let mut dy = [0.0; N_STATES];
+    dy[idx::X] = vx_w;
+    dy[idx::Y] = vy_w;
+    dy[idx::PSI] = omega;
+    dy[idx::VX] = (fx * cos_psi - fy * sin_psi) / v.mass_kg;
+    dy[idx::VY] = (fx * sin_psi + fy * cos_psi) / v.mass_kg;
+    dy[idx::OMEGA] = moment / v.yaw_inertia_kgm2;
+    dy[idx::S_CG] = (u * u + w * w).sqrt();
+    for k in 0..4 {
+        dy[idx::S_WHEEL + k] = (c_body[k].0 * c_body[k].0 + c_body[k].1 * c_body[k].1).sqrt();
+    }
+    dy[idx::W_FRICTION] = -power;
+    (dy, a_body)
+}

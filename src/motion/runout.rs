@@ -1,0 +1,339 @@
+//! The run-out integrator: fixed-step RK4 from the post-impact state to rest (physics.md §7).
+
+use crate::geom::{body_to_world, Vec2};
+use crate::motion::controls::Controls;
+use crate::motion::model::{derivative, idx, StageInputs, StageReport, State, Steer, VehicleModel, N_STATES};
+
+/// Rest threshold v_rest on the CG speed and on |ω|·ρ_max, m/s.
+pub const REST_SPEED_MPS: f64 = 0.01;
+/// Consecutive accepted steps below [`REST_SPEED_MPS`] that declare rest.
+pub const REST_STEPS: u32 = 5;
+/// Wheel-path sampling distance, m of that wheel's travel.
+pub const WHEEL_PATH_SPACING_M: f64 = 0.05;
+
+/// Numerical settings of a run-out.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RunoutSettings {
+    /// RK4 step dt, s. Default 0.001 (1 ms); valid [1e-5, 0.002]. Steps are shortened to end on
+    /// steering-programme breakpoints.
+    pub time_step_s: f64,
+    /// Simulated-time limit t_max, s; a vehicle still moving then is reported as not at rest.
+    /// Default 30; valid (0, 120].
+    pub max_time_s: f64,
+    /// Quasi-static load transfer from CG height (true, default) or static loads (false).
+    pub load_transfer: bool,
+    /// Rolling-resistance floor b_min applied to every brake factor. Default 0.01; valid [0, 1].
+    pub min_brake_factor: f64,
+    /// Interval between stored trajectory samples, s. Default 0.01; valid [dt, 1].
+    pub trajectory_interval_s: f64,
+}
+
+impl Default for RunoutSettings {
+    fn default() -> Self {
+        Self {
+            time_step_s: 0.001,
+            max_time_s: 30.0,
+            load_transfer: true,
+            min_brake_factor: 0.01,
+            trajectory_interval_s: 0.01,
+        }
+    }
+}
+
+/// A vehicle's state just after impact, world frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct InitialState {
+    /// CG position, m.
+    pub position_m: Vec2,
+    /// Heading ψ, rad, CCW from +X.
+    pub heading_rad: f64,
+    /// CG velocity, m/s.
+    pub velocity_mps: Vec2,
+    /// Yaw rate ω, rad/s, CCW positive.
+    pub yaw_rate_rps: f64,
+}
+
+/// One stored trajectory sample.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrajectorySample {
+    /// Time after impact, s.
+    pub t_s: f64,
+    /// CG position, m.
+    pub position_m: Vec2,
+    /// Heading, rad, unwrapped.
+    pub heading_rad: f64,
+    /// CG velocity, m/s.
+    pub velocity_mps: Vec2,
+    /// Yaw rate, rad/s.
+    pub yaw_rate_rps: f64,
+    /// Front road-wheel angle, rad (left positive).
+    pub road_wheel_rad: f64,
+    /// Cumulative friction work at this instant, J.
+    pub friction_work_j: f64,
+}
+
+/// One point of a wheel's contact path.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WheelPathPoint {
+    /// Contact position, m, world frame.
+    pub position_m: Vec2,
+    /// Time after impact, s.
+    pub t_s: f64,
+    /// Whether the wheel is leaving a tyre mark here (physics.md §7 mark rule).
+    pub marking: bool,
+    /// Mark intensity, 0..2 (1 for a locked wheel at static load).
+    pub intensity: f64,
+}
+
+/// Reusable output storage for run-outs. Kept between runs so that the integration loop does not
+/// allocate once the buffers have grown to size (the optimizer reuses one per thread).
+#[derive(Clone, Debug, Default)]
+pub struct RunoutBuffers {
+    /// Decimated trajectory, including the first and last state.
+    pub trajectory: Vec<TrajectorySample>,
+    /// Per wheel ([`crate::vehicle::Wheel::ALL`] order): contact path sampled every
+    /// [`WHEEL_PATH_SPACING_M`] of travel and at every change of mark state.
+    pub wheel_paths: [Vec<WheelPathPoint>; 4],
+}
+
+impl RunoutBuffers {
+    fn reset(&mut self, settings: &RunoutSettings) {
+        let samples = (settings.max_time_s / settings.trajectory_interval_s).ceil() as usize + 3;
+        self.trajectory.clear();
+        self.trajectory.reserve(samples);
+        for path in &mut self.wheel_paths {
+            path.clear();
+        }
+    }
+}
+
+/// How a run-out ended, plus the scalar quantities gathered on the way.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RunoutSummary {
+    /// True when the vehicle came to rest before t_max (then frozen: velocities exactly zero).
+    pub rest_reached: bool,
+    /// Time of rest, or t_max when not at rest, s.
+    pub end_time_s: f64,
+    /// The final integrated state (layout in [`crate::motion::model`]).
+    pub final_state: State,
+    /// The initial state.
+    pub initial_state: State,
+    /// Largest |ω| seen, rad/s.
+    pub peak_yaw_rate_rps: f64,
+    /// Some wheel lost contact (load clamped at 0) at some time.
+    pub wheel_lift: bool,
+    /// Accepted RK4 steps.
+    pub steps: u64,
+}
+
+/// The run-out failed numerically.
+#[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
+pub enum RunoutError {
+    /// A state became NaN or infinite.
+    #[error("the run-out produced a non-finite state at t = {time_s} s (invalid_numeric)")]
+    InvalidNumeric {
+        /// Simulated time of the failure, s.
+        time_s: f64,
+    },
+}
+
+/// Simulate one vehicle from its post-impact state to rest or t_max.
+///
+/// Pure function of its arguments; `buffers` only receives the trajectory and wheel paths.
+pub fn simulate_runout(
+    vehicle: &VehicleModel,
+    friction: f64,
+    initial: &InitialState,
+    controls: &Controls,
+    settings: &RunoutSettings,
+    buffers: &mut RunoutBuffers,
+) -> Result<RunoutSummary, RunoutError> {
+    buffers.reset(settings);
+    let inputs = StageInputs {
+        vehicle,
+        friction,
+        brake_factors: controls.brake_factors.with_floor(settings.min_brake_factor).0,
+        load_transfer: settings.load_transfer,
+    };
+    let road_wheel = |t: f64| {
+        (controls.steering.angle_at(t) / vehicle.steering_ratio)
+            .clamp(-vehicle.max_road_wheel_rad, vehicle.max_road_wheel_rad)
+    };
+    let breakpoints = controls.steering.points();
+    let mut next_bp = 0usize;
+
+    let mut y: State = [0.0; N_STATES];
+    y[idx::X] = initial.position_m.x;
+    y[idx::Y] = initial.position_m.y;
+    y[idx::PSI] = initial.heading_rad;
+    y[idx::VX] = initial.velocity_mps.x;
+    y[idx::VY] = initial.velocity_mps.y;
+    y[idx::OMEGA] = initial.yaw_rate_rps;
+    let initial_state = y;
+    if !y.iter().all(|v| v.is_finite()) {
+        return Err(RunoutError::InvalidNumeric { time_s: 0.0 });
+    }
+
+    let mut recorder = PathRecorder::default();
+    let mut t = 0.0f64;
+    let mut steps = 0u64;
+    let mut rest_count = 0u32;
+    let mut rest_reached = false;
+    let mut peak_yaw = y[idx::OMEGA].abs();
+    let mut wheel_lift = false;
+    let mut a_guess = (0.0, 0.0);
+    let mut next_sample_t = 0.0;
+    let mut report = StageReport::default();
+    let dt = settings.time_step_s;
+    let t_max = settings.max_time_s;
+
+    loop {
+        let delta0 = road_wheel(t);
+        let (k1, a_start) = derivative(&inputs, &y, Steer::new(delta0), a_guess, Some(&mut report));
+        a_guess = a_start;
+        wheel_lift |= report.wheel_lift;
+        recorder.record(vehicle, &y, t, &report, buffers);
+        if t >= next_sample_t - 1e-9 * dt {
+            buffers.trajectory.push(sample(&y, t, delta0));
+            next_sample_t += settings.trajectory_interval_s;
+        }
+        if t >= t_max - 1e-9 * dt {
+            break;
+        }
+
+        // Step length: dt, shortened to land on the next breakpoint or on t_max.
+        while next_bp < breakpoints.len() && breakpoints[next_bp].0 <= t + 1e-9 * dt {
+            next_bp += 1;
+        }
+        let mut t_next = t + dt;
+        if next_bp < breakpoints.len() && breakpoints[next_bp].0 <= t + dt * (1.0 + 1e-6) {
+            t_next = breakpoints[next_bp].0;
+        }
+        t_next = t_next.min(t_max);
+        let h = t_next - t;
+
+        let half = Steer::new(road_wheel(t + 0.5 * h));
+        let (k2, _) = derivative(&inputs, &axpy(&y, 0.5 * h, &k1), half, a_guess, None);
+        let (k3, _) = derivative(&inputs, &axpy(&y, 0.5 * h, &k2), half, a_guess, None);
+        let (k4, _) = derivative(&inputs, &axpy(&y, h, &k3), Steer::new(road_wheel(t_next)), a_guess, None);
+        for i in 0..N_STATES {
+            y[i] += h / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
+        }
+        t = t_next;
+        steps += 1;
+        if !y.iter().all(|v| v.is_finite()) {
+            return Err(RunoutError::InvalidNumeric { time_s: t });
+        }
+        peak_yaw = peak_yaw.max(y[idx::OMEGA].abs());
+
+        let speed = (y[idx::VX] * y[idx::VX] + y[idx::VY] * y[idx::VY]).sqrt();
+        if speed < REST_SPEED_MPS && y[idx::OMEGA].abs() * vehicle.max_wheel_radius_m < REST_SPEED_MPS {
+            rest_count += 1;
+        } else {
+            rest_count = 0;
+        }
+        if rest_count >= REST_STEPS {
+            y[idx::VX] = 0.0;
+            y[idx::VY] = 0.0;
+            y[idx::OMEGA] = 0.0;
+            rest_reached = true;
+            break;
+        }
+    }
+
+    // Close the record with the final state.
+    let delta_end = road_wheel(t);
+    derivative(&inputs, &y, Steer::new(delta_end), a_guess, Some(&mut report));
+    recorder.finish(vehicle, &y, t, &report, buffers);
+    if buffers.trajectory.last().is_none_or(|s| s.t_s < t) {
+        buffers.trajectory.push(sample(&y, t, delta_end));
+    }
+
+    Ok(RunoutSummary {
+        rest_reached,
+        end_time_s: t,
+        final_state: y,
+        initial_state,
+        peak_yaw_rate_rps: peak_yaw,
+        wheel_lift,
+        steps,
+    })
+}
+
+#[inline]
+fn axpy(y: &State, h: f64, k: &State) -> State {
+    let mut out = *y;
+    for i in 0..N_STATES {
+        out[i] += h * k[i];
+    }
+    out
+}
+
+fn sample(y: &State, t: f64, road_wheel_rad: f64) -> TrajectorySample {
+    TrajectorySample {
+        t_s: t,
+        position_m: Vec2::new(y[idx::X], y[idx::Y]),
+        heading_rad: y[idx::PSI],
+        velocity_mps: Vec2::new(y[idx::VX], y[idx::VY]),
+        yaw_rate_rps: y[idx::OMEGA],
+        road_wheel_rad,
+        friction_work_j: y[idx::W_FRICTION],
+    }
+}
+
+/// Decides when a wheel's contact point is stored: every [`WHEEL_PATH_SPACING_M`] of its travel
+/// and whenever its mark state changes.
+#[derive(Default)]
+struct PathRecorder {
+    last_s: [f64; 4],
+    last_marking: [bool; 4],
+    started: bool,
+}
+
+impl PathRecorder {
+    fn record(&mut self, vehicle: &VehicleModel, y: &State, t: f64, report: &StageReport, buffers: &mut RunoutBuffers) {
+        let mut due = [false; 4];
+        let mut any = false;
+        for k in 0..4 {
+            let s = y[idx::S_WHEEL + k];
+            due[k] = !self.started
+                || s - self.last_s[k] >= WHEEL_PATH_SPACING_M
+                || report.marking[k] != self.last_marking[k];
+            any |= due[k];
+        }
+        if any {
+            self.push(vehicle, y, t, report, buffers, due);
+        }
+        self.started = true;
+    }
+
+    fn finish(&mut self, vehicle: &VehicleModel, y: &State, t: f64, report: &StageReport, buffers: &mut RunoutBuffers) {
+        let due = [0, 1, 2, 3].map(|k| buffers.wheel_paths[k].last().is_none_or(|p| p.t_s < t));
+        self.push(vehicle, y, t, report, buffers, due);
+    }
+
+    fn push(
+        &mut self,
+        vehicle: &VehicleModel,
+        y: &State,
+        t: f64,
+        report: &StageReport,
+        buffers: &mut RunoutBuffers,
+        due: [bool; 4],
+    ) {
+        let cg = Vec2::new(y[idx::X], y[idx::Y]);
+        for k in 0..4 {
+            if !due[k] {
+                continue;
+            }
+            buffers.wheel_paths[k].push(WheelPathPoint {
+                position_m: cg + body_to_world(vehicle.wheel_body_m[k], y[idx::PSI]),
+                t_s: t,
+                marking: report.marking[k],
+                intensity: report.mark_intensity[k],
+            });
+            self.last_s[k] = y[idx::S_WHEEL + k];
+            self.last_marking[k] = report.marking[k];
+        }
+    }
+}

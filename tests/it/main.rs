@@ -1,0 +1,8 @@
+//! crashfit's integration tests: one binary, one module per area.
+
+mod case;
+mod cli;
+mod collision;
+mod common;
+mod runout;
+mod tire;

@@ -1,0 +1,234 @@
+//! Run-out physics against closed forms, conservation and the published spin check.
+
+use crashfit::case::CaseSpec;
+use crashfit::geom::Vec2;
+use crashfit::motion::{
+    simulate_runout, BrakeFactors, Controls, InitialState, RunoutBuffers, RunoutSettings, SteeringProgramme,
+    VehicleModel,
+};
+use crashfit::units::{m_to_ft, G, M_PER_FT};
+use crashfit::vehicle::VehicleSpec;
+use proptest::prelude::*;
+
+use crate::common::{fixture_spec, run};
+
+const MU: f64 = 0.75;
+const V20MPH: f64 = 8.9408;
+
+fn single(spec: &CaseSpec) -> crashfit::motion::RunoutResult {
+    let mut result = run(spec.clone());
+    assert_eq!(result.vehicles.len(), 1);
+    result.vehicles.remove(0)
+}
+
+#[test]
+fn straight_locked_skid_matches_v2_over_2mug() {
+    // Closed form v²/(2µg) = 5.434 m; tolerance 0.5 % (issue acceptance).
+    let r = single(&fixture_spec("straight_skid.json"));
+    let expected = V20MPH * V20MPH / (2.0 * MU * G);
+    assert!(r.rest_reached);
+    assert!((r.travel_m - expected).abs() < 0.005 * expected, "travel {} vs {expected}", r.travel_m);
+    assert!(r.rest.position_m[1].abs() < 1e-9 && r.rotation_deg.abs() < 1e-9);
+}
+
+#[test]
+fn half_braked_skid_is_twice_as_long() {
+    // b = 0.5 on every wheel gives exactly twice v²/(2µg) = 10.868 m, within 1 mm (physics.md §8).
+    let mut spec = fixture_spec("straight_skid.json");
+    let b = &mut spec.motion[0].after_impact.brake_factors;
+    (b.front_left, b.front_right, b.rear_left, b.rear_right) = (0.5, 0.5, 0.5, 0.5);
+    let r = single(&spec);
+    let expected = V20MPH * V20MPH / (MU * G);
+    assert!((r.travel_m - expected).abs() < 1e-3, "travel {} vs {expected}", r.travel_m);
+}
+
+fn rolling_variant() -> CaseSpec {
+    // A slow yawing vehicle on the 1 % rolling-resistance floor only: it rolls out.
+    let mut spec = fixture_spec("braked_steered.json");
+    spec.motion[0].after_impact = Default::default();
+    spec.motion[0].at_impact.speed_mps = 2.0;
+    spec.motion[0].at_impact.yaw_rate_dps = 20.0;
+    spec.simulation.max_time_s = 60.0;
+    spec
+}
+
+#[test]
+fn friction_work_equals_initial_kinetic_energy() {
+    // Integrated tyre work against the motion = KE₀ within 1 % for every run that ends at rest.
+    let cases = [
+        ("locked spin", fixture_spec("spin_check.json")),
+        ("locked spin, load transfer", fixture_spec("spin_check_cg_height.json")),
+        ("braked and steered", fixture_spec("braked_steered.json")),
+        ("rolling", rolling_variant()),
+    ];
+    for (label, spec) in cases {
+        let r = single(&spec);
+        assert!(r.rest_reached, "{label} did not reach rest");
+        let ke0 = r.kinetic_energy_j.translational + r.kinetic_energy_j.rotational;
+        let rel = (r.friction_work_j - ke0).abs() / ke0;
+        println!("{label}: friction work {:.1} J, KE0 {ke0:.1} J, rel {rel:.2e}", r.friction_work_j);
+        assert!(rel < 0.01, "{label}: friction work {} vs KE0 {ke0}", r.friction_work_j);
+    }
+}
+
+#[test]
+fn paper_eq3_holds_for_four_locked_wheels() {
+    // Eq. (3): µ·Σ F_z,static·s_k = KE₀ within 1 % with CG height 0 (physics.md §8 asks 0.05 %).
+    let r = single(&fixture_spec("spin_check.json"));
+    let ke0 = r.kinetic_energy_j.translational + r.kinetic_energy_j.rotational;
+    let rel = (r.energy_balance.tire_work_static_loads_j - ke0).abs() / ke0;
+    assert!(rel < 0.0005, "Eq. (3) work {} vs KE0 {ke0}", r.energy_balance.tire_work_static_loads_j);
+}
+
+#[test]
+fn spin_check_matches_the_reference() {
+    // physics.md §8 Coulomb reference: CG travel ≈ 31.4 ft (9.58 m), tolerance 2 % (issue), and the
+    // reference table: rotation 390° ± 1°, rest at 1.85 s ± 0.02 s, wheel paths
+    // 43.3 / 45.4 / 40.8 / 43.4 ft ± 0.1 ft, drag factor 0.425 ± 0.005. KE₀ = 131,847 J.
+    let r = single(&fixture_spec("spin_check.json"));
+    println!(
+        "spin check: CG travel {:.2} ft (displacement {:.2} ft); paper (PC-Crash) 31.0 ft, reference 31.4 ft; \
+         rotation {:.1} deg, rest {:.3} s, drag factor {:.4}",
+        m_to_ft(r.travel_m),
+        m_to_ft(r.displacement_m),
+        r.rotation_deg,
+        r.rest.time_s,
+        r.drag_factor
+    );
+    let wheels = [
+        r.wheel_travel_m.front_left,
+        r.wheel_travel_m.front_right,
+        r.wheel_travel_m.rear_left,
+        r.wheel_travel_m.rear_right,
+    ];
+    println!("wheel paths (ft): {:?}", wheels.map(m_to_ft));
+    let ke0 = r.kinetic_energy_j.translational + r.kinetic_energy_j.rotational;
+    assert!((ke0 - 131_847.0).abs() < 5.0, "KE0 {ke0}");
+    assert!((r.travel_m - 31.4 * M_PER_FT).abs() < 0.02 * 31.4 * M_PER_FT, "travel {} m", r.travel_m);
+    assert!((r.displacement_m - 9.58).abs() < 0.03, "displacement {} m", r.displacement_m);
+    assert!((r.rotation_deg - 390.0).abs() < 1.0, "rotation {}", r.rotation_deg);
+    assert!((r.rest.time_s - 1.85).abs() < 0.02, "time {}", r.rest.time_s);
+    for (got, want) in wheels.iter().zip([43.3, 45.4, 40.8, 43.4]) {
+        assert!((m_to_ft(*got) - want).abs() < 0.1, "wheel path {} ft vs {want} ft", m_to_ft(*got));
+    }
+    assert!((r.drag_factor - 0.425).abs() < 0.005, "drag factor {}", r.drag_factor);
+}
+
+#[test]
+fn step_halving_moves_rest_by_less_than_a_centimetre() {
+    // Rest position < 1 cm and heading < 0.5° between dt = 1 ms and 0.5 ms.
+    for name in ["spin_check.json", "spin_check_cg_height.json", "braked_steered.json"] {
+        let spec = fixture_spec(name);
+        let mut fine = spec.clone();
+        fine.simulation.time_step_s = spec.simulation.time_step_s / 2.0;
+        let (a, b) = (single(&spec), single(&fine));
+        let dp = Vec2::from(a.rest.position_m) - Vec2::from(b.rest.position_m);
+        let dpsi = a.rest.heading_deg - b.rest.heading_deg;
+        println!("{name}: step halving moves rest by {:.2e} m and {:.2e} deg", dp.norm(), dpsi);
+        assert!(dp.norm() < 0.01, "{name}: {} m", dp.norm());
+        assert!(dpsi.abs() < 0.5, "{name}: {dpsi} deg");
+    }
+}
+
+#[test]
+fn same_case_gives_identical_bytes() {
+    let spec = fixture_spec("braked_steered.json");
+    let a = serde_json::to_string(&run(spec.clone())).unwrap();
+    let b = serde_json::to_string(&run(spec)).unwrap();
+    assert_eq!(a, b);
+}
+
+#[test]
+fn rest_freezes_the_vehicle() {
+    let r = single(&fixture_spec("braked_steered.json"));
+    assert!(r.rest_reached);
+    let last = r.trajectory.last().unwrap();
+    assert_eq!(last.speed_mps, 0.0);
+    assert_eq!(last.yaw_rate_dps, 0.0);
+    assert_eq!(last.t_s, r.rest.time_s);
+}
+
+#[test]
+fn free_rolling_vehicle_stops_on_time_not_at_rest() {
+    let mut spec = rolling_variant();
+    spec.simulation.min_brake_factor = 0.0;
+    spec.simulation.max_time_s = 3.0;
+    let r = single(&spec);
+    assert!(!r.rest_reached);
+    assert!(r.warnings.iter().any(|w| w == "not_at_rest"));
+    assert!((r.rest.time_s - 3.0).abs() < 1e-12);
+    assert!(r.trajectory.last().unwrap().speed_mps > 0.5);
+}
+
+#[test]
+fn locked_skid_leaves_four_straight_marks() {
+    let r = single(&fixture_spec("straight_skid.json"));
+    assert_eq!(r.tire_marks.len(), 4);
+    for m in &r.tire_marks {
+        // Straight: Douglas–Peucker keeps only the ends; the mark is as long as the skid.
+        assert_eq!(m.points_m.len(), 2, "{:?}", m.wheel);
+        let len = (m.points_m[1][0] - m.points_m[0][0]).hypot(m.points_m[1][1] - m.points_m[0][1]);
+        assert!((len - r.travel_m).abs() < 0.06, "mark {len} vs travel {}", r.travel_m);
+    }
+}
+
+fn any_vehicle() -> impl Strategy<Value = VehicleSpec> {
+    (800.0..3000.0f64, 1.0..1.8f64, 2.3..3.6f64, 0.3..0.7f64, 1.3..1.8f64, 0.0..0.9f64, prop::bool::ANY).prop_map(
+        |(m, k, l, a_share, track, h, linear)| {
+            let mut v = VehicleSpec::passenger_car();
+            v.mass_kg = m;
+            v.yaw_inertia_kgm2 = m * k * k;
+            v.wheelbase_m = l;
+            v.length_m = l + 1.8;
+            v.front_overhang_m = 0.9;
+            v.cg_to_front_axle_m = a_share * l;
+            v.front_track_m = track;
+            v.rear_track_m = track;
+            v.cg_height_m = Some(h);
+            if linear {
+                v.tire = crashfit::vehicle::TireChoice::Linear;
+            }
+            v
+        },
+    )
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(48))]
+
+    /// Over random vehicles, states and controls: no NaN, the run terminates within its step
+    /// budget, and the kinetic energy never increases between stored samples
+    /// (tolerance 1e-9·KE₀ for rounding).
+    #[test]
+    fn kinetic_energy_never_increases(
+        vehicle in any_vehicle(),
+        speed in 0.0..30.0f64,
+        course in -3.2..3.2f64,
+        yaw in -8.0..8.0f64,
+        brakes in prop::array::uniform4(0.0..1.0f64),
+        lock in prop::array::uniform4(prop::bool::weighted(0.3)),
+        steer in -540.0..540.0f64,
+        rise in 0.05..0.5f64,
+        mu in 0.2..1.2f64,
+    ) {
+        let model = VehicleModel::new(&vehicle);
+        let start = InitialState { position_m: Vec2::new(1.0, -2.0), heading_rad: 0.3,
+                                   velocity_mps: Vec2::new(course.cos(), course.sin()) * speed, yaw_rate_rps: yaw };
+        let b = std::array::from_fn(|k| if lock[k] { 1.0 } else { brakes[k] });
+        let controls = Controls { brake_factors: BrakeFactors(b),
+                                  steering: SteeringProgramme::ramp(steer.to_radians(), rise) };
+        let settings = RunoutSettings { max_time_s: 10.0, ..RunoutSettings::default() };
+        let mut buffers = RunoutBuffers::default();
+        let summary = simulate_runout(&model, mu, &start, &controls, &settings, &mut buffers).expect("finite");
+        prop_assert!(summary.steps <= 10_002);
+        prop_assert!(summary.final_state.iter().all(|v| v.is_finite()));
+        let ke = |s: &crashfit::motion::TrajectorySample| {
+            0.5 * model.mass_kg * s.velocity_mps.norm_squared() + 0.5 * model.yaw_inertia_kgm2 * s.yaw_rate_rps.powi(2)
+        };
+        let ke0 = ke(&buffers.trajectory[0]);
+        for w in buffers.trajectory.windows(2) {
+            prop_assert!(ke(&w[1]) <= ke(&w[0]) + 1e-9 * ke0.max(1.0),
+                "KE rose from {} to {} at t = {}", ke(&w[0]), ke(&w[1]), w[1].t_s);
+        }
+    }
+}
