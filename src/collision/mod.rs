@@ -54,7 +54,11 @@ pub fn collide(v1: &Body, v2: &Body, contact: &Contact, model: &CollisionModel) 
     }
     let c = contact.point_m;
     let (_, v) = relative_velocity(v1, v2, c);
-    if v.dot(&n).is_nan() || v.dot(&n) <= 0.0 {
+    let v_n = v.dot(&n);
+    if !v_n.is_finite() {
+        return Err(CollisionError::Degenerate { what: "V_n (overflow)", value: v_n });
+    }
+    if v_n <= 0.0 {
         return Ok(separating(v1, v2, c, n, kind, warnings));
     }
     let imp = Impact::new(v1, v2, c, n)?;

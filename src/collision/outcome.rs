@@ -267,6 +267,8 @@ flag_set! {
     EnergyGain = "energy_gain",
     /// Separating: J = 0 and post = pre.
     SeparatingChanged = "separating_changed",
+    /// Every quantity (momenta, energies, post states) is finite; fails on overflow.
+    FiniteResult = "finite_result",
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -828,6 +830,11 @@ pub fn check_invariants(
     if t1.is_nan() || t1 > t0 * (1.0 + INVARIANT_REL_TOL) {
         bad.insert(Invariant::EnergyGain);
     }
+    let finite =
+        [t0, t1, p_scale, ls, v_scale, outcome.energy_loss_j, outcome.delta_v_sum()].iter().all(|x| x.is_finite());
+    if !finite {
+        bad.insert(Invariant::FiniteResult);
+    }
     if bad.is_empty() {
         Ok(())
     } else {
@@ -933,6 +940,10 @@ pub fn ees_split(
 }
 
 impl Outcome {
+    fn delta_v_sum(&self) -> f64 {
+        self.vehicles.iter().map(|v| v.delta_v_mps + v.yaw_rate_rps.abs() + v.ees_mps).sum()
+    }
+
     /// EES of both vehicles with a user-given split; see [`ees_split`]. `masses_kg` = [m₁, m₂].
     pub fn ees(&self, masses_kg: [f64; 2], split: EesSplit, crush_only: bool) -> Result<[Ees; 2], CollisionError> {
         ees_split(self.energy_loss_j, self.crush_energy_j, masses_kg, split, crush_only)

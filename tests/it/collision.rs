@@ -656,6 +656,12 @@ fn bad_inputs_are_errors() {
         edit(&mut b);
         assert_eq!(field(collide(&v1, &b, &c, &m)), (Some(1), name));
     }
+    // Finite but overflowing inputs give an error, not a panic or a NaN outcome.
+    let mut huge = v1;
+    huge.velocity_mps = Vec2::new(1e300, -1e300);
+    huge.yaw_rate_rps = 1e300;
+    let r = collide(&huge, &v2, &c, &m);
+    assert!(r.is_err(), "{r:?}");
     let err = collide(&v1, &v2, &c, &ks(-0.1, 0.3)).unwrap_err();
     assert!(err.to_string().contains("restitution"), "{err}");
     let mut b = v2;
