@@ -7,6 +7,8 @@
 use serde::{Deserialize, Serialize};
 
 use crate::collision::{collide, Body, BrachRatio, CollisionError, CollisionModel, Contact, Outcome, Regime};
+use crate::evidence::{Evidence, EvidenceSpec};
+use crate::fit::FitSpec;
 use crate::geom::{unit, world_to_body, Vec2};
 use crate::motion::{
     simulate_runout, BrakeFactors, Controls, InitialState, RunoutBuffers, RunoutError, RunoutResult, RunoutSettings,
@@ -214,6 +216,20 @@ pub struct CaseSpec {
     /// Numerical settings.
     #[serde(default)]
     pub simulation: SimulationSpec,
+    /// Scene evidence the fit matches.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub evidence: Option<EvidenceSpec>,
+    /// What to fit (`crashfit fit`, `POST /v1/fits`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fit: Option<FitSpec>,
+}
+
+impl CaseSpec {
+    /// The motion entry of vehicle `index` (a validated case has one per vehicle).
+    pub fn motion_of(&self, index: usize) -> &MotionSpec {
+        let id = &self.vehicles[index].id;
+        self.motion.iter().find(|m| &m.vehicle == id).expect("validated: every vehicle has motion")
+    }
 }
 
 /// Why a case could not be run.
@@ -293,10 +309,10 @@ pub struct CollisionSetup {
 }
 
 /// A validated case, ready to simulate.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug)]
 pub struct Case {
-    /// The submitted document, kept for reports.
-    pub spec: CaseSpec,
+    /// The submitted document, kept for reports (shared: fits clone cases per evaluation).
+    pub spec: std::sync::Arc<CaseSpec>,
     /// Road friction µ.
     pub friction: f64,
     /// The collision, for a two-vehicle case.
@@ -305,6 +321,8 @@ pub struct Case {
     pub motions: Vec<VehicleMotion>,
     /// Run-out settings.
     pub settings: RunoutSettings,
+    /// The evidence, validated and in SI.
+    pub evidence: Option<Evidence>,
 }
 
 impl TryFrom<CaseSpec> for Case {
@@ -340,7 +358,15 @@ impl TryFrom<CaseSpec> for Case {
             })
             .collect::<Vec<_>>();
         let collision = spec.collision.as_ref().map(|c| collision_setup(c, &motions));
-        Ok(Case { friction: spec.road.friction, collision, settings: spec.simulation.settings(), motions, spec })
+        let evidence = spec.evidence.as_ref().and_then(|e| build_evidence(&spec, e, &mut Problems::default()));
+        Ok(Case {
+            friction: spec.road.friction,
+            collision,
+            settings: spec.simulation.settings(),
+            motions,
+            evidence,
+            spec: std::sync::Arc::new(spec),
+        })
     }
 }
 
@@ -429,6 +455,18 @@ fn validate_collision(spec: &CaseSpec, c: &CollisionSpec, problems: &mut Problem
     }
 }
 
+/// The evidence of a case whose vehicles and motions are valid; problems under `/evidence`.
+fn build_evidence(spec: &CaseSpec, evidence: &EvidenceSpec, problems: &mut Problems) -> Option<Evidence> {
+    let ids: Vec<String> = spec.vehicles.iter().map(|v| v.id.clone()).collect();
+    let poses: Vec<(Vec2, f64)> = (0..spec.vehicles.len())
+        .map(|i| {
+            let at = &spec.motion_of(i).at_impact;
+            (Vec2::from(at.position_m), at.heading_deg.to_radians())
+        })
+        .collect();
+    Evidence::new(evidence, &ids, &poses, "/evidence", problems)
+}
+
 /// Every value check of a case; problems are appended with their JSON pointers.
 pub fn validate_spec(spec: &CaseSpec, problems: &mut Problems) {
     if spec.format != CASE_FORMAT {
@@ -487,6 +525,18 @@ pub fn validate_spec(spec: &CaseSpec, problems: &mut Problems) {
         validate_collision(spec, c, problems);
     } else if spec.vehicles.len() == 2 {
         problems.push("/collision", "a two-vehicle case needs a collision block");
+    }
+    // Evidence and fit refer to vehicles and motions: check them once those are sound.
+    let motions_sound = !spec.vehicles.is_empty()
+        && spec.vehicles.iter().all(|v| spec.motion.iter().any(|m| m.vehicle == v.id))
+        && !problems.0.iter().any(|p| p.pointer.starts_with("/vehicles") || p.pointer.starts_with("/motion"));
+    if motions_sound {
+        if let Some(e) = &spec.evidence {
+            build_evidence(spec, e, problems);
+        }
+        if let Some(f) = &spec.fit {
+            f.validate(spec, "/fit", problems);
+        }
     }
     let s = &spec.simulation;
     problems.above("/simulation/max_time_s", s.max_time_s, 0.0, 120.0, "s");

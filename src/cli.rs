@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 use crate::case::{parse_case, simulate_case, validate_spec, Case, CaseError};
+use crate::fit::FitProblem;
 use crate::validate::Problems;
 
 /// crashfit: traffic-collision reconstruction.
@@ -23,6 +24,12 @@ pub enum Command {
     /// Simulate a case and print its `crashfit.result/1` JSON on stdout.
     Simulate {
         /// Path to a `crashfit.case/1` JSON file (`-` for stdin).
+        case: PathBuf,
+    },
+    /// Fit a case to its evidence and print the `crashfit.fit/1` report on stdout (progress bar on
+    /// stderr when it is a terminal).
+    Fit {
+        /// Path to a `crashfit.case/1` JSON file with `evidence` and `fit` blocks (`-` for stdin).
         case: PathBuf,
     },
     /// Validate a case and list every problem found (exit 1 if any).
@@ -68,6 +75,47 @@ pub fn run(cli: Cli) -> ExitCode {
                 },
                 Err(e @ CaseError::Numeric { .. }) => fail(EXIT_INTERNAL, &e.to_string()),
                 Err(e) => fail(EXIT_INVALID, &e.to_string()),
+            }
+        }
+        Command::Fit { case } => {
+            let text = match read_input(&case) {
+                Ok(t) => t,
+                Err(e) => return fail(EXIT_INVALID, &e),
+            };
+            let problem = match parse_case(&text)
+                .and_then(|spec| Case::try_from(spec).map_err(CaseError::Invalid))
+                .and_then(|case| FitProblem::new(case).map_err(CaseError::Invalid))
+            {
+                Ok(p) => p,
+                Err(e) => return fail(EXIT_INVALID, &e.to_string()),
+            };
+            let report = if std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+                let bar = indicatif::ProgressBar::new_spinner();
+                bar.set_style(
+                    indicatif::ProgressStyle::with_template("{spinner} {elapsed} {msg}")
+                        .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner()),
+                );
+                let mut progress = |s: &crate::fit::Snapshot| {
+                    bar.set_message(format!(
+                        "{:?}: {} evaluations, best error {:.3} %",
+                        s.stage, s.evaluations, s.best_error_percent
+                    ));
+                    bar.tick();
+                    std::ops::ControlFlow::Continue(())
+                };
+                let report = problem.run(&mut progress);
+                bar.finish_and_clear();
+                report
+            } else {
+                problem.run(&mut ())
+            };
+            match report.map(|r| serde_json::to_string_pretty(&r)) {
+                Ok(Ok(json)) => {
+                    println!("{json}");
+                    ExitCode::SUCCESS
+                }
+                Ok(Err(e)) => fail(EXIT_INTERNAL, &format!("cannot serialise the report: {e}")),
+                Err(e) => fail(EXIT_INTERNAL, &e.to_string()),
             }
         }
         Command::Check { case } => {

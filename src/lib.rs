@@ -40,6 +40,8 @@
 pub mod case;
 pub mod cli;
 pub mod collision;
+pub mod evidence;
+pub mod fit;
 pub mod geom;
 pub mod motion;
 pub mod tire;

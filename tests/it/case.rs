@@ -130,7 +130,8 @@ fn problems_of(edit: impl Fn(&mut serde_json::Value)) -> Vec<String> {
 
 #[test]
 fn bad_collision_input_names_the_field() {
-    let cases: [(&str, Box<dyn Fn(&mut serde_json::Value)>); 7] = [
+    type Edit = Box<dyn Fn(&mut serde_json::Value)>;
+    let cases: [(&str, Edit); 7] = [
         ("/collision/restitution", Box::new(|v| v["collision"]["restitution"] = 1.5.into())),
         ("/collision/restitution", Box::new(|v| v["collision"]["restitution"] = (-0.1).into())),
         ("/collision/impulse_ratio", Box::new(|v| v["collision"]["impulse_ratio"] = (-0.2).into())),

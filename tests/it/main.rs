@@ -4,5 +4,6 @@ mod case;
 mod cli;
 mod collision;
 mod common;
+mod evidence;
 mod runout;
 mod tire;

@@ -1,0 +1,136 @@
+//! The fit objective: normalised parameters → simulated case → evidence error % plus the graded
+//! penalties of physics.md §9.2 for unphysical evaluations.
+
+use std::cell::RefCell;
+
+use crate::case::{apply_collision, Case};
+use crate::collision::{Outcome, Regime};
+use crate::evidence::{
+    penalty_not_at_rest, penalty_poi_outside, penalty_separating, Evidence, EvidenceScratch, Residual,
+    SimulatedVehicle, PENALTY_DEGENERATE, PENALTY_INVALID_NUMERIC,
+};
+use crate::fit::space::ParameterSpace;
+use crate::geom::{world_to_body, Vec2};
+use crate::motion::model::idx;
+use crate::motion::{simulate_runout, InitialState, RunoutBuffers, RunoutSummary};
+
+/// Per-thread working storage, reused across evaluations so that they do not allocate.
+#[derive(Default)]
+struct Scratch {
+    buffers: Vec<RunoutBuffers>,
+    evidence: EvidenceScratch,
+}
+
+thread_local! {
+    static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
+}
+
+/// The case, the parameter space and the evidence of one fit.
+#[derive(Clone, Copy, Debug)]
+pub struct Objective<'a> {
+    /// The case as submitted (values of every parameter not varied).
+    pub base: &'a Case,
+    /// What is varied.
+    pub space: &'a ParameterSpace,
+    /// What the simulation must match.
+    pub evidence: &'a Evidence,
+}
+
+/// What a trial simulated, kept only as long as the buffers it points into.
+struct TrialRun {
+    outcome: Option<Outcome>,
+    summaries: Vec<RunoutSummary>,
+    penalty: f64,
+}
+
+impl Objective<'_> {
+    /// Error % (penalties included) of normalised point `x` (clipped to [0, 1]).
+    pub fn error_percent(&self, x: &[f64]) -> f64 {
+        let case = self.space.apply(self.base, &self.space.values(x));
+        SCRATCH.with(|cell| {
+            let scratch = &mut *cell.borrow_mut();
+            match run_trial(&case, &mut scratch.buffers) {
+                Err(penalty) => penalty,
+                Ok(run) => {
+                    let sims = simulated(&case, &run, &scratch.buffers);
+                    run.penalty + self.evidence.error_percent(&sims, &mut scratch.evidence)
+                }
+            }
+        })
+    }
+
+    /// The per-target residuals of physical `values` (for the report), or the penalty that
+    /// prevented a simulation.
+    pub fn residuals(&self, values: &[f64]) -> Result<Vec<Residual>, f64> {
+        let case = self.space.apply(self.base, values);
+        let mut buffers = Vec::new();
+        let run = run_trial(&case, &mut buffers)?;
+        let sims = simulated(&case, &run, &buffers);
+        Ok(self.evidence.residuals(&sims, &mut EvidenceScratch::default()))
+    }
+}
+
+/// Collide (when the case has a collision) and run every vehicle out. `Err` carries the penalty of
+/// an evaluation that could not be simulated.
+fn run_trial(case: &Case, buffers: &mut Vec<RunoutBuffers>) -> Result<TrialRun, f64> {
+    let n = case.motions.len();
+    buffers.resize_with(n, RunoutBuffers::default);
+    let mut penalty = 0.0;
+    let mut starts: Vec<InitialState> = case.motions.iter().map(|m| m.state).collect();
+    let mut outcome = None;
+    if let Some(setup) = &case.collision {
+        let (o, post) = apply_collision(case, setup).map_err(|_| PENALTY_DEGENERATE)?;
+        if o.regime == Regime::Separating {
+            penalty += penalty_separating(o.normal_velocity_mps);
+        }
+        let excess = case
+            .spec
+            .vehicles
+            .iter()
+            .zip(&case.motions)
+            .map(|(spec, m)| {
+                spec.distance_outside_outline_m(world_to_body(
+                    setup.contact.point_m - m.state.position_m,
+                    m.state.heading_rad,
+                ))
+            })
+            .fold(0.0, f64::max);
+        penalty += penalty_poi_outside(excess);
+        starts.copy_from_slice(&post);
+        outcome = Some(o);
+    }
+    let mut summaries = Vec::with_capacity(n);
+    for ((m, start), buf) in case.motions.iter().zip(&starts).zip(buffers.iter_mut()) {
+        let summary = simulate_runout(&m.model, case.friction, start, &m.controls, &case.settings, buf)
+            .map_err(|_| PENALTY_INVALID_NUMERIC)?;
+        if !summary.rest_reached {
+            let y = &summary.final_state;
+            penalty += penalty_not_at_rest(y[idx::VX].hypot(y[idx::VY]), start.velocity_mps.norm());
+        }
+        summaries.push(summary);
+    }
+    Ok(TrialRun { outcome, summaries, penalty })
+}
+
+fn simulated<'b>(case: &Case, run: &TrialRun, buffers: &'b [RunoutBuffers]) -> Vec<SimulatedVehicle<'b>> {
+    run.summaries
+        .iter()
+        .zip(buffers)
+        .enumerate()
+        .map(|(i, (s, b))| {
+            let (delta_v_mps, delta_v_body_mps) = match &run.outcome {
+                Some(o) => (o.vehicles[i].delta_v_mps, o.vehicles[i].delta_velocity_body_mps),
+                None => (0.0, Vec2::zeros()),
+            };
+            SimulatedVehicle {
+                trajectory: &b.trajectory,
+                wheel_paths: &b.wheel_paths,
+                rest_position_m: Vec2::new(s.final_state[idx::X], s.final_state[idx::Y]),
+                rest_heading_rad: s.final_state[idx::PSI],
+                impact_speed_mps: case.motions[i].state.velocity_mps.norm(),
+                delta_v_mps,
+                delta_v_body_mps,
+            }
+        })
+        .collect()
+}

@@ -1,0 +1,85 @@
+//! Progress reporting and cancellation of a fit: a trait with a no-op `()` implementation and a
+//! channel adapter for services.
+
+use std::ops::ControlFlow;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::SyncSender;
+use std::sync::Arc;
+
+use serde::Serialize;
+
+/// Which stage of the search is running.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Stage {
+    /// Differential evolution over the whole box.
+    Global,
+    /// Nelder–Mead from the best distinct candidates.
+    Polish,
+    /// Nelder–Mead restarts at the incumbent.
+    Restart,
+    /// Finished.
+    Done,
+}
+
+/// A progress report: sent between generations and between simplex steps.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Snapshot {
+    /// The running stage.
+    pub stage: Stage,
+    /// Simulations evaluated so far.
+    pub evaluations: u64,
+    /// Best error so far, percent (penalties included).
+    pub best_error_percent: f64,
+    /// The best parameters so far, in physical units, in `fit.vary` order.
+    pub best_params: Vec<f64>,
+    /// Wall time since the fit started, s.
+    pub elapsed_s: f64,
+}
+
+/// Receives progress; returning `ControlFlow::Break(())` cancels the fit, which then returns its
+/// best result so far with `stopped: cancelled`.
+pub trait Progress: Send {
+    /// Called with each snapshot.
+    fn report(&mut self, snapshot: &Snapshot) -> ControlFlow<()>;
+}
+
+/// No progress reporting, never cancels.
+impl Progress for () {
+    fn report(&mut self, _: &Snapshot) -> ControlFlow<()> {
+        ControlFlow::Continue(())
+    }
+}
+
+impl<F: FnMut(&Snapshot) -> ControlFlow<()> + Send> Progress for F {
+    fn report(&mut self, snapshot: &Snapshot) -> ControlFlow<()> {
+        self(snapshot)
+    }
+}
+
+/// Forwards snapshots into a bounded channel (dropping them when it is full, so a slow reader
+/// never stalls the fit) and cancels when `cancel` is set or the receiver is gone.
+#[derive(Debug)]
+pub struct ChannelProgress {
+    sender: SyncSender<Snapshot>,
+    cancel: Arc<AtomicBool>,
+}
+
+impl ChannelProgress {
+    /// An adapter sending into `sender`; setting `cancel` cancels the fit at the next report.
+    pub fn new(sender: SyncSender<Snapshot>, cancel: Arc<AtomicBool>) -> Self {
+        Self { sender, cancel }
+    }
+}
+
+impl Progress for ChannelProgress {
+    fn report(&mut self, snapshot: &Snapshot) -> ControlFlow<()> {
+        if self.cancel.load(Ordering::Relaxed) {
+            return ControlFlow::Break(());
+        }
+        match self.sender.try_send(snapshot.clone()) {
+            Err(std::sync::mpsc::TrySendError::Disconnected(_)) => ControlFlow::Break(()),
+            _ => ControlFlow::Continue(()),
+        }
+    }
+}

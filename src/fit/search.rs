@@ -1,0 +1,473 @@
+//! The search driver (physics.md §9.3): differential evolution over the unit box, Nelder–Mead
+//! polish from the best distinct candidates in parallel, then restarts at the incumbent until a
+//! restart no longer improves. Every evaluation is archived for the near-optimal report.
+//!
+//! Determinism: all randomness derives from the seed through [`stream_rng`], a generation's
+//! candidates and the independent simplex runs are evaluated in parallel and merged in index
+//! order, and each evaluation is sequential arithmetic. Only a wall-clock limit can make two runs
+//! differ, and the report then says `time_limit`.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Mutex;
+use std::time::Instant;
+
+use argmin::core::{CostFunction, Error, Executor};
+use argmin::solver::neldermead::NelderMead;
+use rand::{Rng, SeedableRng};
+use rand_xoshiro::Xoshiro256PlusPlus;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::fit::de::{DeSettings, DifferentialEvolution};
+use crate::fit::objective::Objective;
+use crate::fit::progress::{Progress, Snapshot, Stage};
+
+/// Why the search stopped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Stopped {
+    /// Restarts stopped improving.
+    Converged,
+    /// `fit.time_limit_s` ran out.
+    TimeLimit,
+    /// `fit.max_evaluations` was reached.
+    EvaluationLimit,
+    /// The progress receiver asked to stop.
+    Cancelled,
+}
+
+/// Search settings.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SearchSettings {
+    /// Seed of every random stream.
+    pub seed: u64,
+    /// Wall-clock limit, s.
+    pub time_limit_s: f64,
+    /// Evaluation limit over all stages.
+    pub max_evaluations: u64,
+    /// Global stage settings.
+    pub de: DeSettings,
+    /// Number of distinct DE members polished.
+    pub polish_starts: usize,
+    /// Minimum normalised distance between polished starts.
+    pub polish_separation: f64,
+    /// Initial simplex edge of the polish, normalised.
+    pub polish_edge: f64,
+    /// Initial simplex edge of a restart, normalised.
+    pub restart_edge: f64,
+    /// A restart "improves" when it lowers the error by at least this, pp.
+    pub restart_improvement: f64,
+    /// Restarts at most.
+    pub max_restarts: usize,
+    /// Extra Nelder–Mead-only starts, normalised.
+    pub extra_starts: Vec<Vec<f64>>,
+}
+
+impl SearchSettings {
+    /// physics.md §9.3 defaults for a d-dimensional problem.
+    pub fn for_dim(d: usize, seed: u64) -> Self {
+        Self {
+            seed,
+            time_limit_s: 60.0,
+            max_evaluations: 60_000,
+            de: DeSettings::for_dim(d),
+            polish_starts: 5,
+            polish_separation: 0.1,
+            polish_edge: 0.05,
+            restart_edge: 0.02,
+            restart_improvement: 0.05,
+            max_restarts: 10,
+            extra_starts: Vec::new(),
+        }
+    }
+}
+
+/// One archived evaluation: normalised point and error %.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Evaluated {
+    /// Normalised coordinates, clipped to [0, 1].
+    pub x: Vec<f64>,
+    /// Error %, penalties included.
+    pub error_percent: f64,
+}
+
+/// Per-stage summary.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct StageSummary {
+    /// The stage.
+    pub stage: Stage,
+    /// Evaluations it spent.
+    pub evaluations: u64,
+    /// Best error after it, percent.
+    pub best_error_percent: f64,
+}
+
+/// What the search found.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SearchOutcome {
+    /// The best point, normalised.
+    pub best_x: Vec<f64>,
+    /// Its error %.
+    pub best_error_percent: f64,
+    /// Every evaluation, in deterministic order.
+    pub archive: Vec<Evaluated>,
+    /// Why it stopped.
+    pub stopped: Stopped,
+    /// Stage by stage.
+    pub stages: Vec<StageSummary>,
+}
+
+/// A 64-bit seed for stream (seed, stage, generation, index) (SplitMix64 finaliser chain).
+pub fn stream_rng(seed: u64, stage: u64, generation: u64, index: u64) -> u64 {
+    let mut z = seed;
+    for part in [stage, generation, index] {
+        z = splitmix(z ^ splitmix(part.wrapping_add(0x9E37_79B9_7F4A_7C15)));
+    }
+    z
+}
+
+fn splitmix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Shared limits, cancellation, the archive of batch (DE) evaluations and progress reporting.
+pub struct SearchControl<'p> {
+    started: Instant,
+    time_limit_s: f64,
+    max_evaluations: u64,
+    evaluations: AtomicU64,
+    stop: Mutex<Option<Stopped>>,
+    stopping: AtomicBool,
+    progress: Mutex<&'p mut dyn Progress>,
+    archive: Mutex<Vec<Evaluated>>,
+    best: Mutex<(f64, Vec<f64>)>,
+    to_physical: &'p (dyn Fn(&[f64]) -> Vec<f64> + Sync),
+    stage: Mutex<Stage>,
+}
+
+impl<'p> SearchControl<'p> {
+    fn new(
+        settings: &SearchSettings,
+        progress: &'p mut dyn Progress,
+        to_physical: &'p (dyn Fn(&[f64]) -> Vec<f64> + Sync),
+    ) -> Self {
+        Self {
+            started: Instant::now(),
+            time_limit_s: settings.time_limit_s,
+            max_evaluations: settings.max_evaluations,
+            evaluations: AtomicU64::new(0),
+            stop: Mutex::new(None),
+            stopping: AtomicBool::new(false),
+            progress: Mutex::new(progress),
+            archive: Mutex::new(Vec::new()),
+            best: Mutex::new((f64::INFINITY, Vec::new())),
+            to_physical,
+            stage: Mutex::new(Stage::Global),
+        }
+    }
+
+    fn request_stop(&self, reason: Stopped) {
+        let mut stop = self.stop.lock().expect("stop lock");
+        stop.get_or_insert(reason);
+        self.stopping.store(true, Ordering::SeqCst);
+    }
+
+    /// True once a limit or a cancellation has been hit; checked before every evaluation.
+    pub fn should_stop(&self) -> bool {
+        if self.stopping.load(Ordering::Relaxed) {
+            return true;
+        }
+        if self.evaluations.load(Ordering::Relaxed) >= self.max_evaluations {
+            self.request_stop(Stopped::EvaluationLimit);
+        } else if self.started.elapsed().as_secs_f64() >= self.time_limit_s {
+            self.request_stop(Stopped::TimeLimit);
+        }
+        self.stopping.load(Ordering::Relaxed)
+    }
+
+    fn count(&self) {
+        self.evaluations.fetch_add(1, Ordering::Relaxed);
+    }
+
+    fn note_best(&self, x: &[f64], error: f64) {
+        let mut best = self.best.lock().expect("best lock");
+        if error < best.0 {
+            *best = (error, x.to_vec());
+        }
+    }
+
+    /// Archive a batch of evaluations in index order (the DE stage).
+    pub fn archive_batch(&self, points: &[Vec<f64>], costs: &[f64]) {
+        let mut archive = self.archive.lock().expect("archive lock");
+        for (x, &c) in points.iter().zip(costs) {
+            archive.push(Evaluated { x: x.clone(), error_percent: c });
+            self.note_best(x, c);
+        }
+    }
+
+    fn archive_runs(&self, runs: Vec<Vec<Evaluated>>) {
+        let mut archive = self.archive.lock().expect("archive lock");
+        for run in runs {
+            for e in run {
+                self.note_best(&e.x, e.error_percent);
+                archive.push(e);
+            }
+        }
+    }
+
+    /// Send a snapshot to the progress receiver; a `Break` cancels the fit.
+    pub fn report(&self, stage: Stage) {
+        *self.stage.lock().expect("stage lock") = stage;
+        let (best_error, best_x) = self.best.lock().expect("best lock").clone();
+        let snapshot = Snapshot {
+            stage,
+            evaluations: self.evaluations.load(Ordering::Relaxed),
+            best_error_percent: best_error,
+            best_params: if best_x.is_empty() { Vec::new() } else { (self.to_physical)(&best_x) },
+            elapsed_s: self.started.elapsed().as_secs_f64(),
+        };
+        if self.progress.lock().expect("progress lock").report(&snapshot).is_break() {
+            self.request_stop(Stopped::Cancelled);
+        }
+    }
+
+    fn evaluations(&self) -> u64 {
+        self.evaluations.load(Ordering::Relaxed)
+    }
+
+    fn best_error(&self) -> f64 {
+        self.best.lock().expect("best lock").0
+    }
+}
+
+/// The error signalled through argmin when the search must stop.
+#[derive(Debug, thiserror::Error)]
+#[error("search stopped")]
+struct StopSearch;
+
+/// The DE stage's cost function: counts, honours the stop flag.
+struct BatchCost<'a, 'o, 'c> {
+    objective: &'a Objective<'o>,
+    control: &'a SearchControl<'c>,
+}
+
+impl CostFunction for BatchCost<'_, '_, '_> {
+    type Param = Vec<f64>;
+    type Output = f64;
+
+    fn cost(&self, x: &Vec<f64>) -> Result<f64, Error> {
+        if self.control.should_stop() {
+            return Err(StopSearch.into());
+        }
+        self.control.count();
+        Ok(finite_or_penalty(self.objective.error_percent(x)))
+    }
+}
+
+/// NaN never enters the search: an unscorable evaluation counts as the numeric penalty.
+fn finite_or_penalty(e: f64) -> f64 {
+    if e.is_finite() {
+        e
+    } else {
+        crate::evidence::PENALTY_INVALID_NUMERIC
+    }
+}
+
+/// One simplex run's cost function: archives its own evaluations (sequentially, so in order),
+/// clips to the box, and stops on the run's evaluation budget or the global stop flag.
+struct SimplexCost<'a, 'o, 'c> {
+    objective: &'a Objective<'o>,
+    control: &'a SearchControl<'c>,
+    budget: u64,
+    log: Mutex<Vec<Evaluated>>,
+    /// argmin evaluates the initial simplex without error handling; those calls must succeed.
+    init_calls: usize,
+    stop_noted: AtomicBool,
+}
+
+impl CostFunction for SimplexCost<'_, '_, '_> {
+    type Param = Vec<f64>;
+    type Output = f64;
+
+    fn cost(&self, x: &Vec<f64>) -> Result<f64, Error> {
+        let mut log = self.log.lock().expect("log lock");
+        let in_init = log.len() < self.init_calls;
+        if self.stop_noted.load(Ordering::Relaxed) || self.control.should_stop() || log.len() as u64 >= self.budget {
+            self.stop_noted.store(true, Ordering::Relaxed);
+            // A huge cost keeps the untouchable init phase moving; afterwards the run ends.
+            return if in_init { Ok(f64::MAX) } else { Err(StopSearch.into()) };
+        }
+        self.control.count();
+        let clipped: Vec<f64> = x.iter().map(|v| v.clamp(0.0, 1.0)).collect();
+        let e = finite_or_penalty(self.objective.error_percent(&clipped));
+        log.push(Evaluated { x: clipped, error_percent: e });
+        Ok(e)
+    }
+}
+
+/// Run Nelder–Mead from `vertices` (d + 1 points); returns its archived evaluations.
+fn simplex_run(
+    objective: &Objective<'_>,
+    control: &SearchControl<'_>,
+    vertices: Vec<Vec<f64>>,
+    budget: u64,
+) -> Vec<Evaluated> {
+    let cost = SimplexCost {
+        objective,
+        control,
+        budget,
+        log: Mutex::new(Vec::new()),
+        init_calls: vertices.len(),
+        stop_noted: AtomicBool::new(false),
+    };
+    let solver = NelderMead::new(vertices).with_sd_tolerance(1e-4).expect("valid tolerance");
+    // Diameter stop: argmin stops on the cost spread; the budget bounds the rest.
+    let _ = Executor::new(&cost, solver).configure(|s| s.max_iters(budget)).run();
+    cost.log.into_inner().expect("log lock")
+}
+
+impl CostFunction for &SimplexCost<'_, '_, '_> {
+    type Param = Vec<f64>;
+    type Output = f64;
+
+    fn cost(&self, x: &Vec<f64>) -> Result<f64, Error> {
+        (**self).cost(x)
+    }
+}
+
+/// An axis-aligned simplex of edge `edge` at `x0`, stepping inwards where a step would leave the box.
+fn axis_simplex(x0: &[f64], edge: f64) -> Vec<Vec<f64>> {
+    let mut vertices = vec![x0.to_vec()];
+    for j in 0..x0.len() {
+        let mut v = x0.to_vec();
+        v[j] = if x0[j] + edge <= 1.0 { x0[j] + edge } else { x0[j] - edge };
+        vertices.push(v);
+    }
+    vertices
+}
+
+/// A randomly oriented regular-ish simplex of edge `edge` at `x0` (orthonormal frame from the
+/// seeded generator by Gram–Schmidt), clipped to the box.
+fn rotated_simplex(x0: &[f64], edge: f64, rng: &mut Xoshiro256PlusPlus) -> Vec<Vec<f64>> {
+    let d = x0.len();
+    let mut frame: Vec<Vec<f64>> = Vec::with_capacity(d);
+    while frame.len() < d {
+        let mut v: Vec<f64> = (0..d).map(|_| rng.random::<f64>() - 0.5).collect();
+        for u in &frame {
+            let dot: f64 = v.iter().zip(u).map(|(a, b)| a * b).sum();
+            v.iter_mut().zip(u).for_each(|(a, b)| *a -= dot * b);
+        }
+        let norm = v.iter().map(|a| a * a).sum::<f64>().sqrt();
+        if norm > 1e-6 {
+            v.iter_mut().for_each(|a| *a /= norm);
+            frame.push(v);
+        }
+    }
+    let mut vertices = vec![x0.to_vec()];
+    for u in frame {
+        vertices.push(x0.iter().zip(&u).map(|(a, b)| (a + edge * b).clamp(0.0, 1.0)).collect());
+    }
+    vertices
+}
+
+/// Euclidean distance in normalised coordinates.
+pub fn distance(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt()
+}
+
+/// Run the whole search.
+pub fn search(
+    objective: &Objective<'_>,
+    settings: &SearchSettings,
+    progress: &mut dyn Progress,
+    to_physical: &(dyn Fn(&[f64]) -> Vec<f64> + Sync),
+) -> SearchOutcome {
+    let d = objective.space.dim();
+    let control = SearchControl::new(settings, progress, to_physical);
+    let mut stages = Vec::new();
+
+    // 1. Global: differential evolution.
+    let de = DifferentialEvolution::new(settings.de, d, settings.seed, &control);
+    let population = match Executor::new(BatchCost { objective, control: &control }, de).run() {
+        Ok(result) => result.solver.population,
+        Err(_) => Vec::new(),
+    };
+    stages.push(StageSummary {
+        stage: Stage::Global,
+        evaluations: control.evaluations(),
+        best_error_percent: control.best_error(),
+    });
+
+    // 2. Polish: Nelder–Mead from the best distinct members, plus the user's extra starts.
+    let mut order: Vec<usize> = (0..population.len()).collect();
+    order.sort_by(|&a, &b| population[a].1.total_cmp(&population[b].1).then(a.cmp(&b)));
+    let mut starts: Vec<Vec<f64>> = Vec::new();
+    for i in order {
+        if starts.len() >= settings.polish_starts {
+            break;
+        }
+        let x = &population[i].0;
+        if starts.iter().all(|s| distance(s, x) >= settings.polish_separation) {
+            starts.push(x.clone());
+        }
+    }
+    starts.extend(settings.extra_starts.iter().cloned());
+    let budget = 200 * d as u64;
+    let before = control.evaluations();
+    if !control.should_stop() {
+        control.report(Stage::Polish);
+        let runs: Vec<Vec<Evaluated>> = starts
+            .par_iter()
+            .map(|x0| simplex_run(objective, &control, axis_simplex(x0, settings.polish_edge), budget))
+            .collect();
+        control.archive_runs(runs);
+        control.report(Stage::Polish);
+    }
+    stages.push(StageSummary {
+        stage: Stage::Polish,
+        evaluations: control.evaluations() - before,
+        best_error_percent: control.best_error(),
+    });
+
+    // 3. Restarts at the incumbent until two consecutive ones improve by less than the threshold.
+    let before = control.evaluations();
+    let mut small_improvements = 0;
+    for restart in 0..settings.max_restarts {
+        if control.should_stop() || small_improvements >= 2 {
+            break;
+        }
+        let (incumbent_error, incumbent) = control.best.lock().expect("best lock").clone();
+        if incumbent.is_empty() {
+            break;
+        }
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(stream_rng(settings.seed, 4, restart as u64, 0));
+        let run =
+            simplex_run(objective, &control, rotated_simplex(&incumbent, settings.restart_edge, &mut rng), budget);
+        control.archive_runs(vec![run]);
+        control.report(Stage::Restart);
+        if incumbent_error - control.best_error() < settings.restart_improvement {
+            small_improvements += 1;
+        } else {
+            small_improvements = 0;
+        }
+    }
+    stages.push(StageSummary {
+        stage: Stage::Restart,
+        evaluations: control.evaluations() - before,
+        best_error_percent: control.best_error(),
+    });
+
+    let stopped = (*control.stop.lock().expect("stop lock")).unwrap_or(Stopped::Converged);
+    control.report(Stage::Done);
+    let (best_error_percent, best_x) = control.best.into_inner().expect("best lock");
+    SearchOutcome {
+        best_x,
+        best_error_percent,
+        archive: control.archive.into_inner().expect("archive lock"),
+        stopped,
+        stages,
+    }
+}

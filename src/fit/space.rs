@@ -1,0 +1,378 @@
+//! The fit's parameter space: `fit.vary` entries, each mapped from x ∈ [0, 1] to
+//! p = min + x·(max − min); everything not varied keeps the case's value.
+
+use serde::{Deserialize, Serialize};
+
+use crate::case::{Case, CaseSpec, ImpulseRatioSpec};
+use crate::collision::{BrachRatio, CollisionModel};
+use crate::geom::{perp, unit};
+use crate::motion::SteeringProgramme;
+use crate::validate::Problems;
+use crate::vehicle::Wheel;
+
+/// Which quantity a `fit.vary` entry varies.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ParamKind {
+    /// Pre-impact CG speed of a vehicle, m/s (run-out case: post-impact speed).
+    SpeedMps,
+    /// Direction of a vehicle's CG velocity, degrees CCW from +X (absolute bounds).
+    CourseDeg,
+    /// A vehicle's yaw rate at impact, deg/s (absolute bounds).
+    YawRateDps,
+    /// Restitution e.
+    Restitution,
+    /// Impulse ratio: the Kudlich–Slibar bound µ, Brach's signed µ_B, or Brach's fraction of
+    /// critical, whichever the case uses.
+    ImpulseRatio,
+    /// Shift of the impulse point along the nominal contact tangent (n̂ rotated 90° CCW), m.
+    CollisionPointOffsetM,
+    /// Direction of the contact normal, degrees CCW from +X (absolute bounds).
+    NormalDeg,
+    /// Final angle of a vehicle's steering-wheel programme, degrees (shape kept; a case without a
+    /// programme gets the ramp [(0, 0), (0.25 s, A)]).
+    SteeringWheelDeg,
+    /// Time of the programme's last point, s (shape scaled in time).
+    SteeringRiseS,
+    /// Brake factor of one wheel of a vehicle.
+    BrakeFactor,
+}
+
+impl ParamKind {
+    /// The JSON name.
+    pub fn name(self) -> &'static str {
+        match self {
+            ParamKind::SpeedMps => "speed_mps",
+            ParamKind::CourseDeg => "course_deg",
+            ParamKind::YawRateDps => "yaw_rate_dps",
+            ParamKind::Restitution => "restitution",
+            ParamKind::ImpulseRatio => "impulse_ratio",
+            ParamKind::CollisionPointOffsetM => "collision_point_offset_m",
+            ParamKind::NormalDeg => "normal_deg",
+            ParamKind::SteeringWheelDeg => "steering_wheel_deg",
+            ParamKind::SteeringRiseS => "steering_rise_s",
+            ParamKind::BrakeFactor => "brake_factor",
+        }
+    }
+
+    fn per_vehicle(self) -> bool {
+        matches!(
+            self,
+            ParamKind::SpeedMps
+                | ParamKind::CourseDeg
+                | ParamKind::YawRateDps
+                | ParamKind::SteeringWheelDeg
+                | ParamKind::SteeringRiseS
+                | ParamKind::BrakeFactor
+        )
+    }
+
+    fn needs_collision(self) -> bool {
+        matches!(
+            self,
+            ParamKind::Restitution | ParamKind::ImpulseRatio | ParamKind::CollisionPointOffsetM | ParamKind::NormalDeg
+        )
+    }
+
+    /// The widest bounds accepted, in the parameter's unit.
+    fn limits(self) -> (f64, f64) {
+        match self {
+            ParamKind::SpeedMps => (0.0, 100.0),
+            ParamKind::CourseDeg | ParamKind::NormalDeg => (-3600.0, 3600.0),
+            ParamKind::YawRateDps => (-3600.0, 3600.0),
+            ParamKind::Restitution => (0.0, 1.0),
+            ParamKind::ImpulseRatio => (-5.0, 5.0),
+            ParamKind::CollisionPointOffsetM => (-5.0, 5.0),
+            ParamKind::SteeringWheelDeg => (-1080.0, 1080.0),
+            ParamKind::SteeringRiseS => (0.01, 5.0),
+            ParamKind::BrakeFactor => (0.0, 1.0),
+        }
+    }
+}
+
+/// One `fit.vary` entry.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VarySpec {
+    /// The parameter.
+    pub param: ParamKind,
+    /// Vehicle id, for per-vehicle parameters.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vehicle: Option<String>,
+    /// Wheel, for `brake_factor`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wheel: Option<Wheel>,
+    /// Lower bound, in the parameter's unit.
+    pub min: f64,
+    /// Upper bound, in the parameter's unit; must exceed `min`.
+    pub max: f64,
+}
+
+/// One resolved, validated parameter.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Param {
+    /// What it varies.
+    pub kind: ParamKind,
+    /// Vehicle index (per-vehicle parameters).
+    pub vehicle: Option<usize>,
+    /// Wheel (brake factors).
+    pub wheel: Option<Wheel>,
+    /// Bounds in physical units.
+    pub min: f64,
+    /// Upper bound.
+    pub max: f64,
+}
+
+impl Param {
+    /// Physical value of normalised coordinate `x` (clipped to [0, 1]).
+    pub fn value(&self, x: f64) -> f64 {
+        self.min + x.clamp(0.0, 1.0) * (self.max - self.min)
+    }
+
+    /// Normalised coordinate of physical value `v`.
+    pub fn normalise(&self, v: f64) -> f64 {
+        ((v - self.min) / (self.max - self.min)).clamp(0.0, 1.0)
+    }
+}
+
+/// The validated parameter space.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ParameterSpace {
+    /// Parameters in `fit.vary` order.
+    pub params: Vec<Param>,
+}
+
+impl ParameterSpace {
+    /// Resolve and check `fit.vary` against the case (`base` is the pointer of the list).
+    pub fn new(vary: &[VarySpec], spec: &CaseSpec, base: &str, problems: &mut Problems) -> Option<Self> {
+        if vary.is_empty() {
+            problems.push(base, "a fit needs at least one vary entry");
+            return None;
+        }
+        if vary.len() > 64 {
+            problems.push(base, "at most 64 vary entries");
+            return None;
+        }
+        let before = problems.0.len();
+        let mut params = Vec::with_capacity(vary.len());
+        for (i, v) in vary.iter().enumerate() {
+            let p = format!("{base}/{i}");
+            let vehicle = match (&v.vehicle, v.param.per_vehicle()) {
+                (Some(id), true) => match spec.vehicles.iter().position(|veh| &veh.id == id) {
+                    Some(index) => Some(index),
+                    None => {
+                        problems.push(format!("{p}/vehicle"), format!("no vehicle with id \"{id}\" in /vehicles"));
+                        None
+                    }
+                },
+                (None, true) => {
+                    problems.push(format!("{p}/vehicle"), format!("{} needs a vehicle", v.param.name()));
+                    None
+                }
+                (Some(_), false) => {
+                    problems.push(format!("{p}/vehicle"), format!("{} is not per vehicle", v.param.name()));
+                    None
+                }
+                (None, false) => None,
+            };
+            match (v.param, v.wheel) {
+                (ParamKind::BrakeFactor, None) => problems.push(format!("{p}/wheel"), "brake_factor needs a wheel"),
+                (ParamKind::BrakeFactor, Some(_)) | (_, None) => {}
+                (_, Some(_)) => problems.push(format!("{p}/wheel"), "only brake_factor takes a wheel"),
+            }
+            if v.param.needs_collision() && spec.collision.is_none() {
+                problems.push(format!("{p}/param"), format!("{} needs a collision block", v.param.name()));
+            }
+            let (lo, hi) = v.param.limits();
+            problems.range(&format!("{p}/min"), v.min, lo, hi, "");
+            problems.range(&format!("{p}/max"), v.max, lo, hi, "");
+            if v.min.is_finite() && v.max.is_finite() && v.max <= v.min {
+                problems.push(format!("{p}/max"), format!("empty bounds: max {} must exceed min {}", v.max, v.min));
+            }
+            if params.iter().any(|q: &Param| q.kind == v.param && q.vehicle == vehicle && q.wheel == v.wheel) {
+                problems.push(format!("{p}/param"), "this parameter is varied twice");
+            }
+            params.push(Param { kind: v.param, vehicle, wheel: v.wheel, min: v.min, max: v.max });
+        }
+        (problems.0.len() == before).then_some(Self { params })
+    }
+
+    /// Number of parameters d.
+    pub fn dim(&self) -> usize {
+        self.params.len()
+    }
+
+    /// Physical values of a normalised point.
+    pub fn values(&self, x: &[f64]) -> Vec<f64> {
+        self.params.iter().zip(x).map(|(p, &xi)| p.value(xi)).collect()
+    }
+
+    /// The base case with physical `values` applied.
+    pub fn apply(&self, base: &Case, values: &[f64]) -> Case {
+        let mut case = base.clone();
+        // The tangent for the POI offset is the nominal one, so offset and normal stay independent.
+        let nominal_tangent = base.collision.map(|c| perp(c.contact.normal));
+        // Speed and course as given; the velocity is rebuilt from both once all values are in.
+        let mut speed_course: Vec<(f64, f64)> = (0..base.motions.len())
+            .map(|i| {
+                let at = &base.spec.motion_of(i).at_impact;
+                (at.speed_mps, at.course_deg.unwrap_or(at.heading_deg).to_radians())
+            })
+            .collect();
+        for (p, &v) in self.params.iter().zip(values) {
+            match p.kind {
+                ParamKind::SpeedMps => speed_course[p.vehicle.expect("resolved")].0 = v,
+                ParamKind::CourseDeg => speed_course[p.vehicle.expect("resolved")].1 = v.to_radians(),
+                ParamKind::YawRateDps => case.motions[p.vehicle.expect("resolved")].state.yaw_rate_rps = v.to_radians(),
+                ParamKind::Restitution | ParamKind::ImpulseRatio => {
+                    let c = case.collision.as_mut().expect("validated: collision present");
+                    c.model = with_model_value(c.model, p.kind, v);
+                }
+                ParamKind::CollisionPointOffsetM => {
+                    let c = case.collision.as_mut().expect("validated");
+                    let base_point = base.collision.expect("validated").contact.point_m;
+                    c.contact.point_m = base_point + nominal_tangent.expect("validated") * v;
+                }
+                ParamKind::NormalDeg => {
+                    case.collision.as_mut().expect("validated").contact.normal = unit(v.to_radians());
+                }
+                ParamKind::SteeringWheelDeg | ParamKind::SteeringRiseS => {
+                    let m = &mut case.motions[p.vehicle.expect("resolved")];
+                    m.controls.steering = reshape_programme(&m.controls.steering, p.kind, v);
+                }
+                ParamKind::BrakeFactor => {
+                    let m = &mut case.motions[p.vehicle.expect("resolved")];
+                    m.controls.brake_factors.0[p.wheel.expect("validated").index()] = v;
+                }
+            }
+        }
+        for (m, (speed, course)) in case.motions.iter_mut().zip(speed_course) {
+            m.state.velocity_mps = unit(course) * speed;
+        }
+        case
+    }
+
+    /// Write physical `values` into a copy of the submitted case document (the report's `case`).
+    pub fn write_back(&self, spec: &CaseSpec, applied: &Case, values: &[f64]) -> CaseSpec {
+        let mut out = spec.clone();
+        for (p, &v) in self.params.iter().zip(values) {
+            let vehicle_id = p.vehicle.map(|i| spec.vehicles[i].id.clone());
+            let motion = vehicle_id.as_ref().and_then(|id| out.motion.iter_mut().find(|m| &m.vehicle == id));
+            match (p.kind, motion) {
+                (ParamKind::SpeedMps, Some(m)) => m.at_impact.speed_mps = v,
+                (ParamKind::CourseDeg, Some(m)) => m.at_impact.course_deg = Some(v),
+                (ParamKind::YawRateDps, Some(m)) => m.at_impact.yaw_rate_dps = v,
+                (ParamKind::SteeringWheelDeg | ParamKind::SteeringRiseS, Some(m)) => {
+                    let steering = &applied.motions[p.vehicle.expect("resolved")].controls.steering;
+                    m.after_impact.steering_wheel_deg =
+                        steering.points().iter().map(|&(t, a)| [t, a.to_degrees()]).collect();
+                }
+                (ParamKind::BrakeFactor, Some(m)) => {
+                    let b = &mut m.after_impact.brake_factors;
+                    match p.wheel.expect("validated") {
+                        Wheel::FrontLeft => b.front_left = v,
+                        Wheel::FrontRight => b.front_right = v,
+                        Wheel::RearLeft => b.rear_left = v,
+                        Wheel::RearRight => b.rear_right = v,
+                    }
+                }
+                (ParamKind::Restitution, _) => out.collision.as_mut().expect("validated").restitution = v,
+                (ParamKind::ImpulseRatio, _) => {
+                    let c = out.collision.as_mut().expect("validated");
+                    c.impulse_ratio = match c.impulse_ratio {
+                        ImpulseRatioSpec::Value(_) => ImpulseRatioSpec::Value(v),
+                        ImpulseRatioSpec::FractionOfCritical { .. } => {
+                            ImpulseRatioSpec::FractionOfCritical { fraction_of_critical: v }
+                        }
+                    };
+                }
+                (ParamKind::CollisionPointOffsetM, _) => {
+                    let point = applied.collision.expect("validated").contact.point_m;
+                    out.collision.as_mut().expect("validated").point_m = [point.x, point.y];
+                }
+                (ParamKind::NormalDeg, _) => {
+                    let c = out.collision.as_mut().expect("validated");
+                    c.normal_deg = Some(v);
+                    c.normal = None;
+                    c.tangent_deg = None;
+                }
+                (_, None) => {}
+            }
+        }
+        out
+    }
+}
+
+fn with_model_value(model: CollisionModel, kind: ParamKind, v: f64) -> CollisionModel {
+    match (model, kind) {
+        (CollisionModel::KudlichSlibar { impulse_ratio, .. }, ParamKind::Restitution) => {
+            CollisionModel::KudlichSlibar { restitution: v, impulse_ratio }
+        }
+        (CollisionModel::KudlichSlibar { restitution, .. }, _) => {
+            CollisionModel::KudlichSlibar { restitution, impulse_ratio: v }
+        }
+        (CollisionModel::Brach { ratio, .. }, ParamKind::Restitution) => {
+            CollisionModel::Brach { restitution: v, ratio }
+        }
+        (CollisionModel::Brach { restitution, ratio }, _) => CollisionModel::Brach {
+            restitution,
+            ratio: match ratio {
+                BrachRatio::Signed(_) => BrachRatio::Signed(v),
+                BrachRatio::FractionOfCritical(_) => BrachRatio::FractionOfCritical(v),
+            },
+        },
+    }
+}
+
+/// Default rise time for a programme created by a `steering_wheel_deg` parameter, s.
+pub const DEFAULT_STEERING_RISE_S: f64 = 0.25;
+
+/// A programme with its final angle set to `v_deg` (angles scaled) or its last time set to `v_s`
+/// (times scaled); a programme without a non-zero final angle becomes a ramp.
+fn reshape_programme(programme: &SteeringProgramme, kind: ParamKind, v: f64) -> SteeringProgramme {
+    let pts = programme.points();
+    let last = pts.last().copied();
+    match kind {
+        ParamKind::SteeringWheelDeg => {
+            let target = v.to_radians();
+            match last {
+                Some((_, a)) if a != 0.0 && pts.len() >= 2 => {
+                    SteeringProgramme::new(pts.iter().map(|&(t, ai)| (t, ai * target / a)).collect())
+                }
+                Some((t, _)) if t > 0.0 => SteeringProgramme::ramp(target, t),
+                _ => SteeringProgramme::ramp(target, DEFAULT_STEERING_RISE_S),
+            }
+        }
+        _ => match last {
+            Some((t, _)) if t > 0.0 && pts.len() >= 2 => {
+                SteeringProgramme::new(pts.iter().map(|&(ti, a)| (ti * v / t, a)).collect())
+            }
+            // No programme yet: a zero ramp whose rise time a steering_wheel_deg parameter keeps.
+            Some((_, a)) => SteeringProgramme::ramp(a, v),
+            None => SteeringProgramme::ramp(0.0, v),
+        },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn programme_reshaping_keeps_the_shape() {
+        let p = SteeringProgramme::new(vec![(0.0, 0.0), (0.1, -1.0), (0.25, -2.0)]);
+        let scaled = reshape_programme(&p, ParamKind::SteeringWheelDeg, -90.0);
+        assert!((scaled.points()[1].1 + 45f64.to_radians()).abs() < 1e-12);
+        assert!((scaled.points()[2].1 + 90f64.to_radians()).abs() < 1e-12);
+        let slower = reshape_programme(&p, ParamKind::SteeringRiseS, 0.5);
+        assert!((slower.points()[1].0 - 0.2).abs() < 1e-12 && (slower.points()[2].0 - 0.5).abs() < 1e-12);
+        // From nothing: a ramp of the default rise time; then its rise can be varied.
+        let ramp = reshape_programme(&SteeringProgramme::default(), ParamKind::SteeringWheelDeg, -180.0);
+        assert_eq!(ramp.points().len(), 2);
+        assert!((ramp.points()[1].0 - DEFAULT_STEERING_RISE_S).abs() < 1e-12);
+        let zero_first = reshape_programme(&SteeringProgramme::default(), ParamKind::SteeringRiseS, 0.3);
+        let then = reshape_programme(&zero_first, ParamKind::SteeringWheelDeg, -100.0);
+        assert!((then.points()[1].0 - 0.3).abs() < 1e-12);
+        assert!((then.points()[1].1 + 100f64.to_radians()).abs() < 1e-12);
+    }
+}
