@@ -33,5 +33,17 @@ fn runouts(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, runouts);
+fn full_case(c: &mut Criterion) {
+    // Collision + both run-outs to rest, as one fit evaluation costs.
+    let mut group = c.benchmark_group("case");
+    for name in ["flagship.json", "flagship_no_steering.json"] {
+        let case = load(name);
+        group.bench_function(name.trim_end_matches(".json"), |b| {
+            b.iter(|| crashfit::case::simulate_case(&case).expect("run"))
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, runouts, full_case);
 criterion_main!(benches);

@@ -23,7 +23,7 @@ pub const CASE_FORMAT: &str = "crashfit.case/1";
 pub const RESULT_FORMAT: &str = "crashfit.result/1";
 
 /// Road surface.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RoadSpec {
     /// Tyre–road friction coefficient µ, dimensionless. Required; valid (0, 2].
@@ -31,7 +31,7 @@ pub struct RoadSpec {
 }
 
 /// A vehicle's state at the instant of impact (for a run-out case: just after it).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct AtImpactSpec {
     /// CG position [x, y], m, world frame.
@@ -51,7 +51,7 @@ pub struct AtImpactSpec {
 /// Brake factor per wheel, fraction of µ·F_z requested as braking force; 1 = locked.
 /// Each defaults to 0 (the rolling-resistance floor `simulation.min_brake_factor` still applies);
 /// valid [0, 1].
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct BrakeFactorsSpec {
     /// Front left.
@@ -75,7 +75,7 @@ impl BrakeFactorsSpec {
 }
 
 /// What acts on a vehicle after impact.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct AfterImpactSpec {
     /// Brake factors per wheel.
@@ -89,7 +89,7 @@ pub struct AfterImpactSpec {
 }
 
 /// One vehicle's motion inputs.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct MotionSpec {
     /// Id of the vehicle in `vehicles`.
@@ -102,7 +102,7 @@ pub struct MotionSpec {
 }
 
 /// Which collision model (`collision.model`).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum CollisionModelName {
     /// Kudlich–Slibar (default): the impulse ratio is a friction bound.
@@ -113,7 +113,7 @@ pub enum CollisionModelName {
 }
 
 /// The impulse ratio: a number, or (Brach only) a fraction of the critical ratio µ0.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(untagged)]
 pub enum ImpulseRatioSpec {
     /// Kudlich–Slibar: the friction bound µ ≥ 0 on |J_t|/J_n (valid [0, 5]). Brach: µ_B, signed
@@ -128,7 +128,7 @@ pub enum ImpulseRatioSpec {
 
 /// The collision configuration (`collision`). Positions and headings come from
 /// `motion[].at_impact`; vehicle 1 is `vehicles[0]`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct CollisionSpec {
     /// The model. Default `kudlich_slibar`.
@@ -154,7 +154,7 @@ pub struct CollisionSpec {
 }
 
 /// Numerical settings (`simulation`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct SimulationSpec {
     /// Simulated-time limit per run-out, s. Default 30; valid (0, 120].
@@ -196,7 +196,7 @@ impl SimulationSpec {
 }
 
 /// A whole case as submitted (`crashfit.case/1`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct CaseSpec {
     /// Must be `crashfit.case/1`.
@@ -546,7 +546,7 @@ pub fn validate_spec(spec: &CaseSpec, problems: &mut Problems) {
 }
 
 /// One vehicle's side of the collision, as reported.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct CollisionVehicleOut {
     /// Vehicle id.
     pub vehicle: String,
@@ -581,7 +581,7 @@ pub struct CollisionVehicleOut {
 }
 
 /// The collision block of `crashfit.result/1`.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct CollisionOut {
     /// `kudlich_slibar` or `brach`.
     pub model: &'static str,
@@ -620,7 +620,7 @@ pub struct CollisionOut {
 }
 
 /// The result of simulating a case (`crashfit.result/1`).
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct CaseResult {
     /// Always `crashfit.result/1`.
     pub format: &'static str,

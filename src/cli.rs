@@ -37,6 +37,104 @@ pub enum Command {
         /// Path to a `crashfit.case/1` JSON file (`-` for stdin).
         case: PathBuf,
     },
+    /// Evaluate the paper's equations (1)–(5) on a `crashfit.analysis/1` document (`drag_factor`
+    /// or `segment_speeds`) and print `crashfit.analysis_result/1` JSON on stdout.
+    Analyze {
+        /// Path to a `crashfit.analysis/1` JSON file (`-` for stdin).
+        file: PathBuf,
+    },
+    /// Run a sensitivity study (`crashfit.study/1`: grid, Monte Carlo or evidence uncertainty) and
+    /// print `crashfit.study_result/1` JSON (or the CSV table) on stdout.
+    Study {
+        /// Path to a `crashfit.study/1` JSON file (`-` for stdin).
+        file: PathBuf,
+        /// Print the table as CSV instead of the JSON result.
+        #[arg(long)]
+        csv: bool,
+        /// Also draw the study's plot into this SVG file.
+        #[arg(long, value_name = "OUT.svg")]
+        plot: Option<PathBuf>,
+    },
+    /// Run the HTTP service (`/v1/simulate`, `/v1/fits`, `/docs`, ...) until SIGTERM or SIGINT.
+    Serve(ServeArgs),
+    /// Print the HTTP service's OpenAPI document on stdout (`api/openapi.json`).
+    Openapi,
+    /// Exit 0 when a `crashfit serve` at `--addr` answers `GET /healthz` with 200 (for container
+    /// health checks, where no HTTP client is installed).
+    Healthcheck {
+        /// Address of the server.
+        #[arg(long, default_value = "127.0.0.1:8080")]
+        addr: std::net::SocketAddr,
+    },
+}
+
+/// Options of `crashfit serve`; the limits' defaults are [`crate::service::Limits::default`].
+#[derive(Debug, clap::Args)]
+pub struct ServeArgs {
+    /// Address to listen on. Loopback by default; `0.0.0.0:8080` exposes the service.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub addr: std::net::SocketAddr,
+    /// Directory of the job store (created if missing).
+    #[arg(long, default_value = "./crashfit-data")]
+    pub data_dir: PathBuf,
+    /// Log format (stderr; filter with RUST_LOG, default `info`).
+    #[arg(long, value_enum, default_value_t = crate::service::LogFormat::Human)]
+    pub log_format: crate::service::LogFormat,
+    /// Allow this one origin (e.g. `https://crashfit.example`) cross-origin access. CORS is off
+    /// when absent.
+    #[arg(long)]
+    pub cors_origin: Option<String>,
+    /// Require `Authorization: Bearer <TOKEN>` on every /v1 route (/healthz and /metrics stay open).
+    #[arg(long, env = "CRASHFIT_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+    /// Fits running at once [default: the number of cores].
+    #[arg(long)]
+    pub workers: Option<usize>,
+    /// Fits that may wait for a worker before POST /v1/fits answers 503.
+    #[arg(long, default_value_t = crate::service::Limits::default().queue_capacity)]
+    pub queue: usize,
+    /// Largest request body, bytes (413 above).
+    #[arg(long, default_value_t = crate::service::Limits::default().max_body_bytes)]
+    pub max_body_bytes: usize,
+    /// Cap on a fit's `fit.time_limit_s`, s (422 above).
+    #[arg(long, default_value_t = crate::service::Limits::default().max_fit_time_s)]
+    pub max_fit_time_s: f64,
+    /// Cap on a fit's `fit.max_evaluations` (422 above).
+    #[arg(long, default_value_t = crate::service::Limits::default().max_fit_evaluations)]
+    pub max_fit_evaluations: u64,
+    /// Cap on `simulation.max_time_s`, s (422 above).
+    #[arg(long, default_value_t = crate::service::Limits::default().max_simulation_time_s)]
+    pub max_simulation_time_s: f64,
+    /// Longest `POST /v1/fits?wait=true` waits for the fit before answering 202, s.
+    #[arg(long, default_value_t = crate::service::Limits::default().wait_timeout.as_secs_f64())]
+    pub wait_timeout_s: f64,
+}
+
+impl ServeArgs {
+    /// The service configuration these options describe.
+    pub fn config(&self) -> Result<crate::service::Config, String> {
+        let mut config = crate::service::Config::new(&self.data_dir);
+        let l = &mut config.limits;
+        if let Some(w) = self.workers {
+            if w == 0 {
+                return Err("--workers must be at least 1".into());
+            }
+            l.workers = w;
+        }
+        l.queue_capacity = self.queue;
+        l.max_body_bytes = self.max_body_bytes;
+        l.max_fit_time_s = self.max_fit_time_s;
+        l.max_fit_evaluations = self.max_fit_evaluations;
+        l.max_simulation_time_s = self.max_simulation_time_s;
+        l.wait_timeout = std::time::Duration::try_from_secs_f64(self.wait_timeout_s)
+            .map_err(|_| "--wait-timeout-s must be a non-negative number of seconds".to_string())?;
+        if self.token.as_deref() == Some("") {
+            return Err("the token (--token / CRASHFIT_TOKEN) is empty".into());
+        }
+        config.token = self.token.clone();
+        config.cors_origin = self.cors_origin.clone();
+        Ok(config)
+    }
 }
 
 /// Exit code for invalid input.
@@ -118,6 +216,27 @@ pub fn run(cli: Cli) -> ExitCode {
                 Err(e) => fail(EXIT_INTERNAL, &e.to_string()),
             }
         }
+        Command::Serve(args) => {
+            crate::service::init_tracing(args.log_format);
+            let config = match args.config() {
+                Ok(c) => c,
+                Err(e) => return fail(EXIT_INVALID, &e),
+            };
+            match crate::service::run(args.addr, config) {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) => fail(EXIT_INTERNAL, &crate::service::error::cause_chain(&e)),
+            }
+        }
+        Command::Openapi => {
+            print!("{}", crate::service::openapi_json());
+            ExitCode::SUCCESS
+        }
+        Command::Healthcheck { addr } => match crate::service::healthcheck(addr, std::time::Duration::from_secs(3)) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => fail(EXIT_INVALID, &e),
+        },
+        Command::Analyze { file } => crate::analysis::command::run(&file),
+        Command::Study { file, csv, plot } => crate::study::command::run(&file, csv, plot.as_deref()),
         Command::Check { case } => {
             let text = match read_input(&case) {
                 Ok(t) => t,

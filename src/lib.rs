@@ -37,6 +37,7 @@
 
 #![warn(missing_docs)]
 
+pub mod analysis;
 pub mod case;
 pub mod cli;
 pub mod collision;
@@ -44,6 +45,9 @@ pub mod evidence;
 pub mod fit;
 pub mod geom;
 pub mod motion;
+pub mod service;
+pub mod store;
+pub mod study;
 pub mod tire;
 pub mod units;
 pub mod validate;

@@ -2,7 +2,7 @@
 //! bounds until the simulated collision and run-outs reproduce the evidence, and report how well
 //! and how uniquely (`crashfit.fit/1`).
 //!
-//! The search ([`search`]) is a seeded differential evolution over the normalised box, Nelder–Mead
+//! The search ([`search()`]) is a seeded differential evolution over the normalised box, Nelder–Mead
 //! polish from the best distinct candidates and automatic restarts. It is deterministic for a
 //! given seed whatever the thread count, honours a wall-clock limit, an evaluation limit and
 //! cancellation through [`Progress`], and archives every evaluation so that
@@ -43,7 +43,7 @@ fn default_within() -> f64 {
 }
 
 /// The `fit` block of a case.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct FitSpec {
     /// The parameters to vary, with bounds in their own units. At least one.
@@ -96,7 +96,7 @@ impl FitSpec {
 }
 
 /// One fitted parameter.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct ParamValue {
     /// Parameter name.
     pub param: &'static str,
@@ -117,7 +117,7 @@ pub struct ParamValue {
 }
 
 /// A parameter's range over the near-optimal set.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct ParamRange {
     /// Parameter name.
     pub param: &'static str,
@@ -134,7 +134,7 @@ pub struct ParamRange {
 }
 
 /// A distinct basin of near-optimal solutions.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct Basin {
     /// Best error in the basin, percent.
     pub error_percent: f64,
@@ -145,7 +145,7 @@ pub struct Basin {
 }
 
 /// Everything within `within_percent` of the best error: what the evidence does not pin down.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct NearOptimal {
     /// The margin above the best error, percentage points.
     pub within_percent: f64,
@@ -163,7 +163,7 @@ pub const BASIN_RADIUS: f64 = 0.1;
 pub const MAX_BASINS: usize = 5;
 
 /// The fit report (`crashfit.fit/1`).
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct FitReport {
     /// Always `crashfit.fit/1`.
     pub format: &'static str,

@@ -137,7 +137,6 @@ fn splitmix(mut z: u64) -> u64 {
 pub struct SearchControl<'p> {
     started: Instant,
     time_limit_s: f64,
-    max_evaluations: u64,
     evaluations: AtomicU64,
     stop: Mutex<Option<Stopped>>,
     stopping: AtomicBool,
@@ -157,7 +156,6 @@ impl<'p> SearchControl<'p> {
         Self {
             started: Instant::now(),
             time_limit_s: settings.time_limit_s,
-            max_evaluations: settings.max_evaluations,
             evaluations: AtomicU64::new(0),
             stop: Mutex::new(None),
             stopping: AtomicBool::new(false),
@@ -175,14 +173,19 @@ impl<'p> SearchControl<'p> {
         self.stopping.store(true, Ordering::SeqCst);
     }
 
+    /// Record that the evaluation limit shortened a stage (the search goes on with what is left).
+    fn note_limit(&self) {
+        self.stop.lock().expect("stop lock").get_or_insert(Stopped::EvaluationLimit);
+    }
+
     /// True once a limit or a cancellation has been hit; checked before every evaluation.
     pub fn should_stop(&self) -> bool {
         if self.stopping.load(Ordering::Relaxed) {
             return true;
         }
-        if self.evaluations.load(Ordering::Relaxed) >= self.max_evaluations {
-            self.request_stop(Stopped::EvaluationLimit);
-        } else if self.started.elapsed().as_secs_f64() >= self.time_limit_s {
+        // The evaluation limit is enforced through per-stage budgets fixed before each stage, so
+        // that parallel runs stop at the same evaluation whatever the thread count.
+        if self.started.elapsed().as_secs_f64() >= self.time_limit_s {
             self.request_stop(Stopped::TimeLimit);
         }
         self.stopping.load(Ordering::Relaxed)
@@ -390,7 +393,10 @@ pub fn search(
     let mut stages = Vec::new();
 
     // 1. Global: differential evolution.
-    let de = DifferentialEvolution::new(settings.de, d, settings.seed, &control);
+    let mut de_settings = settings.de;
+    // The global stage may use two thirds of the evaluation limit; polish and restarts get the rest.
+    de_settings.max_evaluations = de_settings.max_evaluations.min(settings.max_evaluations * 2 / 3);
+    let de = DifferentialEvolution::new(de_settings, d, settings.seed, &control);
     let population = match Executor::new(BatchCost { objective, control: &control }, de).run() {
         Ok(result) => result.solver.population,
         Err(_) => Vec::new(),
@@ -415,9 +421,14 @@ pub fn search(
         }
     }
     starts.extend(settings.extra_starts.iter().cloned());
-    let budget = 200 * d as u64;
+    let run_budget = 200 * d as u64;
+    let remaining = |control: &SearchControl<'_>| settings.max_evaluations.saturating_sub(control.evaluations());
+    let budget = run_budget.min(remaining(&control) / starts.len().max(1) as u64);
+    if budget < run_budget {
+        control.note_limit();
+    }
     let before = control.evaluations();
-    if !control.should_stop() {
+    if budget > d as u64 && !control.should_stop() {
         control.report(Stage::Polish);
         let runs: Vec<Vec<Evaluated>> = starts
             .par_iter()
@@ -442,6 +453,13 @@ pub fn search(
         let (incumbent_error, incumbent) = control.best.lock().expect("best lock").clone();
         if incumbent.is_empty() {
             break;
+        }
+        let budget = run_budget.min(remaining(&control));
+        if budget < run_budget {
+            control.note_limit();
+            if budget <= d as u64 {
+                break;
+            }
         }
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(stream_rng(settings.seed, 4, restart as u64, 0));
         let run =

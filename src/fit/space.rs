@@ -11,7 +11,7 @@ use crate::validate::Problems;
 use crate::vehicle::Wheel;
 
 /// Which quantity a `fit.vary` entry varies.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum ParamKind {
     /// Pre-impact CG speed of a vehicle, m/s (run-out case: post-impact speed).
@@ -91,7 +91,7 @@ impl ParamKind {
 }
 
 /// One `fit.vary` entry.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct VarySpec {
     /// The parameter.

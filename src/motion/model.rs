@@ -96,6 +96,12 @@ impl VehicleModel {
     }
 }
 
+/// Maximum load fixed-point iterations per force evaluation (physics.md §6.2).
+pub const LOAD_ITERATIONS: usize = 3;
+/// The load fixed point stops early once an iteration changes the acceleration by less than this,
+/// m/s² (the loads then move by under 0.1 N for any road vehicle).
+pub const LOAD_CONVERGENCE_MPS2: f64 = 1e-4;
+
 /// The frozen inputs of one run-out, shared by every stage.
 #[derive(Clone, Copy, Debug)]
 pub struct StageInputs<'a> {
@@ -107,6 +113,10 @@ pub struct StageInputs<'a> {
     pub brake_factors: [f64; 4],
     /// Whether loads follow the accelerations (false: static loads).
     pub load_transfer: bool,
+    /// Per wheel: warm start of the rolling-speed solve, the w/|v_x| the wheel rolled at in the
+    /// last accepted step's first stage (NaN: none). Frozen per step, so each stage stays a pure
+    /// function of (t, y) and these inputs.
+    pub rolling_hints: [f64; 4],
 }
 
 /// What one force evaluation found at a step's start, besides the derivative.
@@ -120,6 +130,9 @@ pub struct StageReport {
     pub mark_intensity: [f64; 4],
     /// Some wheel's load was clamped at zero.
     pub wheel_lift: bool,
+    /// Per wheel: the solved w/|v_x| ([`crate::tire::WheelForce::rolling_ratio`]), the next
+    /// step's [`StageInputs::rolling_hints`].
+    pub rolling_ratio: [f64; 4],
 }
 
 /// The front road-wheel angle δ of a stage, as its sine and cosine (computed once per angle).
@@ -145,7 +158,8 @@ impl Steer {
 }
 
 /// The state derivative at `y` with front road-wheel steer `steer`; `a_guess` starts the load
-/// fixed point (physics.md §6.2: three iterations when load transfer is on). Mark state is
+/// fixed point (physics.md §6.2: up to three iterations when load transfer is on, fewer once
+/// converged). Mark state is
 /// written to `report` only when one is passed (the integrator asks once per step).
 #[inline]
 pub fn derivative(
@@ -174,13 +188,13 @@ pub fn derivative(
         v_wheel[k] = if k < 2 { (cx * cos_d + cy * sin_d, -cx * sin_d + cy * cos_d) } else { (cx, cy) };
     }
 
-    let iterations = if inputs.load_transfer && v.cg_height_m > 0.0 { 3 } else { 1 };
+    let iterations = if inputs.load_transfer && v.cg_height_m > 0.0 { LOAD_ITERATIONS } else { 1 };
     let mut a_body = a_guess;
     let mut fx = 0.0;
     let mut fy = 0.0;
     let mut moment = 0.0;
     let mut power = 0.0;
-    for _ in 0..iterations {
+    for iteration in 0..iterations {
         let fz = if iterations > 1 { v.wheel_loads_n(a_body) } else { v.static_fz_n };
         fx = 0.0;
         fy = 0.0;
@@ -193,6 +207,7 @@ pub fn derivative(
                 fz_n: fz[k],
                 friction: inputs.friction,
                 brake_factor: inputs.brake_factors[k],
+                rolling_hint: inputs.rolling_hints[k],
             });
             // Wheel frame → body frame.
             let (fxk, fyk) = if k < 2 {
@@ -210,9 +225,16 @@ pub fn derivative(
                 report.marking[k] = load_ratio > 0.2 && (force.locked || force.past_peak);
                 report.mark_intensity[k] = load_ratio.clamp(0.0, 2.0) * force.slip_intensity;
                 report.fz_n[k] = fz[k];
+                report.rolling_ratio[k] = force.rolling_ratio;
             }
         }
-        a_body = (fx / v.mass_kg, fy / v.mass_kg);
+        let a_new = (fx / v.mass_kg, fy / v.mass_kg);
+        let change = (a_new.0 - a_body.0).abs().max((a_new.1 - a_body.1).abs());
+        a_body = a_new;
+        // Converged: another pass would move the loads by less than m·tol·h/track ≈ 0.1 N.
+        if iteration + 1 < iterations && change < LOAD_CONVERGENCE_MPS2 {
+            break;
+        }
     }
     if let Some(report) = report {
         report.wheel_lift = report.fz_n.iter().any(|&f| f <= 0.0);

@@ -149,11 +149,12 @@ pub fn simulate_runout(
     buffers: &mut RunoutBuffers,
 ) -> Result<RunoutSummary, RunoutError> {
     buffers.reset(settings);
-    let inputs = StageInputs {
+    let mut inputs = StageInputs {
         vehicle,
         friction,
         brake_factors: controls.brake_factors.with_floor(settings.min_brake_factor).0,
         load_transfer: settings.load_transfer,
+        rolling_hints: [f64::NAN; 4],
     };
     let road_wheel = |t: f64| {
         (controls.steering.angle_at(t) / vehicle.steering_ratio)
@@ -191,6 +192,9 @@ pub fn simulate_runout(
         let delta0 = road_wheel(t);
         let (k1, a_start) = derivative(&inputs, &y, Steer::new(delta0), a_guess, Some(&mut report));
         a_guess = a_start;
+        // Warm-start the rolling-speed solves of this step's later stages and of the next step's
+        // first stage from the solution at this accepted state (physics.md §5.2).
+        inputs.rolling_hints = report.rolling_ratio;
         wheel_lift |= report.wheel_lift;
         recorder.record(vehicle, &y, t, &report, buffers);
         if t >= next_sample_t - 1e-9 * dt {
@@ -213,9 +217,10 @@ pub fn simulate_runout(
         let h = t_next - t;
 
         let half = Steer::new(road_wheel(t + 0.5 * h));
-        let (k2, _) = derivative(&inputs, &axpy(&y, 0.5 * h, &k1), half, a_guess, None);
-        let (k3, _) = derivative(&inputs, &axpy(&y, 0.5 * h, &k2), half, a_guess, None);
-        let (k4, _) = derivative(&inputs, &axpy(&y, h, &k3), Steer::new(road_wheel(t_next)), a_guess, None);
+        // Each stage starts its load fixed point from the previous stage's accelerations.
+        let (k2, a2) = derivative(&inputs, &axpy(&y, 0.5 * h, &k1), half, a_start, None);
+        let (k3, a3) = derivative(&inputs, &axpy(&y, 0.5 * h, &k2), half, a2, None);
+        let (k4, _) = derivative(&inputs, &axpy(&y, h, &k3), Steer::new(road_wheel(t_next)), a3, None);
         for i in 0..N_STATES {
             y[i] += h / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
         }

@@ -34,7 +34,7 @@ pub fn linear_force(input: &WheelInput) -> (f64, f64) {
 /// s_N/s_S for this law, clamp(|α|/(µ·10°), 0, 1), 1 when locked. The §4.4 stability cap also
 /// applies here: without it the saturated lateral force at |v_x| → 0 chatters in a 1 ms step.
 pub fn linear_wheel_force(input: &WheelInput) -> WheelForce {
-    let WheelInput { v_x_mps: v_x, v_y_mps: v_y, fz_n: fz, friction: mu, brake_factor: b } = *input;
+    let WheelInput { v_x_mps: v_x, v_y_mps: v_y, fz_n: fz, friction: mu, brake_factor: b, .. } = *input;
     if b.is_nan() {
         return WheelForce::NAN;
     }
@@ -58,5 +58,6 @@ pub fn linear_wheel_force(input: &WheelInput) -> WheelForce {
         locked: false,
         past_peak: alpha_deg >= limit_deg,
         slip_intensity: (alpha_deg / limit_deg).clamp(0.0, 1.0),
+        rolling_ratio: f64::NAN,
     }
 }

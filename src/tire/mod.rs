@@ -23,8 +23,8 @@ pub use tmeasy::{
     CurveParams, TireParamError, TmEasyAtLoad, TmEasyLoad, TmEasyParams, TmEasyProportional, TmEasyTable, TrailParams,
 };
 pub use wheel::{
-    coulomb_force, ramp, solve_rolling_speed, tmeasy_wheel_force, RollingSolution, COULOMB_EPS_MPS, LOCK_BRAKE_FACTOR,
-    V_RAMP_MPS,
+    coulomb_force, ramp, solve_rolling_speed, solve_rolling_speed_warm, tmeasy_wheel_force, RollingSolution,
+    COULOMB_EPS_MPS, LOCK_BRAKE_FACTOR, V_RAMP_MPS,
 };
 
 use serde::{Deserialize, Serialize};
@@ -83,6 +83,11 @@ pub struct WheelInput {
     pub friction: f64,
     /// Brake factor b in [0, 1], floor already applied by the caller; ≥ 0.999 means locked.
     pub brake_factor: f64,
+    /// Warm start for the §5.2 rolling-speed solve: this wheel's [`WheelForce::rolling_ratio`]
+    /// at the previous accepted step (NaN: none). It only chooses where the root search starts;
+    /// the bracket and the lock decision do not depend on it, and the result changes only within
+    /// the solver tolerance.
+    pub rolling_hint: f64,
 }
 
 /// Force and state of one wheel, in the wheel frame.
@@ -102,6 +107,10 @@ pub struct WheelForce {
     /// Mark intensity factor clamp(s_N/s_S(φ), 0, 1) (TM-Easy) or clamp(|α|/(µ·10°), 0, 1)
     /// (linear); 1 when locked.
     pub slip_intensity: f64,
+    /// Solved normalised rolling speed w/|v_x| (TM-Easy): 0 when locked, 1 free rolling (also an
+    /// unloaded rolling wheel, whose request is zero); NaN where it means nothing (linear tyre
+    /// rolling, NaN inputs, standstill). Feeds [`WheelInput::rolling_hint`] of the next step.
+    pub rolling_ratio: f64,
 }
 
 impl WheelForce {
@@ -113,6 +122,7 @@ impl WheelForce {
         locked: false,
         past_peak: false,
         slip_intensity: f64::NAN,
+        rolling_ratio: f64::NAN,
     };
 
     /// Zero force of an unloaded wheel (F_z ≤ 0 or µ ≤ 0); `locked` as the brake factor says.
@@ -125,6 +135,8 @@ impl WheelForce {
             locked,
             past_peak: locked,
             slip_intensity: if locked { 1.0 } else { 0.0 },
+            // Zero load requests zero braking: the solve's free-rolling answer.
+            rolling_ratio: if locked { 0.0 } else { 1.0 },
         }
     }
 }

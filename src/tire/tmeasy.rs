@@ -131,7 +131,7 @@ fn force_per_q(q: f64, y_n: f64, y_2n: f64) -> f64 {
 /// Uses the raw (unguarded) dF0, so for a set whose forces share one µ scale the result does not
 /// depend on µ, as §4.3 states for the default set (0.98772, 1.01228).
 #[inline]
-pub fn slip_normalisation(x: &CurveParams, y: &CurveParams) -> (f64, f64) {
+pub const fn slip_normalisation(x: &CurveParams, y: &CurveParams) -> (f64, f64) {
     let rx = x.f_m / x.df0;
     let ry = y.f_m / y.df0;
     let sx = x.s_m / (x.s_m + y.s_m) + rx / (rx + ry);
@@ -357,37 +357,33 @@ impl TmEasyParams {
     }
 
     /// Resolves the set at wheel load `fz_n` (N, ≥ 0) and road friction `mu` (> 0).
+    #[inline]
     pub fn at_load(&self, fz_n: f64, mu: f64) -> TmEasyAtLoad {
-        let (x, y, trail, (shx, shy)) = match &self.load {
+        match &self.load {
             TmEasyLoad::Proportional(p) => {
-                let mf = mu * fz_n;
-                let scale = |c: &CurveParams| CurveParams {
-                    df0: c.df0 * fz_n,
-                    s_m: c.s_m,
-                    f_m: c.f_m * mf,
-                    s_s: c.s_s,
-                    f_s: c.f_s * mf,
-                };
-                // ŝ from the coefficients: the common µF_z scale cancels.
-                (scale(&p.x), scale(&p.y), p.trail, slip_normalisation(&p.x, &p.y))
+                // The load-independent constants (ŝ, squared slip coefficients, trail reciprocals)
+                // are compile-time constants for the default set and computed here otherwise.
+                let shape = if *p == TmEasyProportional::DEFAULT { DEFAULT_SHAPE } else { ProportionalShape::new(p) };
+                TmEasyAtLoad::proportional(p, &shape, fz_n, mu, self)
             }
-            TmEasyLoad::Table(t) => {
-                let (mut x, mut y, trail) = t.curves_at(fz_n / t.fz_nom_n);
-                // ŝ before the µ scaling, which cancels in it (and survives F_z = 0).
-                let q = (fz_n / t.fz_nom_n).clamp(0.0, MAX_LOAD_RATIO);
-                let per_q = |n: f64, d: f64| force_per_q(q, n, d);
-                let shat = slip_normalisation(
-                    &CurveParams { df0: per_q(t.x_n.df0, t.x_2n.df0), f_m: per_q(t.x_n.f_m, t.x_2n.f_m), ..x },
-                    &CurveParams { df0: per_q(t.y_n.df0, t.y_2n.df0), f_m: per_q(t.y_n.f_m, t.y_2n.f_m), ..y },
-                );
-                let ms = mu / t.mu_ref;
-                for c in [&mut x, &mut y] {
-                    c.f_m *= ms;
-                    c.f_s *= ms;
-                }
-                (x, y, trail, shat)
-            }
-        };
+            TmEasyLoad::Table(t) => self.at_load_table(t, fz_n, mu),
+        }
+    }
+
+    fn at_load_table(&self, t: &TmEasyTable, fz_n: f64, mu: f64) -> TmEasyAtLoad {
+        let (mut x, mut y, trail) = t.curves_at(fz_n / t.fz_nom_n);
+        // ŝ before the µ scaling, which cancels in it (and survives F_z = 0).
+        let q = (fz_n / t.fz_nom_n).clamp(0.0, MAX_LOAD_RATIO);
+        let per_q = |n: f64, d: f64| force_per_q(q, n, d);
+        let (shx, shy) = slip_normalisation(
+            &CurveParams { df0: per_q(t.x_n.df0, t.x_2n.df0), f_m: per_q(t.x_n.f_m, t.x_2n.f_m), ..x },
+            &CurveParams { df0: per_q(t.y_n.df0, t.y_2n.df0), f_m: per_q(t.y_n.f_m, t.y_2n.f_m), ..y },
+        );
+        let ms = mu / t.mu_ref;
+        for c in [&mut x, &mut y] {
+            c.f_m *= ms;
+            c.f_s *= ms;
+        }
         TmEasyAtLoad::new(x, y, trail, shx, shy, fz_n, self)
     }
 
@@ -432,6 +428,62 @@ pub struct CombinedForce {
     pub f_s_phi_n: f64,
 }
 
+/// The load-independent part of a proportional set resolved for the combined-slip law: ŝ, the
+/// squared ŝ-scaled coefficients per unit load, and the trail reciprocals. `const` so the
+/// default set's values are compile-time constants (no divisions per wheel evaluation).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct ProportionalShape {
+    s_hat: (f64, f64),
+    inv_shat: (f64, f64),
+    k_df0: (f64, f64),
+    k_sm: (f64, f64),
+    k_ss: (f64, f64),
+    k_fm: (f64, f64),
+    k_fs: (f64, f64),
+    trail: TrailConsts,
+}
+
+impl ProportionalShape {
+    const fn new(p: &TmEasyProportional) -> Self {
+        let (sx, sy) = slip_normalisation(&p.x, &p.y);
+        let inv_shat = (1.0 / sx, 1.0 / sy);
+        Self {
+            s_hat: (sx, sy),
+            inv_shat,
+            k_df0: (sq(p.x.df0 * sx), sq(p.y.df0 * sy)),
+            k_sm: (sq(p.x.s_m * inv_shat.0), sq(p.y.s_m * inv_shat.1)),
+            k_ss: (sq(p.x.s_s * inv_shat.0), sq(p.y.s_s * inv_shat.1)),
+            k_fm: (sq(p.x.f_m), sq(p.y.f_m)),
+            k_fs: (sq(p.x.f_s), sq(p.y.f_s)),
+            trail: TrailConsts::new(&p.trail),
+        }
+    }
+}
+
+const DEFAULT_SHAPE: ProportionalShape = ProportionalShape::new(&TmEasyProportional::DEFAULT);
+
+#[inline]
+const fn sq(v: f64) -> f64 {
+    v * v
+}
+
+/// Reciprocals of the trail parameters, so [`TmEasyAtLoad::trail_ratio`] needs no division.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct TrailConsts {
+    /// w = s_y0/s_yE.
+    w: f64,
+    /// 1/s_y0.
+    inv_sy0: f64,
+    /// 1/(s_yE − s_y0).
+    inv_fall: f64,
+}
+
+impl TrailConsts {
+    const fn new(t: &TrailParams) -> Self {
+        Self { w: t.s_y0 / t.s_ye, inv_sy0: 1.0 / t.s_y0, inv_fall: 1.0 / (t.s_ye - t.s_y0) }
+    }
+}
+
 /// A TM-Easy set resolved at one wheel load and road µ: absolute curve parameters plus
 /// precomputed constants for the combined-slip law. Built by [`TmEasyParams::at_load`].
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -456,15 +508,25 @@ pub struct TmEasyAtLoad {
     pub width_m: f64,
     // With (a, b) = (s_xN, s_yN) and p = a² + b² = s_N², every combined parameter Y(φ) of §4.1
     // is √((k_x a² + k_y b²)/p): squared, ŝ-scaled coefficients save the cos φ / sin φ divisions.
-    k_df0: (f64, f64),
-    k_sm: (f64, f64),
-    k_ss: (f64, f64),
-    k_fm: (f64, f64),
-    k_fs: (f64, f64),
-    inv_shat: (f64, f64),
+    pub(crate) k_df0: (f64, f64),
+    pub(crate) k_sm: (f64, f64),
+    pub(crate) k_ss: (f64, f64),
+    pub(crate) k_fm: (f64, f64),
+    pub(crate) k_fs: (f64, f64),
+    pub(crate) inv_shat: (f64, f64),
     /// F_xS = F_yS: F_S(φ) is this constant (the default set), no square root needed.
     iso_fs: Option<f64>,
     peak_bound_n: f64,
+    trail_c: TrailConsts,
+    /// s_xS/ŝx ≤ s_yS/ŝy: s_S(φ) grows with φ, so along a brake line (φ falling as the slip
+    /// grows) a point in full sliding is followed by full sliding only.
+    pub(crate) slide_monotone: bool,
+    /// F_xM ≥ F_xS and F_yM ≥ F_yS: between peak and full sliding F_S(φ) ≤ |F| ≤ F_M(φ).
+    pub(crate) fall_above_slide: bool,
+    /// dF0x·ŝx ≥ dF0y·ŝy, F_xM ≥ F_yM and s_xM/ŝx ≤ s_yM/ŝy (the default set): before the peak,
+    /// at fixed s_N, |F| grows as φ falls, so along a brake line g is increasing up to any
+    /// point that is still before the peak (see `solve_rolling_speed_warm`).
+    pub(crate) rise_monotone: bool,
 }
 
 /// Intermediate state of one combined-slip evaluation, shared by the lean magnitude path used
@@ -518,8 +580,8 @@ impl TmEasyAtLoad {
         fz_n: f64,
         p: &TmEasyParams,
     ) -> Self {
-        let sq = |v: f64| v * v;
         let inv_shat = (1.0 / s_hat_x, 1.0 / s_hat_y);
+        let k_ss = (sq(x.s_s * inv_shat.0), sq(y.s_s * inv_shat.1));
         Self {
             x,
             y,
@@ -532,12 +594,57 @@ impl TmEasyAtLoad {
             width_m: p.width_m,
             k_df0: (sq(x.df0 * s_hat_x), sq(y.df0 * s_hat_y)),
             k_sm: (sq(x.s_m * inv_shat.0), sq(y.s_m * inv_shat.1)),
-            k_ss: (sq(x.s_s * inv_shat.0), sq(y.s_s * inv_shat.1)),
+            k_ss,
             k_fm: (sq(x.f_m), sq(y.f_m)),
             k_fs: (sq(x.f_s), sq(y.f_s)),
             inv_shat,
             iso_fs: (x.f_s == y.f_s).then_some(x.f_s),
             peak_bound_n: x.f_m.max(y.f_m).max(x.f_s).max(y.f_s),
+            trail_c: TrailConsts::new(&trail),
+            slide_monotone: k_ss.0 <= k_ss.1,
+            fall_above_slide: x.f_m >= x.f_s && y.f_m >= y.f_s,
+            rise_monotone: x.df0 * s_hat_x >= y.df0 * s_hat_y
+                && x.f_m >= y.f_m
+                && x.s_m * inv_shat.0 <= y.s_m * inv_shat.1,
+        }
+    }
+
+    /// A proportional set at load `fz_n` and road `mu`: [`Self::new`] with the load-independent
+    /// constants taken from `shape` instead of recomputed (the same values up to rounding).
+    #[inline]
+    fn proportional(c: &TmEasyProportional, shape: &ProportionalShape, fz_n: f64, mu: f64, p: &TmEasyParams) -> Self {
+        let mf = mu * fz_n;
+        let scale = |c: &CurveParams| CurveParams {
+            df0: c.df0 * fz_n,
+            s_m: c.s_m,
+            f_m: c.f_m * mf,
+            s_s: c.s_s,
+            f_s: c.f_s * mf,
+        };
+        let (x, y) = (scale(&c.x), scale(&c.y));
+        let (fz2, mf2) = (fz_n * fz_n, mf * mf);
+        Self {
+            x,
+            y,
+            trail: c.trail,
+            s_hat_x: shape.s_hat.0,
+            s_hat_y: shape.s_hat.1,
+            fz_n,
+            v_n_mps: p.v_n_mps,
+            contact_length_m: 2.0 * (p.r0_m * fz_n.max(0.0) / p.c_z_n_per_m).sqrt(),
+            width_m: p.width_m,
+            k_df0: (shape.k_df0.0 * fz2, shape.k_df0.1 * fz2),
+            k_sm: shape.k_sm,
+            k_ss: shape.k_ss,
+            k_fm: (shape.k_fm.0 * mf2, shape.k_fm.1 * mf2),
+            k_fs: (shape.k_fs.0 * mf2, shape.k_fs.1 * mf2),
+            inv_shat: shape.inv_shat,
+            iso_fs: (c.x.f_s == c.y.f_s).then_some(x.f_s),
+            peak_bound_n: x.f_m.max(y.f_m).max(x.f_s).max(y.f_s),
+            trail_c: shape.trail,
+            slide_monotone: shape.k_ss.0 <= shape.k_ss.1,
+            fall_above_slide: c.x.f_m >= c.x.f_s && c.y.f_m >= c.y.f_s,
+            rise_monotone: shape.k_df0.0 >= shape.k_df0.1 && c.x.f_m >= c.y.f_m && shape.k_sm.0 <= shape.k_sm.1,
         }
     }
 
@@ -589,26 +696,32 @@ impl TmEasyAtLoad {
         let qs = Self::mix(self.k_ss, a2, b2);
         let qm = Self::mix(self.k_sm, a2, b2);
         let f_s = || self.iso_fs.unwrap_or_else(|| (Self::mix(self.k_fs, a2, b2) / p).sqrt());
-        let mag = if rpp >= qs {
-            f_s() // full sliding: the common case in spins and skids
+        let e = (ex * ex + ey * ey).sqrt();
+        let (mag, inv_e) = if rpp >= qs {
+            (f_s(), 1.0 / e) // full sliding: the common case in spins and skids
+        } else if rpp <= qm {
+            // Rising branch |F| = F_M·kσ/(1 + σ(σ + k − 2)), σ = s_N/s_M = r·p/√q_M, written as
+            // num/((1 − σ)² + σk). Unguarded, σk = r√(d·p/m) and F_M·σk = r√d; with the slope
+            // guard (k = 2) the numerator is 2σ·F_M.
+            let d = Self::mix(self.k_df0, a2, b2);
+            let m = Self::mix(self.k_fm, a2, b2);
+            let sigma = r * p / qm.sqrt();
+            let sk = r * (d * p / m).sqrt();
+            let (num, sk) =
+                if sk >= 2.0 * sigma { (r * d.sqrt(), sk) } else { (2.0 * sigma * (m / p).sqrt(), 2.0 * sigma) };
+            let den = (1.0 - sigma) * (1.0 - sigma) + sk;
+            // One division for both |F| = num/den and 1/|e|.
+            let q = 1.0 / (den * e);
+            (num * e * q, den * q)
         } else {
+            // Falling branch; λ = (s_N − s_M)/(s_S − s_M) multiplied through by √p.
             let m = Self::mix(self.k_fm, a2, b2);
             let f_m = (m / p).sqrt();
-            if rpp <= qm {
-                let d = Self::mix(self.k_df0, a2, b2);
-                let sigma = r * p / qm.sqrt();
-                let k = ((d / m) * (qm / p)).sqrt().max(2.0);
-                f_m * k * sigma / (1.0 + sigma * (sigma + k - 2.0))
-            } else {
-                let s_n = r * p.sqrt();
-                let s_m = (qm / p).sqrt();
-                let s_s = (qs / p).sqrt();
-                let l = (s_n - s_m) / (s_s - s_m);
-                let f_s = f_s();
-                f_m - (f_m - f_s) * l * l * (3.0 - 2.0 * l)
-            }
+            let t_m = qm.sqrt();
+            let l = (r * p - t_m) / (qs.sqrt() - t_m);
+            let f_s = f_s();
+            (f_m - (f_m - f_s) * l * l * (3.0 - 2.0 * l), 1.0 / e)
         };
-        let inv_e = 1.0 / (ex * ex + ey * ey).sqrt();
         Some(Core { a, b, p, r, qm, qs, rpp, mag, ux: ex * inv_e, uy: ey * inv_e })
     }
 
@@ -680,10 +793,22 @@ impl TmEasyAtLoad {
         (Self::mix(self.k_fs, a2, b2) / (a2 + b2)).sqrt()
     }
 
-    /// Trail ratio n/L at lateral slip `s_y` for this load.
+    /// Trail ratio n/L at lateral slip `s_y` for this load ([`trail_ratio`] with the
+    /// divisions replaced by precomputed reciprocals).
     #[inline]
     pub fn trail_ratio(&self, s_y: f64) -> f64 {
-        self.trail.ratio(s_y)
+        let TrailParams { n_l0, s_y0, s_ye } = self.trail;
+        let TrailConsts { w, inv_sy0, inv_fall } = self.trail_c;
+        let a = s_y.abs();
+        if a <= s_y0 {
+            let z = a * inv_sy0;
+            n_l0 * ((1.0 - w) * (1.0 - z) + w * (1.0 - (3.0 - 2.0 * z) * z * z))
+        } else if a > s_ye {
+            0.0
+        } else {
+            let t = (s_ye - a) * inv_fall;
+            -n_l0 * (1.0 - w) * (a - s_y0) * inv_sy0 * t * t
+        }
     }
 }
 

@@ -1,9 +1,13 @@
 //! crashfit's integration tests: one binary, one module per area.
 
+mod analysis;
 mod case;
 mod cli;
 mod collision;
 mod common;
 mod evidence;
+mod fit;
 mod runout;
+mod service;
+mod study;
 mod tire;

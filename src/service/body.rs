@@ -1,0 +1,172 @@
+//! Request bodies: bytes → JSON → `CaseSpec` → validated [`Case`], with the HTTP meaning of each
+//! failure. Syntax errors are 400 with line and column; everything about the *values* (unknown
+//! keys, wrong types, missing fields, out-of-range numbers) is 422 with one JSON pointer per
+//! problem, all of them in one answer.
+
+use axum::body::Bytes;
+use axum::extract::{FromRequest, Request};
+use axum::http::header;
+use serde_json::Value;
+
+use crate::case::{Case, CaseSpec};
+use crate::validate::Problems;
+
+use super::error::ApiError;
+use super::AppState;
+
+/// Schema problems collected at most before giving up on one document.
+const MAX_SCHEMA_PROBLEMS: usize = 64;
+
+/// The raw body of a JSON request, within the configured size limit
+/// ([`axum::extract::DefaultBodyLimit`]).
+#[derive(Debug)]
+pub struct JsonBody(pub Bytes);
+
+impl FromRequest<AppState> for JsonBody {
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &AppState) -> Result<Self, ApiError> {
+        if let Some(ct) = req.headers().get(header::CONTENT_TYPE) {
+            let ct = ct.to_str().unwrap_or("").to_ascii_lowercase();
+            let essence = ct.split(';').next().unwrap_or("").trim();
+            if !(essence == "application/json" || essence.ends_with("+json")) {
+                return Err(ApiError::UnsupportedMediaType(essence.to_string()));
+            }
+        }
+        let limit = state.limits().max_body_bytes;
+        Bytes::from_request(req, state).await.map(JsonBody).map_err(|rejection| {
+            if rejection.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE {
+                ApiError::PayloadTooLarge { limit }
+            } else {
+                ApiError::BadRequest(rejection.body_text())
+            }
+        })
+    }
+}
+
+/// Parse and validate a case; `caps` adds the server's own limits to the core's checks.
+pub fn parse_case(bytes: &[u8], caps: impl FnOnce(&CaseSpec, &mut Problems)) -> Result<(Case, String), ApiError> {
+    let text = std::str::from_utf8(bytes).map_err(|e| {
+        let (line, column) = line_column(bytes, e.valid_up_to());
+        ApiError::MalformedJson { detail: "the body is not UTF-8".into(), line, column }
+    })?;
+    let mut value: Value = serde_json::from_str(text).map_err(|e| syntax_error(text, e))?;
+    let mut problems = Problems::default();
+    let spec = loop {
+        match serde_path_to_error::deserialize::<_, CaseSpec>(&value) {
+            Ok(spec) => break Some(spec),
+            Err(e) => {
+                let (pointer, unknown_key) = pointer_of(e.path(), &e.inner().to_string());
+                problems.push(pointer.clone(), e.inner().to_string());
+                // An unknown key can be dropped and the rest checked, so one answer names them all
+                // (and the value problems behind them); any other schema error ends the walk.
+                let removed = unknown_key.is_some_and(|key| remove_key(&mut value, &pointer, &key));
+                if !removed || problems.0.len() >= MAX_SCHEMA_PROBLEMS {
+                    break None;
+                }
+            }
+        }
+    };
+    let Some(spec) = spec else { return Err(ApiError::Invalid(problems)) };
+    caps(&spec, &mut problems);
+    match Case::try_from(spec) {
+        Ok(case) if problems.is_empty() => Ok((case, text.to_string())),
+        Ok(_) => Err(ApiError::Invalid(problems)),
+        Err(more) => {
+            problems.0.extend(more.0);
+            Err(ApiError::Invalid(problems))
+        }
+    }
+}
+
+/// A `serde_json` syntax error as 400 — except a number too large for f64 (`1e999`): that is
+/// well-formed JSON with an impossible value, so it is a 422 naming the field when we can find it.
+fn syntax_error(text: &str, e: serde_json::Error) -> ApiError {
+    if e.to_string().starts_with("number out of range") {
+        let de = &mut serde_json::Deserializer::from_str(text);
+        if let Err(typed) = serde_path_to_error::deserialize::<_, CaseSpec>(de) {
+            if typed.inner().to_string().starts_with("number out of range") {
+                let (pointer, _) = pointer_of(typed.path(), "");
+                let mut problems = Problems::default();
+                problems.push(pointer, "must be a finite number (this one overflows a 64-bit float)");
+                return ApiError::Invalid(problems);
+            }
+        }
+    }
+    let message = e.to_string();
+    // serde_json appends " at line L column C"; the problem carries those as fields.
+    let detail = message.rsplit_once(" at line ").map(|(m, _)| m.to_string()).unwrap_or(message);
+    ApiError::MalformedJson { detail, line: e.line(), column: e.column() }
+}
+
+fn line_column(bytes: &[u8], offset: usize) -> (usize, usize) {
+    let before = &bytes[..offset.min(bytes.len())];
+    let line = 1 + before.iter().filter(|&&b| b == b'\n').count();
+    let column = 1 + before.iter().rev().take_while(|&&b| b != b'\n').count();
+    (line, column)
+}
+
+/// JSON pointer (RFC 6901) of a serde path, and the unknown key the message names, if any. The
+/// pointer names the unknown key itself, like `crashfit check` does.
+fn pointer_of(path: &serde_path_to_error::Path, message: &str) -> (String, Option<String>) {
+    use serde_path_to_error::Segment;
+    let mut out = String::new();
+    for seg in path.iter() {
+        match seg {
+            Segment::Seq { index } => out.push_str(&format!("/{index}")),
+            Segment::Map { key } => {
+                out.push('/');
+                out.push_str(&escape(key));
+            }
+            Segment::Enum { .. } | Segment::Unknown => {}
+        }
+    }
+    let unknown = message.strip_prefix("unknown field `").and_then(|rest| rest.split('`').next()).map(String::from);
+    if let Some(key) = &unknown {
+        let tail = format!("/{}", escape(key));
+        if !out.ends_with(&tail) {
+            out.push_str(&tail);
+        }
+    }
+    if out.is_empty() {
+        out.push('/');
+    }
+    (out, unknown)
+}
+
+fn escape(key: &str) -> String {
+    key.replace('~', "~0").replace('/', "~1")
+}
+
+/// Remove `key` from the object at `pointer` (which names the key) or at its parent.
+fn remove_key(value: &mut Value, pointer: &str, key: &str) -> bool {
+    let parent = pointer.rsplit_once('/').map(|(p, _)| p).unwrap_or("");
+    for at in [parent, pointer] {
+        if let Some(obj) = value.pointer_mut(at).and_then(Value::as_object_mut) {
+            if obj.remove(key).is_some() {
+                return true;
+            }
+        }
+    }
+    false
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pointer_names_unknown_key_once() {
+        let v: Value = serde_json::json!({"format": "crashfit.case/1", "bogus": 1});
+        let e = serde_path_to_error::deserialize::<_, CaseSpec>(&v).unwrap_err();
+        let (pointer, key) = pointer_of(e.path(), &e.inner().to_string());
+        assert_eq!(pointer, "/bogus");
+        assert_eq!(key.as_deref(), Some("bogus"));
+    }
+
+    #[test]
+    fn line_column_counts_from_one() {
+        assert_eq!(line_column(b"ab\ncd", 4), (2, 2));
+        assert_eq!(line_column(b"", 0), (1, 1));
+    }
+}

@@ -1,0 +1,218 @@
+//! The one HTTP error type: every failure a handler can return, rendered as RFC 9457
+//! `application/problem+json`. Internal errors are logged with their cause chain and answered
+//! with a generic 500 that reveals nothing.
+
+use axum::http::{header, HeaderValue, StatusCode};
+use axum::response::{IntoResponse, Response};
+use serde::Serialize;
+
+use crate::validate::{FieldProblem, Problems};
+
+/// Media type of every error body.
+pub const PROBLEM_JSON: &str = "application/problem+json";
+
+/// A boxed internal error with its cause chain.
+pub type BoxError = Box<dyn std::error::Error + Send + Sync + 'static>;
+
+/// Everything that can go wrong in a request.
+#[derive(Debug, thiserror::Error)]
+pub enum ApiError {
+    /// The body is not JSON (400).
+    #[error("malformed JSON at line {line}, column {column}: {detail}")]
+    MalformedJson {
+        /// The parser's message.
+        detail: String,
+        /// 1-based line of the error.
+        line: usize,
+        /// 1-based column of the error.
+        column: usize,
+    },
+    /// A query parameter or header is unusable (400).
+    #[error("bad request: {0}")]
+    BadRequest(String),
+    /// Missing or wrong bearer token (401).
+    #[error("missing or invalid bearer token")]
+    Unauthorized,
+    /// No such resource (404).
+    #[error("{0}")]
+    NotFound(String),
+    /// The request conflicts with the resource's state (409).
+    #[error("{0}")]
+    Conflict(String),
+    /// The body exceeds the limit (413).
+    #[error("request body over {limit} bytes")]
+    PayloadTooLarge {
+        /// The limit, bytes.
+        limit: usize,
+    },
+    /// The body is not declared as JSON (415).
+    #[error("unsupported content type {0:?}")]
+    UnsupportedMediaType(String),
+    /// Valid JSON whose values are wrong: schema violations (unknown keys, wrong types, missing
+    /// fields) and out-of-range or inconsistent values, each with its JSON pointer (422).
+    #[error("invalid case:\n{0}")]
+    Invalid(Problems),
+    /// The fit queue is full (503, with `Retry-After`).
+    #[error("the fit queue is full")]
+    QueueFull {
+        /// Suggested wait, s.
+        retry_after_s: u64,
+    },
+    /// The server is shutting down (503).
+    #[error("the server is shutting down")]
+    ShuttingDown,
+    /// Anything else: logged, never sent (500).
+    #[error("internal error")]
+    Internal(#[source] BoxError),
+}
+
+impl ApiError {
+    /// Wrap an internal error.
+    pub fn internal(e: impl Into<BoxError>) -> Self {
+        ApiError::Internal(e.into())
+    }
+
+    /// The HTTP status.
+    pub fn status(&self) -> StatusCode {
+        match self {
+            ApiError::MalformedJson { .. } | ApiError::BadRequest(_) => StatusCode::BAD_REQUEST,
+            ApiError::Unauthorized => StatusCode::UNAUTHORIZED,
+            ApiError::NotFound(_) => StatusCode::NOT_FOUND,
+            ApiError::Conflict(_) => StatusCode::CONFLICT,
+            ApiError::PayloadTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
+            ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            ApiError::Invalid(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            ApiError::QueueFull { .. } | ApiError::ShuttingDown => StatusCode::SERVICE_UNAVAILABLE,
+            ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
+        }
+    }
+
+    /// The problem document for this error.
+    pub fn problem(&self) -> Problem {
+        let status = self.status().as_u16();
+        let p = |kind: &str, title: &str, detail: String| Problem {
+            kind: format!("urn:crashfit:problem:{kind}"),
+            title: title.into(),
+            status,
+            detail,
+            errors: None,
+            line: None,
+            column: None,
+        };
+        match self {
+            ApiError::MalformedJson { detail, line, column } => Problem {
+                line: Some(*line),
+                column: Some(*column),
+                ..p("malformed-json", "Malformed JSON", format!("line {line}, column {column}: {detail}"))
+            },
+            ApiError::BadRequest(d) => p("bad-request", "Bad request", d.clone()),
+            ApiError::Unauthorized => p(
+                "unauthorized",
+                "Unauthorized",
+                "this server requires `Authorization: Bearer <token>` on /v1 routes".into(),
+            ),
+            ApiError::NotFound(d) => p("not-found", "Not found", d.clone()),
+            ApiError::Conflict(d) => p("conflict", "Conflict", d.clone()),
+            ApiError::PayloadTooLarge { limit } => {
+                p("payload-too-large", "Request body too large", format!("the body exceeds the limit of {limit} bytes"))
+            }
+            ApiError::UnsupportedMediaType(ct) => p(
+                "unsupported-media-type",
+                "Unsupported media type",
+                format!("send the case as `Content-Type: application/json`, not {ct:?}"),
+            ),
+            ApiError::Invalid(problems) => Problem {
+                errors: Some(problems.0.clone()),
+                ..p(
+                    "invalid-case",
+                    "Invalid case",
+                    format!("{} problem(s); each names the JSON pointer of its field", problems.0.len()),
+                )
+            },
+            ApiError::QueueFull { retry_after_s } => p(
+                "queue-full",
+                "Fit queue full",
+                format!("every worker is busy and the queue is full; retry in {retry_after_s} s"),
+            ),
+            ApiError::ShuttingDown => p("shutting-down", "Shutting down", "the server is shutting down".into()),
+            ApiError::Internal(_) => p(
+                "internal",
+                "Internal server error",
+                "the server failed; the error has been logged with this request's x-request-id".into(),
+            ),
+        }
+    }
+}
+
+/// An RFC 9457 problem document.
+#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct Problem {
+    /// A URI naming the problem type, `urn:crashfit:problem:<name>` (`malformed-json`,
+    /// `bad-request`, `unauthorized`, `not-found`, `conflict`, `payload-too-large`,
+    /// `unsupported-media-type`, `invalid-case`, `queue-full`, `shutting-down`, `internal`).
+    #[serde(rename = "type")]
+    pub kind: String,
+    /// Short, human-readable summary of the type.
+    pub title: String,
+    /// The HTTP status code.
+    pub status: u16,
+    /// What went wrong in this occurrence.
+    pub detail: String,
+    /// 422 only: every invalid field, with its JSON pointer.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub errors: Option<Vec<FieldProblem>>,
+    /// 400 malformed JSON only: 1-based line of the syntax error.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub line: Option<usize>,
+    /// 400 malformed JSON only: 1-based column of the syntax error.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub column: Option<usize>,
+}
+
+/// The error and its sources, joined by `: `.
+pub fn cause_chain(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut out = e.to_string();
+    let mut source = e.source();
+    while let Some(s) = source {
+        out.push_str(": ");
+        out.push_str(&s.to_string());
+        source = s.source();
+    }
+    out
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        if let ApiError::Internal(e) = &self {
+            tracing::error!(error = %cause_chain(e.as_ref()), "internal error");
+        }
+        let status = self.status();
+        let body = serde_json::to_vec(&self.problem()).unwrap_or_else(|_| b"{}".to_vec());
+        let mut res = (status, [(header::CONTENT_TYPE, HeaderValue::from_static(PROBLEM_JSON))], body).into_response();
+        match &self {
+            ApiError::QueueFull { retry_after_s } => {
+                res.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(*retry_after_s));
+            }
+            ApiError::ShuttingDown => {
+                res.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(5u64));
+            }
+            ApiError::Unauthorized => {
+                res.headers_mut().insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+            }
+            _ => {}
+        }
+        res
+    }
+}
+
+impl From<crate::store::StoreError> for ApiError {
+    fn from(e: crate::store::StoreError) -> Self {
+        ApiError::internal(e)
+    }
+}
+
+impl From<tokio::task::JoinError> for ApiError {
+    fn from(e: tokio::task::JoinError) -> Self {
+        ApiError::internal(e)
+    }
+}

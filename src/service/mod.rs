@@ -1,0 +1,462 @@
+//! The HTTP service (`crashfit serve`): a thin axum shell over the core.
+//!
+//! [`app`] is the one constructor of the router, used by `crashfit serve` and by the tests
+//! (in-process with `tower::ServiceExt::oneshot`, and over a real socket on port 0). Fits are jobs
+//! ([`jobs`]): persisted in the [`crate::store`], run on a worker pool sized to the cores, followed
+//! over server-sent events ([`sse`]) and cancelled through the core's
+//! [`Progress`](crate::fit::Progress) adapter. Every error is one [`ApiError`] rendered as RFC 9457
+//! `application/problem+json`.
+//!
+//! On startup, fits that were queued or running when the previous process stopped are marked
+//! `interrupted` and not re-run: a fit's result depends on its wall-clock limit and the machine's
+//! load, so silently re-running it would hand back a different answer than the one asked for at
+//! submission time. Its case is kept (`GET /v1/fits/{id}/case`) so the user can resubmit it.
+
+pub mod body;
+pub mod error;
+pub mod handlers;
+pub mod jobs;
+pub mod model;
+pub mod sse;
+pub mod telemetry;
+
+use std::future::{Future, IntoFuture};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::extract::{DefaultBodyLimit, Request};
+use axum::http::{header, HeaderName, HeaderValue, Method};
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Response};
+use axum::routing::get;
+use axum::Router;
+use tokio::sync::Semaphore;
+use tokio_util::sync::CancellationToken;
+use tower_http::cors::CorsLayer;
+use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
+use tower_http::trace::{DefaultOnResponse, TraceLayer};
+use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
+use utoipa::OpenApi;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+use utoipa_scalar::{Scalar, Servable};
+
+use crate::store::{Store, StoreError};
+
+pub use error::{ApiError, Problem};
+pub use telemetry::{init_tracing, LogFormat};
+
+/// Server-side limits; all but `simulate_concurrency`, `cancel_wait` and `retry_after_s` are options
+/// of `crashfit serve`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Limits {
+    /// Fits running at once. Default: the number of cores.
+    pub workers: usize,
+    /// Fits waiting beyond the running ones before `POST /v1/fits` answers 503. Default 16.
+    pub queue_capacity: usize,
+    /// Largest request body, bytes (413 above). Default 1 MiB.
+    pub max_body_bytes: usize,
+    /// Cap on `fit.time_limit_s`, s (422 above). Default 120.
+    pub max_fit_time_s: f64,
+    /// Cap on `fit.max_evaluations` (422 above). Default 1,000,000.
+    pub max_fit_evaluations: u64,
+    /// Cap on `simulation.max_time_s`, s, for simulations and fits (422 above). Default 60.
+    pub max_simulation_time_s: f64,
+    /// Simulations running at once; more requests wait. Default: twice the cores.
+    pub simulate_concurrency: usize,
+    /// Longest `POST /v1/fits?wait=true` waits before answering 202 instead. Default 30 s.
+    pub wait_timeout: Duration,
+    /// Longest `DELETE /v1/fits/{id}` waits for a running fit to stop. Default 2 s.
+    pub cancel_wait: Duration,
+    /// `Retry-After` of a 503 for a full queue, s. Default 10.
+    pub retry_after_s: u64,
+}
+
+/// The number of cores (1 when unknown).
+pub fn cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            workers: cores(),
+            queue_capacity: 16,
+            max_body_bytes: 1 << 20,
+            max_fit_time_s: 120.0,
+            max_fit_evaluations: 1_000_000,
+            max_simulation_time_s: 60.0,
+            simulate_concurrency: 2 * cores(),
+            wait_timeout: Duration::from_secs(30),
+            cancel_wait: handlers::DEFAULT_CANCEL_WAIT,
+            retry_after_s: 10,
+        }
+    }
+}
+
+/// Everything an [`AppState`] needs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Config {
+    /// Directory of the job store (created if missing).
+    pub data_dir: PathBuf,
+    /// Limits.
+    pub limits: Limits,
+    /// Bearer token every `/v1` route requires; `None` leaves them open.
+    pub token: Option<String>,
+    /// The one origin CORS allows (e.g. `https://crashfit.example`); `None` disables CORS.
+    pub cors_origin: Option<String>,
+}
+
+impl Config {
+    /// Defaults with the store in `data_dir`.
+    pub fn new(data_dir: impl Into<PathBuf>) -> Self {
+        Self { data_dir: data_dir.into(), limits: Limits::default(), token: None, cors_origin: None }
+    }
+}
+
+/// Why the service could not start or run.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    /// The job store could not be opened.
+    #[error("cannot open the job store")]
+    Store(#[from] StoreError),
+    /// `--cors-origin` is not a valid origin header value.
+    #[error("invalid CORS origin {0:?}")]
+    CorsOrigin(String),
+    /// The address could not be bound.
+    #[error("cannot listen on {addr}")]
+    Bind {
+        /// The address.
+        addr: SocketAddr,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// Serving failed.
+    #[error("server error")]
+    Io(#[from] std::io::Error),
+}
+
+/// The shared state of every handler. Cheap to clone.
+#[derive(Clone, Debug)]
+pub struct AppState {
+    inner: Arc<Inner>,
+}
+
+#[derive(Debug)]
+struct Inner {
+    config: Config,
+    cors_origin: Option<HeaderValue>,
+    store: Arc<Store>,
+    jobs: Arc<jobs::Jobs>,
+    simulate_permits: Semaphore,
+}
+
+/// How long shutdown waits for cancelled fits to persist their best so far.
+pub const FIT_SHUTDOWN_GRACE: Duration = Duration::from_secs(3);
+
+impl AppState {
+    /// Open the store in `config.data_dir` (marking fits left unfinished by a previous process
+    /// `interrupted`) and prepare the worker pool. Needs no runtime; handlers run on tokio.
+    pub fn open(config: Config) -> Result<Self, ServiceError> {
+        let cors_origin = match &config.cors_origin {
+            None => None,
+            Some(o) => Some(HeaderValue::from_str(o).map_err(|_| ServiceError::CorsOrigin(o.clone()))?),
+        };
+        let (store, interrupted) = Store::open(&config.data_dir)?;
+        if interrupted > 0 {
+            tracing::warn!(interrupted, "fits left unfinished by the previous process are marked interrupted");
+        }
+        let store = Arc::new(store);
+        let l = &config.limits;
+        let jobs = Arc::new(jobs::Jobs::new(store.clone(), l.workers, l.queue_capacity, l.retry_after_s));
+        let simulate_permits = Semaphore::new(l.simulate_concurrency.max(1));
+        telemetry::prometheus();
+        Ok(Self { inner: Arc::new(Inner { config, cors_origin, store, jobs, simulate_permits }) })
+    }
+
+    /// The limits in force.
+    pub fn limits(&self) -> &Limits {
+        &self.inner.config.limits
+    }
+
+    /// The job store.
+    pub fn store(&self) -> &Arc<Store> {
+        &self.inner.store
+    }
+
+    /// Cancelled when shutdown begins.
+    pub fn shutdown_token(&self) -> CancellationToken {
+        self.inner.jobs.shutdown_token().clone()
+    }
+
+    /// Begin shutdown: refuse new fits, cancel queued and running fits (each persists its best so
+    /// far, as `interrupted`), end SSE streams, and wait up to [`FIT_SHUTDOWN_GRACE`] for the fits.
+    pub async fn shutdown(&self) {
+        self.inner.simulate_permits.close();
+        self.inner.jobs.shutdown(FIT_SHUTDOWN_GRACE).await;
+    }
+}
+
+#[derive(OpenApi)]
+#[openapi(
+    info(
+        title = "crashfit",
+        description = "Traffic-collision reconstruction: simulate a case (impulse-momentum collision and \
+post-impact run-outs) or fit it to scene evidence. JSON uses SI units with the unit in every key \
+(`_m`, `_kg`, `_s`, `_mps`, `_j`) and angles in degrees (`_deg`, `_dps`). Errors are RFC 9457 \
+`application/problem+json`.",
+        license(name = "MIT OR Apache-2.0")
+    ),
+    tags(
+        (name = "simulate", description = "Synchronous simulation of a case"),
+        (name = "fits", description = "Fits as persisted jobs: create, follow, cancel, list"),
+        (name = "operations", description = "Health and metrics (never need the token)")
+    ),
+    modifiers(&BearerScheme),
+    components(schemas(crate::validate::FieldProblem, crate::store::FitStatus))
+)]
+struct ApiDoc;
+
+struct BearerScheme;
+
+impl utoipa::Modify for BearerScheme {
+    fn modify(&self, openapi: &mut utoipa::openapi::OpenApi) {
+        let components = openapi.components.get_or_insert_with(Default::default);
+        components.add_security_scheme(
+            "bearer",
+            SecurityScheme::Http(
+                HttpBuilder::new()
+                    .scheme(HttpAuthScheme::Bearer)
+                    .description(Some("Required on /v1 routes when the server runs with --token / CRASHFIT_TOKEN"))
+                    .build(),
+            ),
+        );
+    }
+}
+
+/// The documented routes, with the bearer check on `/v1` when `token` is set.
+fn routes(token: Option<Arc<str>>) -> (Router<AppState>, utoipa::openapi::OpenApi) {
+    let mut v1 = OpenApiRouter::new()
+        .routes(routes!(handlers::simulate))
+        .routes(routes!(handlers::create_fit, handlers::list_fits))
+        .routes(routes!(handlers::get_fit, handlers::cancel_fit))
+        .routes(routes!(handlers::fit_events))
+        .routes(routes!(handlers::fit_case));
+    if let Some(token) = token {
+        v1 = v1.route_layer(axum::middleware::from_fn(move |req: Request, next: Next| {
+            let token = token.clone();
+            async move { require_token(&token, req, next).await }
+        }));
+    }
+    let ops = OpenApiRouter::new().routes(routes!(handlers::healthz)).routes(routes!(handlers::metrics));
+    OpenApiRouter::with_openapi(ApiDoc::openapi()).merge(v1).merge(ops).split_for_parts()
+}
+
+async fn require_token(token: &str, req: Request, next: Next) -> Response {
+    let given = req
+        .headers()
+        .get(header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.strip_prefix("Bearer ").or_else(|| v.strip_prefix("bearer ")));
+    match given {
+        Some(given) if constant_time_eq(given.as_bytes(), token.as_bytes()) => next.run(req).await,
+        _ => ApiError::Unauthorized.into_response(),
+    }
+}
+
+/// Compare without an early exit, so the time taken says nothing about where a guess went wrong.
+fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+/// The OpenAPI document of the service.
+pub fn openapi() -> utoipa::openapi::OpenApi {
+    routes(None).1
+}
+
+/// The OpenAPI document as committed in `api/openapi.json` (pretty JSON, trailing newline).
+pub fn openapi_json() -> String {
+    let mut text = openapi().to_pretty_json().expect("the OpenAPI document serialises");
+    text.push('\n');
+    text
+}
+
+/// The Scalar API reference, bundled: `/docs` works without network access.
+const SCALAR_JS_GZ: &[u8] = include_bytes!("assets/scalar-standalone.js.gz");
+
+const DOCS_HTML: &str = r#"<!doctype html>
+<html>
+<head>
+  <title>crashfit API</title>
+  <meta charset="utf-8"/>
+  <meta name="viewport" content="width=device-width, initial-scale=1"/>
+</head>
+<body>
+<div id="app"></div>
+<script src="/docs/scalar.js"></script>
+<script>
+  Scalar.createApiReference('#app', { content: $spec, withDefaultFonts: false, hideClientButton: true })
+</script>
+</body>
+</html>
+"#;
+
+async fn scalar_js() -> Response {
+    (
+        [
+            (header::CONTENT_TYPE, HeaderValue::from_static("text/javascript; charset=utf-8")),
+            (header::CONTENT_ENCODING, HeaderValue::from_static("gzip")),
+            (header::CACHE_CONTROL, HeaderValue::from_static("public, max-age=86400")),
+        ],
+        SCALAR_JS_GZ,
+    )
+        .into_response()
+}
+
+async fn not_found() -> ApiError {
+    ApiError::NotFound("no such route".into())
+}
+
+/// The service's router: every route, with request ids, tracing, metrics, the body limit and,
+/// when configured, CORS and the bearer check.
+pub fn app(state: AppState) -> Router {
+    let token = state.inner.config.token.as_deref().map(Arc::from);
+    let (router, api) = routes(token);
+    let api_json: Arc<str> = Arc::from(api.to_pretty_json().unwrap_or_else(|_| "{}".into()));
+    let docs: Router<AppState> = Scalar::with_url("/docs", api).custom_html(DOCS_HTML).into();
+    let mut router = router
+        .route(
+            "/openapi.json",
+            get(move || {
+                let json = api_json.clone();
+                async move { ([(header::CONTENT_TYPE, "application/json")], json.to_string()) }
+            }),
+        )
+        .route("/docs/scalar.js", get(scalar_js))
+        .merge(docs)
+        .fallback(not_found)
+        .layer(DefaultBodyLimit::max(state.limits().max_body_bytes))
+        .layer(axum::middleware::from_fn(telemetry::track));
+    if let Some(origin) = &state.inner.cors_origin {
+        router = router.layer(
+            CorsLayer::new()
+                .allow_origin(origin.clone())
+                .allow_methods([Method::GET, Method::POST, Method::DELETE])
+                .allow_headers([header::AUTHORIZATION, header::CONTENT_TYPE])
+                .expose_headers([header::LOCATION, header::RETRY_AFTER, HeaderName::from_static("x-request-id")])
+                .max_age(Duration::from_secs(600)),
+        );
+    }
+    router
+        .layer(PropagateRequestIdLayer::x_request_id())
+        .layer(
+            TraceLayer::new_for_http()
+                .make_span_with(|req: &Request| {
+                    let id = req.headers().get("x-request-id").and_then(|v| v.to_str().ok()).unwrap_or("");
+                    tracing::info_span!("request", method = %req.method(), path = %req.uri().path(), request_id = %id)
+                })
+                .on_response(DefaultOnResponse::new().level(tracing::Level::INFO)),
+        )
+        .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))
+        .with_state(state)
+}
+
+/// Serve `state` on `listener` until `signal` resolves, then shut down gracefully: stop
+/// accepting, cancel fits (their best so far is persisted), end SSE streams, and return within
+/// about 5 s whatever the clients do.
+pub async fn serve_until(
+    listener: tokio::net::TcpListener,
+    state: AppState,
+    signal: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), ServiceError> {
+    let token = state.shutdown_token();
+    let stop_accepting = token.clone();
+    let server = axum::serve(listener, app(state.clone()))
+        .with_graceful_shutdown(async move { stop_accepting.cancelled().await })
+        .into_future();
+    let server = tokio::spawn(server);
+    signal.await;
+    tracing::info!("shutting down");
+    state.shutdown().await;
+    // Fits have persisted; SSE streams close once they have sent `done`. Connections that still
+    // linger after this are dropped.
+    match tokio::time::timeout(Duration::from_millis(1500), server).await {
+        Ok(Ok(result)) => result?,
+        Ok(Err(e)) => tracing::error!(error = %e, "server task failed"),
+        Err(_) => tracing::warn!("connections still open after the grace period; closing them"),
+    }
+    tracing::info!("stopped");
+    Ok(())
+}
+
+/// SIGTERM or SIGINT (Ctrl-C).
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {},
+        _ = term => {},
+    }
+}
+
+/// `crashfit serve`: open the store, listen on `addr` and serve until SIGTERM or SIGINT. Builds
+/// its own multi-threaded runtime.
+pub fn run(addr: SocketAddr, config: Config) -> Result<(), ServiceError> {
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    let result = runtime.block_on(async move {
+        let state = AppState::open(config)?;
+        let listener =
+            tokio::net::TcpListener::bind(addr).await.map_err(|source| ServiceError::Bind { addr, source })?;
+        let local = listener.local_addr()?;
+        tracing::info!(addr = %local, data_dir = %state.store().path().display(), "listening");
+        let upkeep = state.shutdown_token();
+        tokio::spawn(async move {
+            // Histograms and counters are aggregated lazily; keep them bounded between scrapes.
+            let mut tick = tokio::time::interval(Duration::from_secs(5));
+            loop {
+                tokio::select! {
+                    _ = tick.tick() => if let Some(h) = telemetry::prometheus() { h.run_upkeep() },
+                    _ = upkeep.cancelled() => break,
+                }
+            }
+        });
+        serve_until(listener, state, shutdown_signal()).await
+    });
+    // Blocking threads of fits that ignored the grace period must not hold the exit.
+    runtime.shutdown_timeout(Duration::from_millis(200));
+    result
+}
+
+/// `crashfit healthcheck`: `GET /healthz` on `addr` over plain HTTP/1.1; Ok when it answers 200.
+/// For container health checks, where no HTTP client is installed.
+pub fn healthcheck(addr: SocketAddr, timeout: Duration) -> Result<(), String> {
+    use std::io::{Read, Write};
+    let mut stream =
+        std::net::TcpStream::connect_timeout(&addr, timeout).map_err(|e| format!("connect {addr}: {e}"))?;
+    stream.set_read_timeout(Some(timeout)).map_err(|e| e.to_string())?;
+    stream.set_write_timeout(Some(timeout)).map_err(|e| e.to_string())?;
+    write!(stream, "GET /healthz HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").map_err(|e| e.to_string())?;
+    let mut head = [0u8; 64];
+    let n = stream.read(&mut head).map_err(|e| format!("read: {e}"))?;
+    let line = String::from_utf8_lossy(&head[..n]);
+    let status = line.split_whitespace().nth(1).unwrap_or("");
+    if status == "200" {
+        Ok(())
+    } else {
+        Err(format!("/healthz answered {:?}", line.lines().next().unwrap_or("")))
+    }
+}

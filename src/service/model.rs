@@ -1,0 +1,329 @@
+//! Response bodies of the fit resources, and the OpenAPI schemas of the core types the core does
+//! not derive them for (the fit's progress and search summaries).
+
+use std::borrow::Cow;
+
+use serde::{Deserialize, Serialize};
+use serde_json::value::RawValue;
+use utoipa::openapi::{RefOr, Schema};
+use utoipa::{IntoParams, PartialSchema, ToSchema};
+
+use crate::fit::{Snapshot, Stage, StageSummary, Stopped};
+use crate::store::{FitRecord, FitStatus, FitSummaryRecord};
+
+use super::jobs::LiveState;
+
+/// A fit: its status, latest progress and, once it has one, its report.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct FitResource {
+    /// Fit id (a UUID).
+    pub id: String,
+    /// Lifecycle status.
+    pub status: FitStatus,
+    /// The case's `name`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    /// Submission time, RFC 3339 UTC.
+    pub created_at: String,
+    /// When a worker started it, RFC 3339 UTC.
+    pub started_at: Option<String>,
+    /// When it reached a terminal status, RFC 3339 UTC.
+    pub finished_at: Option<String>,
+    /// Latest progress snapshot (null before the first one).
+    #[schema(value_type = Option<Snapshot>)]
+    pub progress: Option<Box<RawValue>>,
+    /// The `crashfit.fit/1` report: present for `done` and `cancelled` fits, and for fits
+    /// interrupted by a graceful shutdown (best result so far, `stopped: cancelled`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<crate::fit::FitReport>)]
+    pub report: Option<Box<RawValue>>,
+    /// Why the fit failed or was interrupted.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub detail: Option<String>,
+    /// Related resources.
+    pub links: FitLinks,
+}
+
+/// Where to find a fit's related resources.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct FitLinks {
+    /// This resource.
+    #[serde(rename = "self")]
+    pub this: String,
+    /// Its server-sent event stream.
+    pub events: String,
+    /// The case exactly as submitted.
+    pub case: String,
+}
+
+impl FitLinks {
+    /// The links of fit `id`.
+    pub fn of(id: &str) -> Self {
+        Self {
+            this: format!("/v1/fits/{id}"),
+            events: format!("/v1/fits/{id}/events"),
+            case: format!("/v1/fits/{id}/case"),
+        }
+    }
+}
+
+fn raw(json: Option<String>) -> Option<Box<RawValue>> {
+    json.and_then(|j| RawValue::from_string(j).ok())
+}
+
+impl FitResource {
+    /// The resource from its stored row, with the live state (fresher progress and status) of a
+    /// fit this process is running laid over it.
+    pub fn new(record: FitRecord, live: Option<&LiveState>) -> Self {
+        let (status, progress, detail) = match live {
+            // Once the row is terminal it is the whole truth (the live state may lag behind it).
+            Some(l) if !l.status.is_terminal() && !record.status.is_terminal() => (
+                l.status,
+                l.progress.as_ref().and_then(|s| serde_json::value::to_raw_value(s).ok()).or(raw(record.progress_json)),
+                record.detail,
+            ),
+            _ => (record.status, raw(record.progress_json), record.detail),
+        };
+        Self {
+            links: FitLinks::of(&record.id),
+            id: record.id,
+            status,
+            name: record.name,
+            created_at: record.created_at,
+            started_at: record.started_at,
+            finished_at: record.finished_at,
+            progress,
+            report: raw(record.report_json),
+            detail,
+        }
+    }
+}
+
+/// One fit in a list.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct FitSummary {
+    /// Fit id.
+    pub id: String,
+    /// Lifecycle status (as stored; a running fit's progress is on its own resource).
+    pub status: FitStatus,
+    /// The case's `name`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    /// Best error of the report, percent, once there is one.
+    pub error_percent: Option<f64>,
+    /// Submission time, RFC 3339 UTC.
+    pub created_at: String,
+    /// When it reached a terminal status, RFC 3339 UTC.
+    pub finished_at: Option<String>,
+    /// Related resources.
+    pub links: FitLinks,
+}
+
+impl From<FitSummaryRecord> for FitSummary {
+    fn from(r: FitSummaryRecord) -> Self {
+        Self {
+            links: FitLinks::of(&r.id),
+            id: r.id,
+            status: r.status,
+            name: r.name,
+            error_percent: r.error_percent,
+            created_at: r.created_at,
+            finished_at: r.finished_at,
+        }
+    }
+}
+
+/// A page of fits, newest first.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct FitList {
+    /// The fits on this page.
+    pub items: Vec<FitSummary>,
+    /// Pass as `cursor` to get the next (older) page; null on the last page.
+    pub next_cursor: Option<String>,
+}
+
+/// Query of `GET /v1/fits`.
+#[derive(Clone, Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
+pub struct ListParams {
+    /// Page size. Default 20; valid [1, 100].
+    pub limit: Option<usize>,
+    /// Opaque cursor from a previous page's `next_cursor`.
+    pub cursor: Option<String>,
+}
+
+/// Query of `POST /v1/fits`.
+#[derive(Clone, Debug, Default, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
+pub struct CreateParams {
+    /// Answer with the finished fit (200) if it ends within the server's wait limit (default
+    /// 30 s); otherwise the usual 202. Default false.
+    #[serde(default)]
+    pub wait: bool,
+}
+
+/// The payload of every fit event (`snapshot`, `progress`, `done`).
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct FitEvent {
+    /// Fit id.
+    pub id: String,
+    /// Lifecycle status.
+    pub status: FitStatus,
+    /// Latest progress snapshot.
+    #[schema(value_type = Option<Snapshot>)]
+    pub progress: Option<Box<RawValue>>,
+    /// Why the fit failed or was interrupted.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub detail: Option<String>,
+}
+
+impl FitEvent {
+    /// The event for a live state.
+    pub fn live(id: &str, s: &LiveState) -> Self {
+        Self {
+            id: id.into(),
+            status: s.status,
+            progress: s.progress.as_ref().and_then(|p| serde_json::value::to_raw_value(p).ok()),
+            detail: s.detail.clone(),
+        }
+    }
+
+    /// The event for a fit resource.
+    pub fn of(r: &FitResource) -> Self {
+        Self { id: r.id.clone(), status: r.status, progress: r.progress.clone(), detail: r.detail.clone() }
+    }
+}
+
+/// `GET /healthz`.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct Health {
+    /// `ok`, or `shutting_down` (with status 503).
+    pub status: String,
+    /// crashfit version.
+    pub version: String,
+}
+
+// ---------------------------------------------------------------------------------------------
+// Schemas for core types that are not derived in the core (fit/progress.rs, fit/search.rs): each
+// is a documented mirror, registered under the core type's name.
+// ---------------------------------------------------------------------------------------------
+
+macro_rules! schema_as {
+    ($core:ty, $mirror:ty, $name:literal) => {
+        impl PartialSchema for $core {
+            fn schema() -> RefOr<Schema> {
+                <$mirror as PartialSchema>::schema()
+            }
+        }
+        impl ToSchema for $core {
+            fn name() -> Cow<'static, str> {
+                Cow::Borrowed($name)
+            }
+            fn schemas(schemas: &mut Vec<(String, RefOr<Schema>)>) {
+                <$mirror as ToSchema>::schemas(schemas)
+            }
+        }
+    };
+}
+
+/// Which stage of the search is running.
+#[allow(dead_code)]
+#[derive(ToSchema)]
+#[schema(rename_all = "snake_case")]
+enum StageDoc {
+    /// Differential evolution over the whole box.
+    Global,
+    /// Nelder–Mead from the best distinct candidates.
+    Polish,
+    /// Nelder–Mead restarts at the incumbent.
+    Restart,
+    /// Finished.
+    Done,
+}
+schema_as!(Stage, StageDoc, "Stage");
+
+/// Why the search stopped.
+#[allow(dead_code)]
+#[derive(ToSchema)]
+#[schema(rename_all = "snake_case")]
+enum StoppedDoc {
+    /// Restarts stopped improving.
+    Converged,
+    /// `fit.time_limit_s` ran out.
+    TimeLimit,
+    /// `fit.max_evaluations` was reached.
+    EvaluationLimit,
+    /// Cancelled (`DELETE`, or a server shutdown).
+    Cancelled,
+}
+schema_as!(Stopped, StoppedDoc, "Stopped");
+
+/// A progress report of a running fit, sent between generations and simplex steps.
+#[allow(dead_code)]
+#[derive(ToSchema)]
+struct SnapshotDoc {
+    /// The running stage.
+    stage: Stage,
+    /// Simulations evaluated so far.
+    evaluations: u64,
+    /// Best error so far, percent (penalties included).
+    best_error_percent: f64,
+    /// The best parameters so far, in physical units (each in its `fit.vary` parameter's unit),
+    /// in `fit.vary` order.
+    best_params: Vec<f64>,
+    /// Wall time since the fit started, s.
+    elapsed_s: f64,
+}
+schema_as!(Snapshot, SnapshotDoc, "Snapshot");
+
+/// Per-stage summary of a fit.
+#[allow(dead_code)]
+#[derive(ToSchema)]
+struct StageSummaryDoc {
+    /// The stage.
+    stage: Stage,
+    /// Evaluations it spent.
+    evaluations: u64,
+    /// Best error after it, percent.
+    best_error_percent: f64,
+}
+schema_as!(StageSummary, StageSummaryDoc, "StageSummary");
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn properties<T: PartialSchema>() -> Vec<String> {
+        let json = serde_json::to_value(T::schema()).unwrap();
+        let mut keys: Vec<String> = json["properties"].as_object().unwrap().keys().cloned().collect();
+        keys.sort();
+        keys
+    }
+
+    fn keys(v: impl Serialize) -> Vec<String> {
+        let mut keys: Vec<String> = serde_json::to_value(v).unwrap().as_object().unwrap().keys().cloned().collect();
+        keys.sort();
+        keys
+    }
+
+    #[test]
+    fn mirrors_match_the_core_types() {
+        let snapshot = Snapshot {
+            stage: Stage::Global,
+            evaluations: 1,
+            best_error_percent: 1.0,
+            best_params: vec![1.0],
+            elapsed_s: 0.1,
+        };
+        assert_eq!(properties::<Snapshot>(), keys(&snapshot));
+        let summary = StageSummary { stage: Stage::Polish, evaluations: 2, best_error_percent: 0.5 };
+        assert_eq!(properties::<StageSummary>(), keys(&summary));
+        for (stage, name) in [(Stage::Global, "global"), (Stage::Done, "done")] {
+            assert_eq!(serde_json::to_value(stage).unwrap(), name);
+        }
+        let stopped = serde_json::to_value(Stopped::EvaluationLimit).unwrap();
+        assert!(serde_json::to_string(&Stopped::schema()).unwrap().contains(stopped.as_str().unwrap()));
+    }
+}

@@ -1,0 +1,104 @@
+//! `GET /v1/fits/{id}/events`: a `snapshot` event on connect, a `progress` event (with an `id`)
+//! on every change, a final `done` event, then the stream ends. Slow readers skip intermediate
+//! snapshots (the channel keeps only the latest) instead of stalling the fit.
+
+use std::convert::Infallible;
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::response::sse::{Event, KeepAlive, Sse};
+use futures_util::stream::{self, Stream};
+use tokio::sync::watch;
+use tokio_util::sync::CancellationToken;
+
+use super::jobs::{LiveFit, LiveState};
+use super::model::{FitEvent, FitResource};
+
+/// How long a stream stays open after shutdown begins, waiting for its fit's final state.
+const SHUTDOWN_GRACE: Duration = Duration::from_secs(2);
+
+enum Phase {
+    Snapshot,
+    Follow,
+    Done(FitEvent),
+    Closed,
+}
+
+struct EventStream {
+    id: String,
+    phase: Phase,
+    rx: Option<watch::Receiver<LiveState>>,
+    stored: FitEvent,
+    shutdown: CancellationToken,
+    // Keeps the live fit (and so its sender) alive for as long as someone is watching.
+    _live: Option<Arc<LiveFit>>,
+}
+
+fn event(name: &str, data: &FitEvent, id: Option<u64>) -> Event {
+    let event = Event::default().event(name).json_data(data).unwrap_or_else(|_| Event::default().event(name));
+    match id {
+        Some(id) => event.id(id.to_string()),
+        None => event,
+    }
+}
+
+/// The event stream of a fit: `live` when this process runs it, else its stored resource.
+pub fn events(
+    resource: &FitResource,
+    live: Option<Arc<LiveFit>>,
+    shutdown: CancellationToken,
+) -> Sse<impl Stream<Item = Result<Event, Infallible>>> {
+    let state = EventStream {
+        id: resource.id.clone(),
+        phase: Phase::Snapshot,
+        rx: live.as_ref().map(|l| l.subscribe()),
+        stored: FitEvent::of(resource),
+        shutdown,
+        _live: live,
+    };
+    let stream = stream::unfold(state, |mut st| async move {
+        match std::mem::replace(&mut st.phase, Phase::Closed) {
+            Phase::Closed => None,
+            Phase::Done(data) => Some((Ok(event("done", &data, None)), st)),
+            Phase::Snapshot => {
+                let (data, seq) = match &mut st.rx {
+                    Some(rx) => {
+                        let s = rx.borrow_and_update().clone();
+                        (FitEvent::live(&st.id, &s), Some(s.seq))
+                    }
+                    None => (st.stored.clone(), None),
+                };
+                st.phase = match (data.status.is_terminal(), st.rx.is_some()) {
+                    (true, _) => Phase::Done(data.clone()),
+                    (false, true) => Phase::Follow,
+                    // Not terminal, yet not ours to follow (another process owns it): stop here.
+                    (false, false) => Phase::Closed,
+                };
+                Some((Ok(event("snapshot", &data, seq)), st))
+            }
+            Phase::Follow => {
+                let shutdown = st.shutdown.clone();
+                let rx = st.rx.as_mut()?;
+                let grace = async move {
+                    shutdown.cancelled().await;
+                    tokio::time::sleep(SHUTDOWN_GRACE).await;
+                };
+                tokio::select! {
+                    changed = rx.changed() => {
+                        changed.ok()?;
+                        let s = rx.borrow_and_update().clone();
+                        let data = FitEvent::live(&st.id, &s);
+                        if s.status.is_terminal() {
+                            Some((Ok(event("done", &data, Some(s.seq))), st))
+                        } else {
+                            st.phase = Phase::Follow;
+                            Some((Ok(event("progress", &data, Some(s.seq))), st))
+                        }
+                    }
+                    _ = grace => None,
+                }
+            }
+        }
+    });
+    Sse::new(stream).keep_alive(KeepAlive::default())
+}

@@ -1,0 +1,179 @@
+//! The optimizer: recovering known impact parameters, determinism, cancellation, input errors.
+
+use std::ops::ControlFlow;
+use std::time::{Duration, Instant};
+
+use crashfit::case::{Case, CaseSpec};
+use crashfit::fit::{FitProblem, FitReport, Snapshot, Stopped};
+use crashfit::units::MPS_PER_MPH;
+
+use crate::common::{fixture_spec, run};
+
+fn problem(spec: CaseSpec) -> FitProblem {
+    FitProblem::new(Case::try_from(spec).expect("valid case")).unwrap_or_else(|p| panic!("not fittable: {p}"))
+}
+
+/// A run-out case whose only evidence is the rest pose of a known run of `fixture` (vehicle
+/// `vehicle`): the fit must find its speed and yaw rate.
+fn rest_fit(fixture: &str, vehicle: &str, speed_guess: f64) -> CaseSpec {
+    let truth = fixture_spec(fixture);
+    let rest = run(truth.clone()).vehicles.remove(0).rest;
+    let mut spec = truth;
+    spec.motion[0].at_impact.speed_mps = speed_guess;
+    spec.evidence = Some(
+        serde_json::from_value(serde_json::json!({
+            "rest": [{ "vehicle": vehicle, "position_m": rest.position_m, "heading_deg": rest.heading_deg }]
+        }))
+        .unwrap(),
+    );
+    spec.fit = Some(
+        serde_json::from_value(serde_json::json!({
+            "vary": [
+                { "param": "speed_mps", "vehicle": vehicle, "min": 5.0, "max": 30.0 },
+                { "param": "yaw_rate_dps", "vehicle": vehicle, "min": 0.0, "max": 600.0 }
+            ],
+            "seed": 3, "max_evaluations": 1500, "time_limit_s": 600
+        }))
+        .unwrap(),
+    );
+    spec
+}
+
+/// The braked-and-steered SUV (truth 15 m/s, 60 °/s).
+fn skid_fit(speed_guess: f64) -> CaseSpec {
+    rest_fit("braked_steered.json", "suv", speed_guess)
+}
+
+#[test]
+fn run_out_fit_recovers_speed_and_yaw_rate() {
+    // Truth: 15 m/s and 60 °/s (braked_steered.json). Rest pose only; tolerance 0.05 m/s, 0.5 °/s.
+    let report = problem(skid_fit(8.0)).run(&mut ()).unwrap();
+    let speed = report.params[0].value;
+    let yaw = report.params[1].value;
+    assert!((speed - 15.0).abs() < 0.05, "speed {speed}");
+    assert!((yaw - 60.0).abs() < 0.5, "yaw rate {yaw}");
+    assert!(report.error_percent < 0.05, "error {}", report.error_percent);
+    // The near-optimal ranges contain the best values.
+    for (range, p) in report.near_optimal.ranges.iter().zip(&report.params) {
+        assert!(range.min <= p.value && p.value <= range.max);
+    }
+    assert_eq!(report.case.motion[0].at_impact.speed_mps, speed);
+    assert!(!report.near_optimal.basins.is_empty());
+}
+
+fn normalised_json(report: &FitReport) -> String {
+    let mut r = report.clone();
+    r.elapsed_s = 0.0; // the one wall-clock field
+    serde_json::to_string(&r).unwrap()
+}
+
+#[test]
+fn same_seed_gives_identical_reports_on_one_and_two_threads() {
+    let mut spec = rest_fit("spin_check.json", "car", 20.0);
+    // No wall-clock stop: only a time limit may make two runs differ.
+    spec.fit.as_mut().unwrap().time_limit_s = 3600.0;
+    let p = problem(spec);
+    let on = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| p.run(&mut ()).unwrap())
+    };
+    let (one, two) = (on(1), on(2));
+    assert_ne!(one.stopped, Stopped::TimeLimit);
+    assert!(one.stages[1].evaluations > 0, "the polish ran: {:?}", one.stages);
+    assert_eq!(normalised_json(&one), normalised_json(&two));
+}
+
+#[test]
+fn cancellation_returns_the_best_so_far_promptly() {
+    // Latency = the evaluations in flight + the report's simulations of the best case, so the
+    // bound is checked on a case whose run-outs are short (the locked-wheel spin check).
+    let mut spec = rest_fit("spin_check.json", "car", 20.0);
+    spec.fit.as_mut().unwrap().max_evaluations = 1_000_000;
+    let p = problem(spec);
+    let mut requested: Option<Instant> = None;
+    let mut seen = 0u64;
+    let mut progress = |s: &Snapshot| {
+        seen = s.evaluations;
+        if s.evaluations >= 200 {
+            requested.get_or_insert_with(Instant::now);
+            return ControlFlow::Break(());
+        }
+        ControlFlow::Continue(())
+    };
+    // A pool of its own: other tests' work on the global pool must not queue ahead of ours.
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+    let report = pool.install(|| p.run(&mut progress).unwrap());
+    let latency = requested.expect("cancel requested").elapsed();
+    assert_eq!(report.stopped, Stopped::Cancelled);
+    assert!(report.error_percent.is_finite());
+    assert!(seen >= 200);
+    // The report itself (one more simulation) is included in this bound.
+    assert!(latency < Duration::from_millis(100), "returned {latency:?} after the request");
+}
+
+#[test]
+fn bad_fit_blocks_name_the_field() {
+    let cases = [
+        (serde_json::json!({ "vary": [] }), "/fit/vary"),
+        (
+            serde_json::json!({ "vary": [{ "param": "speed_mps", "vehicle": "suv", "min": 10.0, "max": 10.0 }] }),
+            "/fit/vary/0/max",
+        ),
+        (
+            serde_json::json!({ "vary": [{ "param": "speed_mps", "vehicle": "van", "min": 1.0, "max": 10.0 }] }),
+            "/fit/vary/0/vehicle",
+        ),
+        (serde_json::json!({ "vary": [{ "param": "restitution", "min": 0.0, "max": 0.5 }] }), "/fit/vary/0/param"),
+        (serde_json::json!({ "vary": [{ "param": "speed_mps", "min": 1.0, "max": 10.0 }] }), "/fit/vary/0/vehicle"),
+    ];
+    for (fit, pointer) in cases {
+        let mut spec = skid_fit(10.0);
+        spec.fit = Some(serde_json::from_value(fit).unwrap());
+        let problems = Case::try_from(spec).expect_err("must be rejected");
+        assert!(problems.0.iter().any(|p| p.pointer == pointer), "{pointer} not in {problems}");
+    }
+    // An unknown parameter name is a schema error naming the field.
+    let mut v = serde_json::to_value(skid_fit(10.0)).unwrap();
+    v["fit"]["vary"][0]["param"] = "speed_kmh".into();
+    let err = crashfit::case::parse_case(&v.to_string()).unwrap_err().to_string();
+    assert!(err.contains("/fit/vary/0/param"), "{err}");
+}
+
+/// The paper's experiment (physics.md §10.2) with crashfit's own simulator: evidence from the
+/// baseline with the E250's 360° steering ramp; speeds searched from 20–80 and 5–50 mph.
+/// Each fit takes about five minutes on two cores until the run-out is faster, so this runs with
+/// `cargo test --release -- --ignored paper_experiment`.
+#[test]
+#[ignore = "two ~5-minute fits; run with --ignored"]
+fn paper_experiment_steering_free_recovers_speeds_and_beats_no_steering() {
+    let truth = fixture_spec("flagship_tuned.json");
+    let v_true: Vec<f64> = truth.motion.iter().map(|m| m.at_impact.speed_mps).collect();
+    let free = problem(fixture_spec("fit_paper_steering_free.json")).run(&mut ()).unwrap();
+    let none = problem(fixture_spec("fit_paper_no_steering.json")).run(&mut ()).unwrap();
+    for (label, r) in [("steering free", &free), ("no steering", &none)] {
+        println!(
+            "fit {label}: error {:.3} %, speeds {:.2} / {:.2} mph, e {:.3}, mu {:.3}, {} evaluations, {:.1} s, {:?}",
+            r.error_percent,
+            r.params[0].value / MPS_PER_MPH,
+            r.params[1].value / MPS_PER_MPH,
+            r.params[2].value,
+            r.params[3].value,
+            r.evaluations,
+            r.elapsed_s,
+            r.stopped
+        );
+    }
+    // Fit (c): both speeds within 0.5 mph, error below 0.5 %.
+    for (i, v) in v_true.iter().enumerate() {
+        let miss_mph = (free.params[i].value - v).abs() / MPS_PER_MPH;
+        assert!(miss_mph < 0.5, "speed {i} off by {miss_mph} mph");
+    }
+    assert!(free.error_percent < 0.5, "fit (c) error {}", free.error_percent);
+    // Fit (a) cannot reproduce the steered run-out: clearly higher error (at least 3× and +0.3 pp).
+    assert!(
+        none.error_percent > 3.0 * free.error_percent && none.error_percent > free.error_percent + 0.3,
+        "no-steering error {} vs steering-free {}",
+        none.error_percent,
+        free.error_percent
+    );
+}
