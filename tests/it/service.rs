@@ -513,7 +513,6 @@ async fn token_guards_every_v1_route_but_not_healthz() {
 // ---------------------------------------------------------------------------------------------
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "fails under load in the last run; under investigation"]
 async fn a_fits_whole_life_over_a_socket_matches_the_library() {
     tokio::time::timeout(TEST_TIMEOUT, async {
         let dir = TempDir::new("life");
@@ -610,7 +609,6 @@ async fn wait_true_answers_with_the_report_and_lists_paginate() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "fails under load in the last run; under investigation"]
 async fn cancelling_a_running_fit_returns_within_a_second_with_the_best_so_far() {
     tokio::time::timeout(TEST_TIMEOUT, async {
         let dir = TempDir::new("cancel");
@@ -639,7 +637,6 @@ async fn cancelling_a_running_fit_returns_within_a_second_with_the_best_so_far()
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "fails under load in the last run; under investigation"]
 async fn a_full_queue_answers_503_with_retry_after() {
     tokio::time::timeout(TEST_TIMEOUT, async {
         let dir = TempDir::new("queue");
