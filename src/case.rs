@@ -636,8 +636,9 @@ pub struct CaseResult {
     pub warnings: Vec<String>,
 }
 
-/// POI farther than this outside either vehicle's outline raises `poi_outside_outline`, m.
-pub const POI_OUTSIDE_TOLERANCE_M: f64 = 0.3;
+/// POI farther than this outside either vehicle's outline raises `poi_outside_outline`, m: the
+/// same tolerance beyond which a fit penalises the evaluation.
+pub use crate::evidence::POI_OUTSIDE_TOLERANCE_M;
 /// Contact planes within this angle of the relative velocity raise `grazing_normal`, degrees.
 pub const GRAZING_ANGLE_DEG: f64 = 10.0;
 /// Energy loss below this share of the most a plastic sticking impact could dissipate
