@@ -1,6 +1,11 @@
-//! Differential evolution (DE/rand/1/bin) as an argmin [`Solver`] over the unit box
-//! (physics.md §9.3): a seeded Latin-hypercube start, one generation per iteration evaluated with
-//! argmin's parallel `bulk_cost`, and a stagnation stop.
+//! Differential evolution (DE/current-to-pbest/1/bin, after JADE) as an argmin [`Solver`] over
+//! the unit box (physics.md §9.3): a seeded Latin-hypercube start, one generation per iteration
+//! evaluated with argmin's parallel `bulk_cost`, and a stagnation stop.
+//!
+//! current-to-pbest pulls each member towards a random one of the best `p·N` while the
+//! difference vector keeps it exploring; on the fit problems it reaches the basin of the best
+//! fit in a fraction of the generations DE/rand/1 needs, which matters because every evaluation
+//! is a full collision and two run-outs.
 
 use argmin::core::{
     CostFunction, Error, PopulationState, Problem, Solver, State, TerminationReason, TerminationStatus, KV,
@@ -17,6 +22,8 @@ pub struct DeSettings {
     pub weight: f64,
     /// Crossover probability CR.
     pub crossover: f64,
+    /// Share p of the population the "pbest" member is drawn from, (0, 1].
+    pub pbest_share: f64,
     /// Population size.
     pub population: usize,
     /// Generation limit.
@@ -30,17 +37,20 @@ pub struct DeSettings {
 }
 
 impl DeSettings {
-    /// The defaults for a d-dimensional problem: F 0.7, CR 0.9, population max(20, 10·d),
-    /// 200 generations or 20,000 evaluations, stop on < 0.01 pp over 25 generations.
+    /// The defaults for a d-dimensional problem: F 0.6, CR 0.9, p 0.3, population
+    /// max(20, 8·d), 200 generations or 20,000 evaluations, stop on < 0.01 pp over 15
+    /// generations. (Smaller populations and windows converged faster but, on the paper's fit,
+    /// into a 1.5 % basin for some seeds; see docs/physics-notes.md.)
     pub fn for_dim(d: usize) -> Self {
         Self {
-            weight: 0.7,
+            weight: 0.6,
             crossover: 0.9,
-            population: (10 * d).max(20),
+            pbest_share: 0.3,
+            population: (8 * d).max(20),
             max_generations: 200,
             max_evaluations: 20_000,
             stall_improvement: 0.01,
-            stall_generations: 25,
+            stall_generations: 15,
         }
     }
 }
@@ -80,9 +90,21 @@ impl<'a, 'c> DifferentialEvolution<'a, 'c> {
         points
     }
 
-    fn trial(&self, generation: u64, i: usize) -> Vec<f64> {
+    /// Member indices by cost, best first (index order on ties: deterministic).
+    fn ranking(&self) -> Vec<usize> {
+        let mut order: Vec<usize> = (0..self.population.len()).collect();
+        order.sort_by(|&a, &b| self.population[a].1.total_cmp(&self.population[b].1).then(a.cmp(&b)));
+        order
+    }
+
+    /// The trial vector of member `i`: v = x_i + F(x_pbest − x_i) + F(x_r1 − x_r2), binomial
+    /// crossover, and a coordinate that leaves the box put halfway between the parent and the
+    /// bound (so the population does not pile up on the faces).
+    fn trial(&self, generation: u64, i: usize, ranking: &[usize]) -> Vec<f64> {
         let n = self.population.len();
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(stream_rng(self.seed, 2, generation, i as u64));
+        let top = ((self.settings.pbest_share * n as f64).ceil() as usize).clamp(1, n);
+        let pbest = ranking[rng.random_range(0..top)];
         let mut pick = |exclude: &[usize]| loop {
             let r = rng.random_range(0..n);
             if !exclude.contains(&r) {
@@ -91,14 +113,21 @@ impl<'a, 'c> DifferentialEvolution<'a, 'c> {
         };
         let r1 = pick(&[i]);
         let r2 = pick(&[i, r1]);
-        let r3 = pick(&[i, r1, r2]);
-        let (a, b, c) = (&self.population[r1].0, &self.population[r2].0, &self.population[r3].0);
+        let (best, a, b) = (&self.population[pbest].0, &self.population[r1].0, &self.population[r2].0);
         let target = &self.population[i].0;
         let forced = rng.random_range(0..self.dim);
+        let f = self.settings.weight;
         (0..self.dim)
             .map(|j| {
                 if j == forced || rng.random::<f64>() < self.settings.crossover {
-                    (a[j] + self.settings.weight * (b[j] - c[j])).clamp(0.0, 1.0)
+                    let v = target[j] + f * (best[j] - target[j]) + f * (a[j] - b[j]);
+                    if v < 0.0 {
+                        0.5 * target[j]
+                    } else if v > 1.0 {
+                        0.5 * (target[j] + 1.0)
+                    } else {
+                        v
+                    }
                 } else {
                     target[j]
                 }
@@ -122,11 +151,11 @@ where
     O: CostFunction<Param = Vec<f64>, Output = f64> + Sync,
 {
     fn name(&self) -> &str {
-        "differential evolution (DE/rand/1/bin)"
+        "differential evolution (DE/current-to-pbest/1/bin)"
     }
 
     fn init(&mut self, problem: &mut Problem<O>, state: DeState) -> Result<(DeState, Option<KV>), Error> {
-        // DE/rand/1 needs four distinct members.
+        // The mutation needs three members besides the target.
         let n = self.settings.population.max(4);
         let points = self.latin_hypercube(n);
         let costs = problem.bulk_cost(&points)?;
@@ -141,7 +170,8 @@ where
 
     fn next_iter(&mut self, problem: &mut Problem<O>, state: DeState) -> Result<(DeState, Option<KV>), Error> {
         let generation = state.get_iter() + 1;
-        let trials: Vec<Vec<f64>> = (0..self.population.len()).map(|i| self.trial(generation, i)).collect();
+        let ranking = self.ranking();
+        let trials: Vec<Vec<f64>> = (0..self.population.len()).map(|i| self.trial(generation, i, &ranking)).collect();
         let costs = problem.bulk_cost(&trials)?;
         self.evaluations += trials.len() as u64;
         self.control.archive_batch(&trials, &costs);

@@ -32,6 +32,21 @@ pub const DEFAULT_SEED: u64 = 1;
 /// Largest `fit.time_limit_s` accepted, s.
 pub const MAX_TIME_LIMIT_S: f64 = 3600.0;
 
+/// Longest RK4 step of the search's simulations, s (physics.md §7 allows up to 2 ms).
+pub const MAX_SEARCH_TIME_STEP_S: f64 = 0.002;
+/// Largest dt·µ·g/ε the search step may reach: the regularised contact band's stability limit
+/// of physics.md §7.
+pub const CONTACT_BAND_STABILITY: f64 = 1.5;
+
+/// The RK4 step the search simulates at: the longest step up to [`MAX_SEARCH_TIME_STEP_S`] that
+/// keeps the regularised contact band stable at the case's road friction, and never shorter than
+/// the case's own step. The best point is re-simulated at the case's step for the report; on the
+/// shipped cases the two steps move rest positions by under 0.5 mm (docs/physics-notes.md).
+pub fn search_time_step_s(case: &Case) -> f64 {
+    let stable = CONTACT_BAND_STABILITY * crate::tire::COULOMB_EPS_MPS / (case.friction * crate::units::G);
+    stable.min(MAX_SEARCH_TIME_STEP_S).max(case.settings.time_step_s)
+}
+
 fn default_time_limit() -> f64 {
     60.0
 }
@@ -167,8 +182,13 @@ pub const MAX_BASINS: usize = 5;
 pub struct FitReport {
     /// Always `crashfit.fit/1`.
     pub format: &'static str,
-    /// Best error, percent (penalties included; a value ≥ 100 means an unphysical best).
+    /// Error of the best parameters simulated at the case's own step, percent (penalties
+    /// included; a value ≥ 100 means an unphysical best).
     pub error_percent: f64,
+    /// The same error as the search saw it, at `search_time_step_s`, percent.
+    pub search_error_percent: f64,
+    /// RK4 step of the search's simulations, s (the case's own step or longer, ≤ 0.002).
+    pub search_time_step_s: f64,
     /// Best parameters.
     pub params: Vec<ParamValue>,
     /// The submitted case with the best values filled in.
@@ -260,13 +280,14 @@ impl FitProblem {
     /// Run with explicit settings.
     pub fn run_with(&self, settings: &SearchSettings, progress: &mut dyn Progress) -> Result<FitReport, FitError> {
         let started = std::time::Instant::now();
-        let objective = Objective { base: &self.case, space: &self.space, evidence: &self.evidence };
+        let time_step_s = search_time_step_s(&self.case);
+        let objective = Objective { base: &self.case, space: &self.space, evidence: &self.evidence, time_step_s };
         let to_physical = |x: &[f64]| self.space.values(x);
         let outcome = search(&objective, settings, progress, &to_physical);
         let values = self.space.values(&outcome.best_x);
         let applied = self.space.apply(&self.case, &values);
         let result = simulate_case(&applied)?;
-        let residuals = objective.residuals(&values).unwrap_or_default();
+        let (error_percent, residuals) = objective.score_at_case_step(&values);
         let params = self
             .space
             .params
@@ -285,7 +306,9 @@ impl FitProblem {
         let near_optimal = self.near_optimal(&outcome);
         Ok(FitReport {
             format: FIT_FORMAT,
-            error_percent: outcome.best_error_percent,
+            error_percent,
+            search_error_percent: outcome.best_error_percent,
+            search_time_step_s: time_step_s,
             params,
             case: self.space.write_back(&self.case.spec, &applied, &values),
             result,

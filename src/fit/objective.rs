@@ -34,6 +34,9 @@ pub struct Objective<'a> {
     pub space: &'a ParameterSpace,
     /// What the simulation must match.
     pub evidence: &'a Evidence,
+    /// RK4 step of the search's simulations, s ([`crate::fit::search_time_step_s`]); the report's
+    /// final numbers use the case's own step.
+    pub time_step_s: f64,
 }
 
 /// What a trial simulated, kept only as long as the buffers it points into.
@@ -44,29 +47,43 @@ struct TrialRun {
 }
 
 impl Objective<'_> {
-    /// Error % (penalties included) of normalised point `x` (clipped to [0, 1]).
+    /// Error % (penalties included) of normalised point `x` (clipped to [0, 1]), simulated at the
+    /// search step [`Objective::time_step_s`].
     pub fn error_percent(&self, x: &[f64]) -> f64 {
-        let case = self.space.apply(self.base, &self.space.values(x));
+        let mut case = self.space.apply(self.base, &self.space.values(x));
+        case.settings.time_step_s = self.time_step_s;
+        Self::evaluate(&case, self.evidence)
+    }
+
+    fn evaluate(case: &Case, evidence: &Evidence) -> f64 {
         SCRATCH.with(|cell| {
             let scratch = &mut *cell.borrow_mut();
-            match run_trial(&case, &mut scratch.buffers) {
+            match run_trial(case, &mut scratch.buffers) {
                 Err(penalty) => penalty,
                 Ok(run) => {
-                    let sims = simulated(&case, &run, &scratch.buffers);
-                    run.penalty + self.evidence.error_percent(&sims, &mut scratch.evidence)
+                    let sims = simulated(case, &run, &scratch.buffers);
+                    run.penalty + evidence.error_percent(&sims, &mut scratch.evidence)
                 }
             }
         })
     }
 
-    /// The per-target residuals of physical `values` (for the report), or the penalty that
-    /// prevented a simulation.
-    pub fn residuals(&self, values: &[f64]) -> Result<Vec<Residual>, f64> {
+    /// Error % (penalties included) and per-target residuals of physical `values`, simulated once
+    /// at the case's own step (the report's numbers). Without a simulation (a degenerate
+    /// collision, a numeric failure) the residuals are empty and the error is the penalty.
+    pub fn score_at_case_step(&self, values: &[f64]) -> (f64, Vec<Residual>) {
         let case = self.space.apply(self.base, values);
         let mut buffers = Vec::new();
-        let run = run_trial(&case, &mut buffers)?;
-        let sims = simulated(&case, &run, &buffers);
-        Ok(self.evidence.residuals(&sims, &mut EvidenceScratch::default()))
+        match run_trial(&case, &mut buffers) {
+            Err(penalty) => (penalty, Vec::new()),
+            Ok(run) => {
+                let sims = simulated(&case, &run, &buffers);
+                let mut scratch = EvidenceScratch::default();
+                let error = run.penalty + self.evidence.error_percent(&sims, &mut scratch);
+                let error = if error.is_finite() { error } else { PENALTY_INVALID_NUMERIC };
+                (error, self.evidence.residuals(&sims, &mut scratch))
+            }
+        }
     }
 }
 

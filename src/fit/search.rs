@@ -47,7 +47,7 @@ pub struct SearchSettings {
     pub max_evaluations: u64,
     /// Global stage settings.
     pub de: DeSettings,
-    /// Number of distinct DE members polished.
+    /// Number of distinct archived points polished.
     pub polish_starts: usize,
     /// Minimum normalised distance between polished starts.
     pub polish_separation: f64,
@@ -72,7 +72,7 @@ impl SearchSettings {
             max_evaluations: 60_000,
             de: DeSettings::for_dim(d),
             polish_starts: 5,
-            polish_separation: 0.1,
+            polish_separation: 0.2,
             polish_edge: 0.05,
             restart_edge: 0.02,
             restart_improvement: 0.05,
@@ -376,6 +376,24 @@ fn rotated_simplex(x0: &[f64], edge: f64, rng: &mut Xoshiro256PlusPlus) -> Vec<V
     vertices
 }
 
+/// The best `polish_starts` archived points that lie at least `polish_separation` apart (best
+/// first, archive order on ties: deterministic).
+fn distinct_best(archive: &[Evaluated], settings: &SearchSettings) -> Vec<Vec<f64>> {
+    let mut order: Vec<usize> = (0..archive.len()).collect();
+    order.sort_by(|&a, &b| archive[a].error_percent.total_cmp(&archive[b].error_percent).then(a.cmp(&b)));
+    let mut starts: Vec<Vec<f64>> = Vec::new();
+    for i in order {
+        if starts.len() >= settings.polish_starts {
+            break;
+        }
+        let x = &archive[i].x;
+        if starts.iter().all(|s| distance(s, x) >= settings.polish_separation) {
+            starts.push(x.clone());
+        }
+    }
+    starts
+}
+
 /// Euclidean distance in normalised coordinates.
 pub fn distance(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt()
@@ -397,29 +415,26 @@ pub fn search(
     // The global stage may use two thirds of the evaluation limit; polish and restarts get the rest.
     de_settings.max_evaluations = de_settings.max_evaluations.min(settings.max_evaluations * 2 / 3);
     let de = DifferentialEvolution::new(de_settings, d, settings.seed, &control);
-    let population = match Executor::new(BatchCost { objective, control: &control }, de).run() {
-        Ok(result) => result.solver.population,
-        Err(_) => Vec::new(),
-    };
+    // A stop request ends the stage with an error; what it evaluated is archived either way.
+    let _ = Executor::new(BatchCost { objective, control: &control }, de).run();
+    if control.best_error().is_infinite() {
+        // Stopped before the first generation was scored: the report still needs a best point,
+        // so score the centre of the box (one evaluation, whatever the limits say).
+        let centre = vec![0.5; d];
+        control.count();
+        let error = finite_or_penalty(objective.error_percent(&centre));
+        control.archive_batch(&[centre], &[error]);
+    }
     stages.push(StageSummary {
         stage: Stage::Global,
         evaluations: control.evaluations(),
         best_error_percent: control.best_error(),
     });
 
-    // 2. Polish: Nelder–Mead from the best distinct members, plus the user's extra starts.
-    let mut order: Vec<usize> = (0..population.len()).collect();
-    order.sort_by(|&a, &b| population[a].1.total_cmp(&population[b].1).then(a.cmp(&b)));
-    let mut starts: Vec<Vec<f64>> = Vec::new();
-    for i in order {
-        if starts.len() >= settings.polish_starts {
-            break;
-        }
-        let x = &population[i].0;
-        if starts.iter().all(|s| distance(s, x) >= settings.polish_separation) {
-            starts.push(x.clone());
-        }
-    }
+    // 2. Polish: Nelder–Mead from the best distinct points of everything evaluated so far (a
+    // converged population sits in one basin; the archive still remembers the others), plus the
+    // user's extra starts.
+    let mut starts = distinct_best(&control.archive.lock().expect("archive lock"), settings);
     starts.extend(settings.extra_starts.iter().cloned());
     let run_budget = 200 * d as u64;
     let remaining = |control: &SearchControl<'_>| settings.max_evaluations.saturating_sub(control.evaluations());

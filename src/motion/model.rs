@@ -167,6 +167,7 @@ pub fn derivative(
     y: &State,
     steer: Steer,
     a_guess: (f64, f64),
+    load_passes: usize,
     mut report: Option<&mut StageReport>,
 ) -> (State, (f64, f64)) {
     let v = inputs.vehicle;
@@ -188,14 +189,15 @@ pub fn derivative(
         v_wheel[k] = if k < 2 { (cx * cos_d + cy * sin_d, -cx * sin_d + cy * cos_d) } else { (cx, cy) };
     }
 
-    let iterations = if inputs.load_transfer && v.cg_height_m > 0.0 { LOAD_ITERATIONS } else { 1 };
+    let transfer = inputs.load_transfer && v.cg_height_m > 0.0;
+    let iterations = if transfer { load_passes.clamp(1, LOAD_ITERATIONS) } else { 1 };
     let mut a_body = a_guess;
     let mut fx = 0.0;
     let mut fy = 0.0;
     let mut moment = 0.0;
     let mut power = 0.0;
     for iteration in 0..iterations {
-        let fz = if iterations > 1 { v.wheel_loads_n(a_body) } else { v.static_fz_n };
+        let fz = if transfer { v.wheel_loads_n(a_body) } else { v.static_fz_n };
         fx = 0.0;
         fy = 0.0;
         moment = 0.0;

@@ -2,7 +2,9 @@
 
 use crate::geom::{body_to_world, Vec2};
 use crate::motion::controls::Controls;
-use crate::motion::model::{derivative, idx, StageInputs, StageReport, State, Steer, VehicleModel, N_STATES};
+use crate::motion::model::{
+    derivative, idx, StageInputs, StageReport, State, Steer, VehicleModel, LOAD_ITERATIONS, N_STATES,
+};
 
 /// Rest threshold v_rest on the CG speed and on |ω|·ρ_max, m/s.
 pub const REST_SPEED_MPS: f64 = 0.01;
@@ -183,6 +185,8 @@ pub fn simulate_runout(
     let mut peak_yaw = y[idx::OMEGA].abs();
     let mut wheel_lift = false;
     let mut a_guess = (0.0, 0.0);
+    let mut last_h = 0.0;
+    let mut a_last = (0.0, 0.0);
     let mut next_sample_t = 0.0;
     let mut report = StageReport::default();
     let dt = settings.time_step_s;
@@ -190,8 +194,10 @@ pub fn simulate_runout(
 
     loop {
         let delta0 = road_wheel(t);
-        let (k1, a_start) = derivative(&inputs, &y, Steer::new(delta0), a_guess, Some(&mut report));
-        a_guess = a_start;
+        let (k1, a_start) = derivative(&inputs, &y, Steer::new(delta0), a_guess, LOAD_ITERATIONS, Some(&mut report));
+        let jerk =
+            if last_h > 0.0 { ((a_start.0 - a_last.0) / last_h, (a_start.1 - a_last.1) / last_h) } else { (0.0, 0.0) };
+        a_last = a_start;
         // Warm-start the rolling-speed solves of this step's later stages and of the next step's
         // first stage from the solution at this accepted state (physics.md §5.2).
         inputs.rolling_hints = report.rolling_ratio;
@@ -218,9 +224,12 @@ pub fn simulate_runout(
 
         let half = Steer::new(road_wheel(t + 0.5 * h));
         // Each stage starts its load fixed point from the previous stage's accelerations.
-        let (k2, a2) = derivative(&inputs, &axpy(&y, 0.5 * h, &k1), half, a_start, None);
-        let (k3, a3) = derivative(&inputs, &axpy(&y, 0.5 * h, &k2), half, a2, None);
-        let (k4, _) = derivative(&inputs, &axpy(&y, h, &k3), Steer::new(road_wheel(t_next)), a3, None);
+        let at = |tau: f64| (a_start.0 + tau * jerk.0, a_start.1 + tau * jerk.1);
+        let (k2, _) = derivative(&inputs, &axpy(&y, 0.5 * h, &k1), half, at(0.5 * h), 1, None);
+        let (k3, _) = derivative(&inputs, &axpy(&y, 0.5 * h, &k2), half, at(0.5 * h), 1, None);
+        let (k4, _) = derivative(&inputs, &axpy(&y, h, &k3), Steer::new(road_wheel(t_next)), at(h), 1, None);
+        last_h = h;
+        a_guess = at(h);
         for i in 0..N_STATES {
             y[i] += h / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
         }
@@ -248,7 +257,7 @@ pub fn simulate_runout(
 
     // Close the record with the final state.
     let delta_end = road_wheel(t);
-    derivative(&inputs, &y, Steer::new(delta_end), a_guess, Some(&mut report));
+    derivative(&inputs, &y, Steer::new(delta_end), a_guess, LOAD_ITERATIONS, Some(&mut report));
     recorder.finish(vehicle, &y, t, &report, buffers);
     if buffers.trajectory.last().is_none_or(|s| s.t_s < t) {
         buffers.trajectory.push(sample(&y, t, delta_end));

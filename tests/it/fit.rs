@@ -139,18 +139,24 @@ fn bad_fit_blocks_name_the_field() {
     assert!(err.contains("/fit/vary/0/param"), "{err}");
 }
 
+/// A fit fixture with the wall-clock limit lifted, so the search stops for a deterministic reason.
+fn paper_fit(fixture: &str) -> FitReport {
+    let mut spec = fixture_spec(fixture);
+    spec.fit.as_mut().unwrap().time_limit_s = 3600.0;
+    let report = problem(spec).run(&mut ()).unwrap();
+    assert_ne!(report.stopped, Stopped::TimeLimit);
+    report
+}
+
 /// The paper's experiment (physics.md §10.2) with crashfit's own simulator: evidence from the
 /// baseline with the E250's 360° steering ramp; speeds searched from 20–80 and 5–50 mph.
-/// Each fit takes about five minutes on two cores until the run-out is faster, so this runs with
-/// `cargo test --release -- --ignored paper_experiment`.
 #[test]
-#[ignore = "two ~5-minute fits; run with --ignored"]
 fn paper_experiment_steering_free_recovers_speeds_and_beats_no_steering() {
     let truth = fixture_spec("flagship_tuned.json");
     let v_true: Vec<f64> = truth.motion.iter().map(|m| m.at_impact.speed_mps).collect();
-    let free = problem(fixture_spec("fit_paper_steering_free.json")).run(&mut ()).unwrap();
-    let none = problem(fixture_spec("fit_paper_no_steering.json")).run(&mut ()).unwrap();
-    for (label, r) in [("steering free", &free), ("no steering", &none)] {
+    let free = paper_fit("fit_paper_steering_free.json");
+    let none = paper_fit("fit_paper_no_steering.json");
+    for (label, r) in [("(c) steering free", &free), ("(a) no steering", &none)] {
         println!(
             "fit {label}: error {:.3} %, speeds {:.2} / {:.2} mph, e {:.3}, mu {:.3}, {} evaluations, {:.1} s, {:?}",
             r.error_percent,
