@@ -39,6 +39,25 @@ pub enum ParamKind {
 }
 
 impl ParamKind {
+    /// Every kind, in declaration order.
+    pub const ALL: [ParamKind; 10] = [
+        ParamKind::SpeedMps,
+        ParamKind::CourseDeg,
+        ParamKind::YawRateDps,
+        ParamKind::Restitution,
+        ParamKind::ImpulseRatio,
+        ParamKind::CollisionPointOffsetM,
+        ParamKind::NormalDeg,
+        ParamKind::SteeringWheelDeg,
+        ParamKind::SteeringRiseS,
+        ParamKind::BrakeFactor,
+    ];
+
+    /// The kind with this JSON name.
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.name() == name)
+    }
+
     /// The JSON name.
     pub fn name(self) -> &'static str {
         match self {
@@ -55,7 +74,8 @@ impl ParamKind {
         }
     }
 
-    fn per_vehicle(self) -> bool {
+    /// True when an entry names a `vehicle`.
+    pub fn per_vehicle(self) -> bool {
         matches!(
             self,
             ParamKind::SpeedMps
@@ -67,7 +87,8 @@ impl ParamKind {
         )
     }
 
-    fn needs_collision(self) -> bool {
+    /// True when the parameter belongs to the collision, so the case needs a `collision` block.
+    pub fn needs_collision(self) -> bool {
         matches!(
             self,
             ParamKind::Restitution | ParamKind::ImpulseRatio | ParamKind::CollisionPointOffsetM | ParamKind::NormalDeg
@@ -75,7 +96,7 @@ impl ParamKind {
     }
 
     /// The widest bounds accepted, in the parameter's unit.
-    fn limits(self) -> (f64, f64) {
+    pub fn limits(self) -> (f64, f64) {
         match self {
             ParamKind::SpeedMps => (0.0, 100.0),
             ParamKind::CourseDeg | ParamKind::NormalDeg => (-3600.0, 3600.0),
@@ -88,6 +109,77 @@ impl ParamKind {
             ParamKind::BrakeFactor => (0.0, 1.0),
         }
     }
+}
+
+/// What resolving a parameter entry (`param`, `vehicle`, `wheel`) against a case needs to know
+/// about its kind; shared by `fit.vary` and the study parameters built on [`ParamKind`].
+pub trait ParamTarget: Copy {
+    /// The JSON name.
+    fn name(self) -> &'static str;
+    /// True when an entry names a `vehicle`.
+    fn per_vehicle(self) -> bool;
+    /// True when an entry names a `wheel` (brake factors).
+    fn takes_wheel(self) -> bool;
+    /// True when the case needs a `collision` block.
+    fn needs_collision(self) -> bool;
+}
+
+impl ParamTarget for ParamKind {
+    fn name(self) -> &'static str {
+        ParamKind::name(self)
+    }
+    fn per_vehicle(self) -> bool {
+        ParamKind::per_vehicle(self)
+    }
+    fn takes_wheel(self) -> bool {
+        self == ParamKind::BrakeFactor
+    }
+    fn needs_collision(self) -> bool {
+        ParamKind::needs_collision(self)
+    }
+}
+
+/// Resolve the `vehicle` and `wheel` of a parameter entry at JSON pointer `base` against the
+/// case; `vehicles_at` is the pointer of the case's vehicle list in the submitted document.
+/// Returns `Some` of the vehicle index (itself `None` for a parameter that is not per vehicle),
+/// or `None` after adding the entry's problems.
+pub fn resolve_entry(
+    kind: impl ParamTarget,
+    vehicle: Option<&str>,
+    wheel: Option<Wheel>,
+    spec: &CaseSpec,
+    base: &str,
+    vehicles_at: &str,
+    problems: &mut Problems,
+) -> Option<Option<usize>> {
+    let before = problems.0.len();
+    let index = match (vehicle, kind.per_vehicle()) {
+        (Some(id), true) => match spec.vehicles.iter().position(|veh| veh.id == id) {
+            Some(index) => Some(index),
+            None => {
+                problems.push(format!("{base}/vehicle"), format!("no vehicle with id \"{id}\" in {vehicles_at}"));
+                None
+            }
+        },
+        (None, true) => {
+            problems.push(format!("{base}/vehicle"), format!("{} needs a vehicle", kind.name()));
+            None
+        }
+        (Some(_), false) => {
+            problems.push(format!("{base}/vehicle"), format!("{} is not per vehicle", kind.name()));
+            None
+        }
+        (None, false) => None,
+    };
+    match (kind.takes_wheel(), wheel) {
+        (true, None) => problems.push(format!("{base}/wheel"), format!("{} needs a wheel", kind.name())),
+        (false, Some(_)) => problems.push(format!("{base}/wheel"), "only brake_factor takes a wheel"),
+        _ => {}
+    }
+    if kind.needs_collision() && spec.collision.is_none() {
+        problems.push(format!("{base}/param"), format!("{} needs a collision block", kind.name()));
+    }
+    (problems.0.len() == before).then_some(index)
 }
 
 /// One `fit.vary` entry.
@@ -157,32 +249,8 @@ impl ParameterSpace {
         let mut params = Vec::with_capacity(vary.len());
         for (i, v) in vary.iter().enumerate() {
             let p = format!("{base}/{i}");
-            let vehicle = match (&v.vehicle, v.param.per_vehicle()) {
-                (Some(id), true) => match spec.vehicles.iter().position(|veh| &veh.id == id) {
-                    Some(index) => Some(index),
-                    None => {
-                        problems.push(format!("{p}/vehicle"), format!("no vehicle with id \"{id}\" in /vehicles"));
-                        None
-                    }
-                },
-                (None, true) => {
-                    problems.push(format!("{p}/vehicle"), format!("{} needs a vehicle", v.param.name()));
-                    None
-                }
-                (Some(_), false) => {
-                    problems.push(format!("{p}/vehicle"), format!("{} is not per vehicle", v.param.name()));
-                    None
-                }
-                (None, false) => None,
-            };
-            match (v.param, v.wheel) {
-                (ParamKind::BrakeFactor, None) => problems.push(format!("{p}/wheel"), "brake_factor needs a wheel"),
-                (ParamKind::BrakeFactor, Some(_)) | (_, None) => {}
-                (_, Some(_)) => problems.push(format!("{p}/wheel"), "only brake_factor takes a wheel"),
-            }
-            if v.param.needs_collision() && spec.collision.is_none() {
-                problems.push(format!("{p}/param"), format!("{} needs a collision block", v.param.name()));
-            }
+            let vehicle =
+                resolve_entry(v.param, v.vehicle.as_deref(), v.wheel, spec, &p, "/vehicles", problems).flatten();
             let (lo, hi) = v.param.limits();
             problems.range(&format!("{p}/min"), v.min, lo, hi, "");
             problems.range(&format!("{p}/max"), v.max, lo, hi, "");

@@ -5,83 +5,68 @@
 //! fit would; friction and the mass properties are set on the [`Case`] directly, rebuilding the
 //! [`VehicleModel`] so that the derived static loads follow.
 
+use std::sync::OnceLock;
+
+use serde::{Deserialize, Serialize};
+
 use crate::case::{Case, CaseSpec, ImpulseRatioSpec};
-use crate::fit::space::{Param, ParamKind, ParameterSpace};
+use crate::fit::space::{resolve_entry, Param, ParamKind, ParamTarget, ParameterSpace};
 use crate::motion::VehicleModel;
 use crate::study::spec::StudyParam;
 use crate::validate::Problems;
 use crate::vehicle::Wheel;
 
 impl StudyParam {
-    /// The JSON name.
+    /// The study's own parameters, beyond the fit's.
+    pub const CASE_PARAMS: [StudyParam; 4] =
+        [StudyParam::Friction, StudyParam::MassKg, StudyParam::YawInertiaKgm2, StudyParam::CgHeightM];
+
+    /// The JSON name (for a fit parameter, the fit's name).
     pub fn name(self) -> &'static str {
-        match self.fit_kind() {
-            Some(kind) => kind.name(),
-            None => match self {
-                StudyParam::Friction => "friction",
-                StudyParam::MassKg => "mass_kg",
-                StudyParam::YawInertiaKgm2 => "yaw_inertia_kgm2",
-                _ => "cg_height_m",
-            },
+        match self {
+            StudyParam::Fit(kind) => kind.name(),
+            StudyParam::Friction => "friction",
+            StudyParam::MassKg => "mass_kg",
+            StudyParam::YawInertiaKgm2 => "yaw_inertia_kgm2",
+            StudyParam::CgHeightM => "cg_height_m",
         }
     }
 
-    /// The fit parameter of the same name, if there is one.
-    pub fn fit_kind(self) -> Option<ParamKind> {
-        Some(match self {
-            StudyParam::SpeedMps => ParamKind::SpeedMps,
-            StudyParam::CourseDeg => ParamKind::CourseDeg,
-            StudyParam::YawRateDps => ParamKind::YawRateDps,
-            StudyParam::Restitution => ParamKind::Restitution,
-            StudyParam::ImpulseRatio => ParamKind::ImpulseRatio,
-            StudyParam::CollisionPointOffsetM => ParamKind::CollisionPointOffsetM,
-            StudyParam::NormalDeg => ParamKind::NormalDeg,
-            StudyParam::SteeringWheelDeg => ParamKind::SteeringWheelDeg,
-            StudyParam::SteeringRiseS => ParamKind::SteeringRiseS,
-            StudyParam::BrakeFactor => ParamKind::BrakeFactor,
-            StudyParam::Friction | StudyParam::MassKg | StudyParam::YawInertiaKgm2 | StudyParam::CgHeightM => {
-                return None
-            }
+    /// The parameter with this JSON name: a fit name first, then the study's own.
+    pub fn from_name(name: &str) -> Option<Self> {
+        ParamKind::from_name(name)
+            .map(StudyParam::Fit)
+            .or_else(|| Self::CASE_PARAMS.into_iter().find(|p| p.name() == name))
+    }
+
+    /// Every JSON name, fit names first.
+    pub fn names() -> &'static [&'static str] {
+        static NAMES: OnceLock<Vec<&'static str>> = OnceLock::new();
+        NAMES.get_or_init(|| {
+            ParamKind::ALL.into_iter().map(StudyParam::Fit).chain(Self::CASE_PARAMS).map(Self::name).collect()
         })
     }
 
-    fn per_vehicle(self) -> bool {
-        !matches!(
-            self,
-            StudyParam::Restitution
-                | StudyParam::ImpulseRatio
-                | StudyParam::CollisionPointOffsetM
-                | StudyParam::NormalDeg
-                | StudyParam::Friction
-        )
+    /// The fit parameter, if it is one.
+    pub fn fit_kind(self) -> Option<ParamKind> {
+        match self {
+            StudyParam::Fit(kind) => Some(kind),
+            _ => None,
+        }
     }
 
-    fn needs_collision(self) -> bool {
-        matches!(
-            self,
-            StudyParam::Restitution
-                | StudyParam::ImpulseRatio
-                | StudyParam::CollisionPointOffsetM
-                | StudyParam::NormalDeg
-        )
-    }
-
-    /// The valid range in the parameter's unit, for this case (the impulse ratio's depends on the
-    /// collision model).
+    /// The valid range in the parameter's unit, for this case: a fit parameter's widest bounds,
+    /// with the impulse ratio narrowed to what the case's collision model accepts.
     pub fn limits(self, spec: &CaseSpec) -> (f64, f64) {
         match self {
-            StudyParam::SpeedMps => (0.0, 100.0),
-            StudyParam::CourseDeg | StudyParam::NormalDeg | StudyParam::YawRateDps => (-3600.0, 3600.0),
-            StudyParam::Restitution => (0.0, 1.0),
-            StudyParam::ImpulseRatio => match spec.collision.as_ref().map(|c| (c.model, c.impulse_ratio)) {
-                Some((crate::case::CollisionModelName::Brach, ImpulseRatioSpec::Value(_))) => (-5.0, 5.0),
-                Some((_, ImpulseRatioSpec::FractionOfCritical { .. })) => (0.0, 1.0),
-                _ => (0.0, 5.0),
-            },
-            StudyParam::CollisionPointOffsetM => (-5.0, 5.0),
-            StudyParam::SteeringWheelDeg => (-1080.0, 1080.0),
-            StudyParam::SteeringRiseS => (0.01, 5.0),
-            StudyParam::BrakeFactor => (0.0, 1.0),
+            StudyParam::Fit(ParamKind::ImpulseRatio) => {
+                match spec.collision.as_ref().map(|c| (c.model, c.impulse_ratio)) {
+                    Some((crate::case::CollisionModelName::Brach, ImpulseRatioSpec::Value(_))) => (-5.0, 5.0),
+                    Some((_, ImpulseRatioSpec::FractionOfCritical { .. })) => (0.0, 1.0),
+                    _ => (0.0, 5.0),
+                }
+            }
+            StudyParam::Fit(kind) => kind.limits(),
             StudyParam::Friction => (0.01, 2.0),
             StudyParam::MassKg => (1.0, 100_000.0),
             StudyParam::YawInertiaKgm2 => (1.0, 1.0e6),
@@ -89,6 +74,64 @@ impl StudyParam {
         }
     }
 }
+
+impl ParamTarget for StudyParam {
+    fn name(self) -> &'static str {
+        StudyParam::name(self)
+    }
+    fn per_vehicle(self) -> bool {
+        match self {
+            StudyParam::Fit(kind) => kind.per_vehicle(),
+            StudyParam::Friction => false,
+            StudyParam::MassKg | StudyParam::YawInertiaKgm2 | StudyParam::CgHeightM => true,
+        }
+    }
+    fn takes_wheel(self) -> bool {
+        self.fit_kind().is_some_and(ParamTarget::takes_wheel)
+    }
+    fn needs_collision(self) -> bool {
+        self.fit_kind().is_some_and(ParamKind::needs_collision)
+    }
+}
+
+impl Serialize for StudyParam {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        serializer.serialize_str(self.name())
+    }
+}
+
+impl<'de> Deserialize<'de> for StudyParam {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        struct Name;
+        impl serde::de::Visitor<'_> for Name {
+            type Value = StudyParam;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("a study parameter name")
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<StudyParam, E> {
+                StudyParam::from_name(v).ok_or_else(|| E::unknown_variant(v, StudyParam::names()))
+            }
+        }
+        deserializer.deserialize_str(Name)
+    }
+}
+
+impl utoipa::PartialSchema for StudyParam {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        utoipa::openapi::ObjectBuilder::new()
+            .schema_type(utoipa::openapi::schema::Type::String)
+            .enum_values(Some(Self::names().iter().copied()))
+            .description(Some(
+                "A fit parameter name (`speed_mps` m/s, `course_deg` deg, `yaw_rate_dps` deg/s, `restitution`, \
+                 `impulse_ratio`, `collision_point_offset_m` m, `normal_deg` deg, `steering_wheel_deg` deg, \
+                 `steering_rise_s` s, `brake_factor` with a `wheel`), or `friction` (road µ), `mass_kg` kg, \
+                 `yaw_inertia_kgm2` kg·m², `cg_height_m` m. Per-vehicle parameters need a `vehicle`.",
+            ))
+            .into()
+    }
+}
+
+impl utoipa::ToSchema for StudyParam {}
 
 /// A resolved study parameter.
 #[derive(Clone, Debug, PartialEq)]
@@ -123,36 +166,7 @@ pub fn resolve(
     base: &str,
     problems: &mut Problems,
 ) -> Option<ResolvedParam> {
-    let before = problems.0.len();
-    let index = match (vehicle, param.per_vehicle()) {
-        (Some(id), true) => match spec.vehicles.iter().position(|v| v.id == id) {
-            Some(i) => Some(i),
-            None => {
-                problems.push(format!("{base}/vehicle"), format!("no vehicle with id \"{id}\" in /case/vehicles"));
-                None
-            }
-        },
-        (None, true) => {
-            problems.push(format!("{base}/vehicle"), format!("{} needs a vehicle", param.name()));
-            None
-        }
-        (Some(_), false) => {
-            problems.push(format!("{base}/vehicle"), format!("{} is not per vehicle", param.name()));
-            None
-        }
-        (None, false) => None,
-    };
-    match (param, wheel) {
-        (StudyParam::BrakeFactor, None) => problems.push(format!("{base}/wheel"), "brake_factor needs a wheel"),
-        (StudyParam::BrakeFactor, Some(_)) | (_, None) => {}
-        (_, Some(_)) => problems.push(format!("{base}/wheel"), "only brake_factor takes a wheel"),
-    }
-    if param.needs_collision() && spec.collision.is_none() {
-        problems.push(format!("{base}/param"), format!("{} needs a collision block in the case", param.name()));
-    }
-    if problems.0.len() > before {
-        return None;
-    }
+    let index = resolve_entry(param, vehicle, wheel, spec, base, "/case/vehicles", problems)?;
     let mut column = param.name().to_string();
     if let Some(i) = index {
         column.push(':');

@@ -3,35 +3,20 @@
 use serde::{Deserialize, Serialize};
 
 use crate::case::CaseSpec;
+use crate::fit::space::ParamKind;
 use crate::vehicle::Wheel;
 
 /// The study document format identifier.
 pub const STUDY_FORMAT: &str = "crashfit.study/1";
 
-/// A parameter a study can set: the fit names plus road friction and per-vehicle mass properties.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]
-#[serde(rename_all = "snake_case")]
+/// A parameter a study can set: any fit parameter (a `fit.vary` name, set exactly as a fit sets
+/// it), or one of the case's own quantities that a fit does not vary. In JSON it is its name
+/// (`speed_mps`, …, `friction`, `mass_kg`, `yaw_inertia_kgm2`, `cg_height_m`); see
+/// [`StudyParam::name`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum StudyParam {
-    /// Pre-impact CG speed of a vehicle, m/s (run-out case: post-impact speed).
-    SpeedMps,
-    /// Direction of a vehicle's CG velocity, degrees CCW from +X.
-    CourseDeg,
-    /// A vehicle's yaw rate at impact, deg/s.
-    YawRateDps,
-    /// Restitution e.
-    Restitution,
-    /// Impulse ratio (whichever form the case's collision model uses).
-    ImpulseRatio,
-    /// Shift of the impulse point along the nominal contact tangent, m.
-    CollisionPointOffsetM,
-    /// Direction of the contact normal, degrees CCW from +X.
-    NormalDeg,
-    /// Final angle of a vehicle's steering-wheel programme, degrees.
-    SteeringWheelDeg,
-    /// Time of the steering programme's last point, s.
-    SteeringRiseS,
-    /// Brake factor of one wheel of a vehicle (needs `wheel`).
-    BrakeFactor,
+    /// A fit parameter, in its unit (see [`ParamKind`]).
+    Fit(ParamKind),
     /// Road friction µ.
     Friction,
     /// A vehicle's mass, kg (static loads follow; the yaw inertia does not).
