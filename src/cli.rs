@@ -87,10 +87,10 @@ pub struct ServeArgs {
     /// Require `Authorization: Bearer <TOKEN>` on every /v1 route (/healthz and /metrics stay open).
     #[arg(long, env = "CRASHFIT_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
-    /// Fits running at once [default: the number of cores].
+    /// Jobs (fits and studies) running at once [default: the number of cores].
     #[arg(long)]
     pub workers: Option<usize>,
-    /// Fits that may wait for a worker before POST /v1/fits answers 503.
+    /// Jobs that may wait for a worker before POST /v1/fits or /v1/studies answers 503.
     #[arg(long, default_value_t = crate::service::Limits::default().queue_capacity)]
     pub queue: usize,
     /// Largest request body, bytes (413 above).
@@ -108,6 +108,15 @@ pub struct ServeArgs {
     /// Longest `POST /v1/fits?wait=true` waits for the fit before answering 202, s.
     #[arg(long, default_value_t = crate::service::Limits::default().wait_timeout.as_secs_f64())]
     pub wait_timeout_s: f64,
+    /// Cap on the runs of a grid or Monte Carlo study (422 above).
+    #[arg(long, default_value_t = crate::service::Limits::default().max_study_runs)]
+    pub max_study_runs: u64,
+    /// Cap on the refits of an evidence-uncertainty study (422 above).
+    #[arg(long, default_value_t = crate::service::Limits::default().max_study_refits)]
+    pub max_study_refits: u64,
+    /// Longest a study runs, s; it then ends with `stopped: time_limit` and the runs finished.
+    #[arg(long, default_value_t = crate::service::Limits::default().max_study_time.as_secs_f64())]
+    pub max_study_time_s: f64,
 }
 
 impl ServeArgs {
@@ -128,6 +137,10 @@ impl ServeArgs {
         l.max_simulation_time_s = self.max_simulation_time_s;
         l.wait_timeout = std::time::Duration::try_from_secs_f64(self.wait_timeout_s)
             .map_err(|_| "--wait-timeout-s must be a non-negative number of seconds".to_string())?;
+        l.max_study_runs = self.max_study_runs;
+        l.max_study_refits = self.max_study_refits;
+        l.max_study_time = std::time::Duration::try_from_secs_f64(self.max_study_time_s)
+            .map_err(|_| "--max-study-time-s must be a non-negative number of seconds".to_string())?;
         if self.token.as_deref() == Some("") {
             return Err("the token (--token / CRASHFIT_TOKEN) is empty".into());
         }

@@ -1,11 +1,12 @@
-//! Request bodies: bytes → JSON → `CaseSpec` → validated [`Case`], with the HTTP meaning of each
-//! failure. Syntax errors are 400 with line and column; everything about the *values* (unknown
+//! Request bodies: bytes → JSON → a request document (`CaseSpec`, a study, an analysis request)
+//! → its validated form, with the HTTP meaning of each failure. Syntax errors are 400 with line and column; everything about the *values* (unknown
 //! keys, wrong types, missing fields, out-of-range numbers) is 422 with one JSON pointer per
 //! problem, all of them in one answer.
 
 use axum::body::Bytes;
 use axum::extract::{FromRequest, Request};
 use axum::http::header;
+use serde::de::DeserializeOwned;
 use serde_json::Value;
 
 use crate::case::{Case, CaseSpec};
@@ -44,17 +45,20 @@ impl FromRequest<AppState> for JsonBody {
     }
 }
 
-/// Parse and validate a case; `caps` adds the server's own limits to the core's checks.
-pub fn parse_case(bytes: &[u8], caps: impl FnOnce(&CaseSpec, &mut Problems)) -> Result<(Case, String), ApiError> {
+/// Parse a JSON document as `T`. Syntax errors are 400; schema errors are 422, except that unknown
+/// keys are dropped and reported together with whatever else is wrong: the answer is then the
+/// document and those problems (the caller adds its own checks and fails if any problem remains).
+/// Also returns the text as submitted.
+pub fn parse_document<T: DeserializeOwned>(bytes: &[u8]) -> Result<(T, Problems, String), ApiError> {
     let text = std::str::from_utf8(bytes).map_err(|e| {
         let (line, column) = line_column(bytes, e.valid_up_to());
         ApiError::MalformedJson { detail: "the body is not UTF-8".into(), line, column }
     })?;
-    let mut value: Value = serde_json::from_str(text).map_err(|e| syntax_error(text, e))?;
+    let mut value: Value = serde_json::from_str(text).map_err(|e| syntax_error::<T>(text, e))?;
     let mut problems = Problems::default();
-    let spec = loop {
-        match serde_path_to_error::deserialize::<_, CaseSpec>(&value) {
-            Ok(spec) => break Some(spec),
+    loop {
+        match serde_path_to_error::deserialize::<_, T>(&value) {
+            Ok(doc) => return Ok((doc, problems, text.to_string())),
             Err(e) => {
                 let (pointer, unknown_key) = pointer_of(e.path(), &e.inner().to_string());
                 problems.push(pointer.clone(), e.inner().to_string());
@@ -62,15 +66,22 @@ pub fn parse_case(bytes: &[u8], caps: impl FnOnce(&CaseSpec, &mut Problems)) -> 
                 // (and the value problems behind them); any other schema error ends the walk.
                 let removed = unknown_key.is_some_and(|key| remove_key(&mut value, &pointer, &key));
                 if !removed || problems.0.len() >= MAX_SCHEMA_PROBLEMS {
-                    break None;
+                    return Err(ApiError::Invalid(problems));
                 }
             }
         }
-    };
-    let Some(spec) = spec else { return Err(ApiError::Invalid(problems)) };
-    caps(&spec, &mut problems);
-    match Case::try_from(spec) {
-        Ok(case) if problems.is_empty() => Ok((case, text.to_string())),
+    }
+}
+
+/// Parse a document and validate it with `check` (which adds its problems to the schema's);
+/// 422 with every problem when any is found.
+pub fn parse_checked<T: DeserializeOwned, V>(
+    bytes: &[u8],
+    check: impl FnOnce(T, &mut Problems) -> Result<V, Problems>,
+) -> Result<(V, String), ApiError> {
+    let (doc, mut problems, text) = parse_document::<T>(bytes)?;
+    match check(doc, &mut problems) {
+        Ok(valid) if problems.is_empty() => Ok((valid, text)),
         Ok(_) => Err(ApiError::Invalid(problems)),
         Err(more) => {
             problems.0.extend(more.0);
@@ -79,12 +90,20 @@ pub fn parse_case(bytes: &[u8], caps: impl FnOnce(&CaseSpec, &mut Problems)) -> 
     }
 }
 
+/// Parse and validate a case; `caps` adds the server's own limits to the core's checks.
+pub fn parse_case(bytes: &[u8], caps: impl FnOnce(&CaseSpec, &mut Problems)) -> Result<(Case, String), ApiError> {
+    parse_checked(bytes, |spec: CaseSpec, problems| {
+        caps(&spec, problems);
+        Case::try_from(spec)
+    })
+}
+
 /// A `serde_json` syntax error as 400 — except a number too large for f64 (`1e999`): that is
 /// well-formed JSON with an impossible value, so it is a 422 naming the field when we can find it.
-fn syntax_error(text: &str, e: serde_json::Error) -> ApiError {
+fn syntax_error<T: DeserializeOwned>(text: &str, e: serde_json::Error) -> ApiError {
     if e.to_string().starts_with("number out of range") {
         let de = &mut serde_json::Deserializer::from_str(text);
-        if let Err(typed) = serde_path_to_error::deserialize::<_, CaseSpec>(de) {
+        if let Err(typed) = serde_path_to_error::deserialize::<_, T>(de) {
             if typed.inner().to_string().starts_with("number out of range") {
                 let (pointer, _) = pointer_of(typed.path(), "");
                 let mut problems = Problems::default();

@@ -216,3 +216,79 @@ impl From<tokio::task::JoinError> for ApiError {
         ApiError::internal(e)
     }
 }
+
+/// The OpenAPI responses of the problems several endpoints share, so each handler lists only
+/// its own answers and these sets by name.
+pub mod responses {
+    use std::collections::BTreeMap;
+
+    use utoipa::openapi::header::HeaderBuilder;
+    use utoipa::openapi::response::{Response, ResponseBuilder};
+    use utoipa::openapi::{ContentBuilder, Object, Ref, RefOr, Type};
+    use utoipa::IntoResponses;
+
+    use super::PROBLEM_JSON;
+
+    fn problem(description: &str) -> ResponseBuilder {
+        let content = ContentBuilder::new().schema(Some(Ref::from_schema_name("Problem"))).build();
+        ResponseBuilder::new().description(description).content(PROBLEM_JSON, content)
+    }
+
+    fn set(entries: &[(&str, &str)]) -> BTreeMap<String, RefOr<Response>> {
+        entries.iter().map(|(status, description)| (status.to_string(), problem(description).build().into())).collect()
+    }
+
+    const UNAUTHORIZED: (&str, &str) = ("401", "Missing or wrong bearer token");
+
+    /// 400, 401, 413, 415 and 422: what any endpoint taking a JSON body can answer.
+    pub struct BodyProblems;
+
+    impl IntoResponses for BodyProblems {
+        fn responses() -> BTreeMap<String, RefOr<Response>> {
+            set(&[
+                ("400", "Malformed JSON or query"),
+                UNAUTHORIZED,
+                ("413", "Body over the limit"),
+                ("415", "Not JSON"),
+                ("422", "Invalid values, each with its JSON pointer"),
+            ])
+        }
+    }
+
+    /// 503 with `Retry-After`: a job endpoint whose queue is full or whose server is stopping.
+    pub struct QueueProblems;
+
+    impl IntoResponses for QueueProblems {
+        fn responses() -> BTreeMap<String, RefOr<Response>> {
+            let retry_after = HeaderBuilder::new()
+                .schema(Some(
+                    Object::builder()
+                        .schema_type(Type::Integer)
+                        .format(Some(utoipa::openapi::SchemaFormat::KnownFormat(utoipa::openapi::KnownFormat::Int64)))
+                        .minimum(Some(0)),
+                ))
+                .description(Some("Seconds to wait before retrying"))
+                .build();
+            let response = problem("Queue full or shutting down").header("Retry-After", retry_after).build();
+            BTreeMap::from([("503".to_string(), response.into())])
+        }
+    }
+
+    /// 401 and 404: an endpoint on one job.
+    pub struct JobProblems;
+
+    impl IntoResponses for JobProblems {
+        fn responses() -> BTreeMap<String, RefOr<Response>> {
+            set(&[UNAUTHORIZED, ("404", "Unknown id")])
+        }
+    }
+
+    /// 400 and 401: a list endpoint.
+    pub struct ListProblems;
+
+    impl IntoResponses for ListProblems {
+        fn responses() -> BTreeMap<String, RefOr<Response>> {
+            set(&[("400", "Bad query"), UNAUTHORIZED])
+        }
+    }
+}

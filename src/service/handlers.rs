@@ -11,48 +11,58 @@ use axum::Json;
 
 use crate::case::{simulate_case, CaseError, CaseResult, CaseSpec};
 use crate::fit::FitProblem;
-use crate::store::FitRecord;
+use crate::store::{JobKind, JobRecord, JobSummaryRecord};
 use crate::validate::Problems;
 
 use super::body::{parse_case, JsonBody};
+use super::error::responses::{BodyProblems, JobProblems, ListProblems, QueueProblems};
 use super::error::{ApiError, Problem};
-use super::model::{CreateParams, FitList, FitResource, FitSummary, Health, ListParams};
+use super::jobs::{result_json, JobFailure, JobOutput, LiveJob, Work};
+use super::model::{CreateParams, FitList, FitResource, Health, JobEvent, JobState, ListParams};
 use super::{sse, AppState, Limits};
 
-/// Largest page of `GET /v1/fits`.
+/// Largest page of `GET /v1/fits` and `GET /v1/studies`.
 pub const MAX_PAGE: usize = 100;
-/// Default page of `GET /v1/fits`.
+/// Default page of `GET /v1/fits` and `GET /v1/studies`.
 pub const DEFAULT_PAGE: usize = 20;
 
-fn json_response(status: StatusCode, body: Vec<u8>) -> Response {
-    (status, [(header::CONTENT_TYPE, HeaderValue::from_static("application/json"))], Body::from(body)).into_response()
+/// A `200`-style answer with a body of `content_type`.
+pub(super) fn typed_response(status: StatusCode, content_type: &'static str, body: Vec<u8>) -> Response {
+    (status, [(header::CONTENT_TYPE, HeaderValue::from_static(content_type))], Body::from(body)).into_response()
 }
 
-fn to_json(value: &impl serde::Serialize) -> Result<Vec<u8>, ApiError> {
+pub(super) fn json_response(status: StatusCode, body: Vec<u8>) -> Response {
+    typed_response(status, "application/json", body)
+}
+
+pub(super) fn to_json(value: &impl serde::Serialize) -> Result<Vec<u8>, ApiError> {
     serde_json::to_vec(value).map_err(ApiError::internal)
 }
 
-/// The server's caps on simulation, as extra problems.
-fn simulation_caps(limits: &Limits, spec: &CaseSpec, problems: &mut Problems) {
+/// The server's caps on simulation, as extra problems; `base` is the pointer of the case in the
+/// submitted document (empty when the case is the document).
+pub(super) fn simulation_caps(limits: &Limits, spec: &CaseSpec, base: &str, problems: &mut Problems) {
     let t = spec.simulation.max_time_s;
     if t.is_finite() && t > limits.max_simulation_time_s {
         problems.push(
-            "/simulation/max_time_s",
+            format!("{base}/simulation/max_time_s"),
             format!("{t} s exceeds this server's cap of {} s", limits.max_simulation_time_s),
         );
     }
 }
 
+/// The server's cap on a fit's wall-clock limit `time_limit_s` at `pointer`, as a problem.
+pub(super) fn fit_time_cap(limits: &Limits, time_limit_s: f64, pointer: &str, problems: &mut Problems) {
+    if time_limit_s.is_finite() && time_limit_s > limits.max_fit_time_s {
+        problems.push(pointer, format!("{time_limit_s} s exceeds this server's cap of {} s", limits.max_fit_time_s));
+    }
+}
+
 /// The server's caps on fits (and on their simulations), as extra problems.
 fn fit_caps(limits: &Limits, spec: &CaseSpec, problems: &mut Problems) {
-    simulation_caps(limits, spec, problems);
+    simulation_caps(limits, spec, "", problems);
     if let Some(fit) = &spec.fit {
-        if fit.time_limit_s.is_finite() && fit.time_limit_s > limits.max_fit_time_s {
-            problems.push(
-                "/fit/time_limit_s",
-                format!("{} s exceeds this server's cap of {} s", fit.time_limit_s, limits.max_fit_time_s),
-            );
-        }
+        fit_time_cap(limits, fit.time_limit_s, "/fit/time_limit_s", problems);
         if fit.max_evaluations > limits.max_fit_evaluations {
             problems.push(
                 "/fit/max_evaluations",
@@ -89,11 +99,7 @@ fn simulation_error(spec: &CaseSpec, e: CaseError) -> ApiError {
     request_body(content = CaseSpec, content_type = "application/json", description = "A `crashfit.case/1` document"),
     responses(
         (status = 200, description = "The simulation result", body = CaseResult),
-        (status = 400, description = "Malformed JSON", body = Problem, content_type = "application/problem+json"),
-        (status = 401, description = "Missing or wrong bearer token", body = Problem, content_type = "application/problem+json"),
-        (status = 413, description = "Body over the limit", body = Problem, content_type = "application/problem+json"),
-        (status = 415, description = "Not JSON", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Invalid values, each with its JSON pointer", body = Problem, content_type = "application/problem+json"),
+        BodyProblems,
     ),
     security((), ("bearer" = []))
 )]
@@ -103,7 +109,7 @@ pub async fn simulate(State(state): State<AppState>, JsonBody(bytes): JsonBody) 
     let span = tracing::Span::current();
     let body = tokio::task::spawn_blocking(move || {
         let _entered = span.enter();
-        let (case, _) = parse_case(&bytes, |spec, problems| simulation_caps(&limits, spec, problems))?;
+        let (case, _) = parse_case(&bytes, |spec, problems| simulation_caps(&limits, spec, "", problems))?;
         let result = simulate_case(&case).map_err(|e| simulation_error(&case.spec, e))?;
         to_json(&result)
     })
@@ -111,27 +117,115 @@ pub async fn simulate(State(state): State<AppState>, JsonBody(bytes): JsonBody) 
     Ok(json_response(StatusCode::OK, body))
 }
 
-async fn load(state: &AppState, id: String) -> Result<FitRecord, ApiError> {
+/// The stored job of `kind` with this id; 404 for an unknown id (or one of the other kind).
+pub(super) async fn load(state: &AppState, kind: JobKind, id: String) -> Result<JobRecord, ApiError> {
     let store = state.inner.store.clone();
     let lookup = id.clone();
-    tokio::task::spawn_blocking(move || store.get(&lookup))
+    tokio::task::spawn_blocking(move || store.get(kind, &lookup))
         .await??
-        .ok_or_else(|| ApiError::NotFound(format!("no fit with id {id:?}")))
+        .ok_or_else(|| ApiError::NotFound(format!("no {kind} with id {id:?}")))
+}
+
+/// The stored row of a job and, when this process runs it, its live state.
+pub(super) async fn load_with_live(
+    state: &AppState,
+    kind: JobKind,
+    id: String,
+) -> Result<(JobRecord, Option<super::jobs::LiveState>), ApiError> {
+    let live = state.inner.jobs.live(kind, &id).map(|l| l.current());
+    Ok((load(state, kind, id).await?, live))
 }
 
 async fn resource(state: &AppState, id: String) -> Result<FitResource, ApiError> {
-    let live = state.inner.jobs.live(&id).map(|l| l.current());
-    let record = load(state, id).await?;
+    let (record, live) = load_with_live(state, JobKind::Fit, id).await?;
     Ok(FitResource::new(record, live.as_ref()))
 }
 
-fn fit_response(status: StatusCode, resource: &FitResource) -> Result<Response, ApiError> {
+/// A job resource as JSON; a `202` also carries `Location: location`.
+pub(super) fn job_response(
+    status: StatusCode,
+    resource: &impl serde::Serialize,
+    location: &str,
+) -> Result<Response, ApiError> {
     let mut res = json_response(status, to_json(resource)?);
     if status == StatusCode::ACCEPTED {
-        let location = HeaderValue::try_from(resource.links.this.as_str()).map_err(ApiError::internal)?;
+        let location = HeaderValue::try_from(location).map_err(ApiError::internal)?;
         res.headers_mut().insert(header::LOCATION, location);
     }
     Ok(res)
+}
+
+fn fit_response(status: StatusCode, resource: &FitResource) -> Result<Response, ApiError> {
+    job_response(status, resource, &resource.links.this)
+}
+
+/// A page of jobs of `kind` for a list query, newest first, and the cursor of the next page.
+pub(super) async fn list_page(
+    state: &AppState,
+    kind: JobKind,
+    query: Result<Query<ListParams>, QueryRejection>,
+) -> Result<(Vec<JobSummaryRecord>, Option<String>), ApiError> {
+    let Query(params) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
+    let limit = params.limit.unwrap_or(DEFAULT_PAGE);
+    if !(1..=MAX_PAGE).contains(&limit) {
+        return Err(ApiError::BadRequest(format!("limit must lie in [1, {MAX_PAGE}]")));
+    }
+    let before = match params.cursor.as_deref() {
+        None => None,
+        Some(c) => Some(
+            c.parse::<i64>()
+                .ok()
+                .filter(|&s| s > 0)
+                .ok_or_else(|| ApiError::BadRequest(format!("bad cursor {c:?}")))?,
+        ),
+    };
+    let store = state.inner.store.clone();
+    let mut rows = tokio::task::spawn_blocking(move || store.list(kind, limit + 1, before)).await??;
+    let next_cursor = if rows.len() > limit {
+        rows.truncate(limit);
+        rows.last().map(|r| r.seq.to_string())
+    } else {
+        None
+    };
+    Ok((rows, next_cursor))
+}
+
+/// Cancel the live job of `kind` with this id and wait up to the cancel limit for it to stop:
+/// true when it did. 404 for an unknown id, 409 for a job that has finished (or that another
+/// process on this data directory owns).
+pub(super) async fn cancel_job(state: &AppState, kind: JobKind, id: &str) -> Result<bool, ApiError> {
+    let Some(live) = state.inner.jobs.cancel(kind, id) else {
+        let record = load(state, kind, id.to_string()).await?;
+        return Err(ApiError::Conflict(if record.status.is_terminal() {
+            format!("{kind} {} has already finished (status {})", record.id, record.status)
+        } else {
+            format!("{kind} {} is {} in another server process on this data directory", record.id, record.status)
+        }));
+    };
+    Ok(live.wait_terminal(state.limits().cancel_wait).await)
+}
+
+/// The event stream of a job of `kind`, from its stored state or live when this process runs it.
+pub(super) async fn job_events(state: &AppState, kind: JobKind, id: String) -> Result<Response, ApiError> {
+    let live: Option<std::sync::Arc<LiveJob>> = state.inner.jobs.live(kind, &id);
+    let record = load(state, kind, id).await?;
+    let (job, _) = JobState::new(record, live.as_ref().map(|l| l.current()).as_ref());
+    Ok(sse::events(JobEvent::of(&job), live, state.inner.jobs.shutdown_token().clone()).into_response())
+}
+
+/// Submit `work` as a job of `kind` with its submitted document; with `wait`, wait up to the
+/// server's wait limit for it to finish. Returns the live job and whether it finished.
+pub(super) async fn submit_job(
+    state: &AppState,
+    kind: JobKind,
+    work: Work,
+    input_json: String,
+    name: Option<String>,
+    wait: bool,
+) -> Result<(std::sync::Arc<LiveJob>, bool), ApiError> {
+    let live = state.inner.jobs.submit(kind, work, input_json, name).await?;
+    let finished = wait && live.wait_terminal(state.limits().wait_timeout).await;
+    Ok((live, finished))
 }
 
 /// Start a fit.
@@ -150,14 +244,8 @@ fn fit_response(status: StatusCode, resource: &FitResource) -> Result<Response, 
         (status = 200, description = "`wait=true`: the finished fit", body = FitResource),
         (status = 202, description = "Accepted; follow `Location`", body = FitResource,
             headers(("Location" = String, description = "The fit's URL"))),
-        (status = 400, description = "Malformed JSON or query", body = Problem, content_type = "application/problem+json"),
-        (status = 401, description = "Missing or wrong bearer token", body = Problem, content_type = "application/problem+json"),
-        (status = 413, description = "Body over the limit", body = Problem, content_type = "application/problem+json"),
-        (status = 415, description = "Not JSON", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Invalid values, each with its JSON pointer", body = Problem, content_type = "application/problem+json"),
-        (status = 503, description = "Queue full or shutting down",
-            body = Problem, content_type = "application/problem+json",
-            headers(("Retry-After" = u64, description = "Seconds to wait before retrying"))),
+        BodyProblems,
+        QueueProblems,
     ),
     security((), ("bearer" = []))
 )]
@@ -174,8 +262,8 @@ pub async fn create_fit(
     })
     .await??;
     let name = problem.case.spec.name.clone();
-    let live = state.inner.jobs.submit(problem, case_json, name).await?;
-    let finished = params.wait && live.wait_terminal(state.limits().wait_timeout).await;
+    let work: Work = Box::new(move |progress| fit_work(&problem, progress));
+    let (live, finished) = submit_job(&state, JobKind::Fit, work, case_json, name, params.wait).await?;
     let resource = resource(&state, live.id.clone()).await?;
     fit_response(if finished { StatusCode::OK } else { StatusCode::ACCEPTED }, &resource)
 }
@@ -188,8 +276,7 @@ pub async fn create_fit(
     params(ListParams),
     responses(
         (status = 200, description = "A page of fits", body = FitList),
-        (status = 400, description = "Bad query", body = Problem, content_type = "application/problem+json"),
-        (status = 401, description = "Missing or wrong bearer token", body = Problem, content_type = "application/problem+json"),
+        ListProblems,
     ),
     security((), ("bearer" = []))
 )]
@@ -197,29 +284,8 @@ pub async fn list_fits(
     State(state): State<AppState>,
     query: Result<Query<ListParams>, QueryRejection>,
 ) -> Result<Json<FitList>, ApiError> {
-    let Query(params) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
-    let limit = params.limit.unwrap_or(DEFAULT_PAGE);
-    if !(1..=MAX_PAGE).contains(&limit) {
-        return Err(ApiError::BadRequest(format!("limit must lie in [1, {MAX_PAGE}]")));
-    }
-    let before = match params.cursor.as_deref() {
-        None => None,
-        Some(c) => Some(
-            c.parse::<i64>()
-                .ok()
-                .filter(|&s| s > 0)
-                .ok_or_else(|| ApiError::BadRequest(format!("bad cursor {c:?}")))?,
-        ),
-    };
-    let store = state.inner.store.clone();
-    let mut rows = tokio::task::spawn_blocking(move || store.list(limit + 1, before)).await??;
-    let next_cursor = if rows.len() > limit {
-        rows.truncate(limit);
-        rows.last().map(|r| r.seq.to_string())
-    } else {
-        None
-    };
-    Ok(Json(FitList { items: rows.into_iter().map(FitSummary::from).collect(), next_cursor }))
+    let (rows, next_cursor) = list_page(&state, JobKind::Fit, query).await?;
+    Ok(Json(FitList { items: rows.into_iter().map(Into::into).collect(), next_cursor }))
 }
 
 /// A fit: status, progress and, when it has finished, its report.
@@ -230,8 +296,7 @@ pub async fn list_fits(
     params(("id" = String, Path, description = "Fit id")),
     responses(
         (status = 200, description = "The fit", body = FitResource),
-        (status = 401, description = "Missing or wrong bearer token", body = Problem, content_type = "application/problem+json"),
-        (status = 404, description = "Unknown id", body = Problem, content_type = "application/problem+json"),
+        JobProblems,
     ),
     security((), ("bearer" = []))
 )]
@@ -253,22 +318,13 @@ pub async fn get_fit(State(state): State<AppState>, Path(id): Path<String>) -> R
     responses(
         (status = 200, description = "Cancelled; the fit as it ended", body = FitResource),
         (status = 202, description = "Cancel requested; still stopping", body = FitResource),
-        (status = 401, description = "Missing or wrong bearer token", body = Problem, content_type = "application/problem+json"),
-        (status = 404, description = "Unknown id", body = Problem, content_type = "application/problem+json"),
+        JobProblems,
         (status = 409, description = "Already finished", body = Problem, content_type = "application/problem+json"),
     ),
     security((), ("bearer" = []))
 )]
 pub async fn cancel_fit(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
-    let Some(live) = state.inner.jobs.cancel(&id) else {
-        let record = load(&state, id).await?;
-        return Err(ApiError::Conflict(if record.status.is_terminal() {
-            format!("fit {} has already finished (status {})", record.id, record.status)
-        } else {
-            format!("fit {} is {} in another server process on this data directory", record.id, record.status)
-        }));
-    };
-    let stopped = live.wait_terminal(state.limits().cancel_wait).await;
+    let stopped = cancel_job(&state, JobKind::Fit, &id).await?;
     let resource = resource(&state, id).await?;
     fit_response(if stopped { StatusCode::OK } else { StatusCode::ACCEPTED }, &resource)
 }
@@ -276,7 +332,7 @@ pub async fn cancel_fit(State(state): State<AppState>, Path(id): Path<String>) -
 /// Follow a fit's progress (server-sent events).
 ///
 /// Event `snapshot` on connect, `progress` (with an `id`) on every change, then `done` when the
-/// fit reaches a terminal status, and the stream ends. Every event's data is a `FitEvent`; fetch
+/// fit reaches a terminal status, and the stream ends. Every event's data is a `JobEvent`; fetch
 /// the fit for its report. A stream for a finished fit sends `snapshot` and `done` at once.
 #[utoipa::path(
     get,
@@ -284,17 +340,14 @@ pub async fn cancel_fit(State(state): State<AppState>, Path(id): Path<String>) -
     tag = "fits",
     params(("id" = String, Path, description = "Fit id")),
     responses(
-        (status = 200, description = "Event stream; each event's `data` is a FitEvent",
-            content_type = "text/event-stream", body = super::model::FitEvent),
-        (status = 401, description = "Missing or wrong bearer token", body = Problem, content_type = "application/problem+json"),
-        (status = 404, description = "Unknown id", body = Problem, content_type = "application/problem+json"),
+        (status = 200, description = "Event stream; each event's `data` is a JobEvent",
+            content_type = "text/event-stream", body = super::model::JobEvent),
+        JobProblems,
     ),
     security((), ("bearer" = []))
 )]
 pub async fn fit_events(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
-    let live = state.inner.jobs.live(&id);
-    let resource = resource(&state, id).await?;
-    Ok(sse::events(&resource, live, state.inner.jobs.shutdown_token().clone()).into_response())
+    job_events(&state, JobKind::Fit, id).await
 }
 
 /// The case of a fit, exactly as submitted.
@@ -305,13 +358,12 @@ pub async fn fit_events(State(state): State<AppState>, Path(id): Path<String>) -
     params(("id" = String, Path, description = "Fit id")),
     responses(
         (status = 200, description = "The submitted `crashfit.case/1` document", body = CaseSpec),
-        (status = 401, description = "Missing or wrong bearer token", body = Problem, content_type = "application/problem+json"),
-        (status = 404, description = "Unknown id", body = Problem, content_type = "application/problem+json"),
+        JobProblems,
     ),
     security((), ("bearer" = []))
 )]
 pub async fn fit_case(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
-    Ok(json_response(StatusCode::OK, load(&state, id).await?.case_json.into_bytes()))
+    Ok(json_response(StatusCode::OK, load(&state, JobKind::Fit, id).await?.input_json.into_bytes()))
 }
 
 /// Liveness: `200` while serving, `503` once shutdown has begun. Never needs the token.
@@ -353,5 +405,17 @@ pub async fn metrics(State(state): State<AppState>) -> Result<Response, ApiError
         .into_response())
 }
 
-/// How long `DELETE` waits for a running fit to stop by default.
+/// A fit's work: run the search; its report is the result.
+fn fit_work(problem: &FitProblem, progress: &mut dyn crate::fit::Progress) -> Result<JobOutput, JobFailure> {
+    // The best case failed to simulate: a property of the submitted case, so the user sees it.
+    let report = problem.run(progress).map_err(|e| JobFailure::Input(e.to_string()))?;
+    Ok(JobOutput {
+        stopped_early: report.stopped == crate::fit::Stopped::Cancelled,
+        result_json: result_json(&report)?,
+        error_percent: Some(report.error_percent),
+        ..JobOutput::default()
+    })
+}
+
+/// How long `DELETE` waits for a running job to stop by default.
 pub const DEFAULT_CANCEL_WAIT: Duration = Duration::from_secs(2);

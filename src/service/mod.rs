@@ -12,12 +12,14 @@
 //! load, so silently re-running it would hand back a different answer than the one asked for at
 //! submission time. Its case is kept (`GET /v1/fits/{id}/case`) so the user can resubmit it.
 
+pub mod analysis;
 pub mod body;
 pub mod error;
 pub mod handlers;
 pub mod jobs;
 pub mod model;
 pub mod sse;
+pub mod studies;
 pub mod telemetry;
 
 use std::future::{Future, IntoFuture};
@@ -49,12 +51,13 @@ pub use error::{ApiError, Problem};
 pub use telemetry::{init_tracing, LogFormat};
 
 /// Server-side limits; all but `simulate_concurrency`, `cancel_wait` and `retry_after_s` are options
-/// of `crashfit serve`.
+/// of `crashfit serve`. Fits and studies share the workers and the queue.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Limits {
-    /// Fits running at once. Default: the number of cores.
+    /// Jobs (fits and studies) running at once. Default: the number of cores.
     pub workers: usize,
-    /// Fits waiting beyond the running ones before `POST /v1/fits` answers 503. Default 16.
+    /// Jobs waiting beyond the running ones before `POST /v1/fits` or `POST /v1/studies` answers
+    /// 503. Default 16.
     pub queue_capacity: usize,
     /// Largest request body, bytes (413 above). Default 1 MiB.
     pub max_body_bytes: usize,
@@ -72,6 +75,13 @@ pub struct Limits {
     pub cancel_wait: Duration,
     /// `Retry-After` of a 503 for a full queue, s. Default 10.
     pub retry_after_s: u64,
+    /// Cap on the runs of a grid or Monte Carlo study (422 above). Default 100,000.
+    pub max_study_runs: u64,
+    /// Cap on the refits of an evidence-uncertainty study (422 above). Default 100.
+    pub max_study_refits: u64,
+    /// Longest a study runs; it then ends `done` with `stopped: time_limit` and the runs finished
+    /// by then. Default 600 s.
+    pub max_study_time: Duration,
 }
 
 /// The number of cores (1 when unknown).
@@ -92,6 +102,9 @@ impl Default for Limits {
             wait_timeout: Duration::from_secs(30),
             cancel_wait: handlers::DEFAULT_CANCEL_WAIT,
             retry_after_s: 10,
+            max_study_runs: crate::study::DEFAULT_MAX_RUNS,
+            max_study_refits: 100,
+            max_study_time: Duration::from_secs(600),
         }
     }
 }
@@ -204,7 +217,8 @@ impl AppState {
     info(
         title = "crashfit",
         description = "Traffic-collision reconstruction: simulate a case (impulse-momentum collision and \
-post-impact run-outs) or fit it to scene evidence. JSON uses SI units with the unit in every key \
+post-impact run-outs), fit it to scene evidence, run sensitivity studies, or evaluate the paper's \
+drag-factor and segment-speed equations. JSON uses SI units with the unit in every key \
 (`_m`, `_kg`, `_s`, `_mps`, `_j`) and angles in degrees (`_deg`, `_dps`). Errors are RFC 9457 \
 `application/problem+json`.",
         license(name = "MIT OR Apache-2.0")
@@ -212,10 +226,13 @@ post-impact run-outs) or fit it to scene evidence. JSON uses SI units with the u
     tags(
         (name = "simulate", description = "Synchronous simulation of a case"),
         (name = "fits", description = "Fits as persisted jobs: create, follow, cancel, list"),
+        (name = "studies", description = "Sensitivity studies as persisted jobs: create, follow, cancel, list, CSV, plot"),
+        (name = "analysis", description = "The paper's drag-factor and segment-speed equations (synchronous)"),
         (name = "operations", description = "Health and metrics (never need the token)")
     ),
     modifiers(&BearerScheme),
-    components(schemas(crate::validate::FieldProblem, crate::store::FitStatus))
+    paths(studies::study_csv),
+    components(schemas(Problem, crate::validate::FieldProblem, crate::store::JobStatus))
 )]
 struct ApiDoc;
 
@@ -243,7 +260,14 @@ fn routes(token: Option<Arc<str>>) -> (Router<AppState>, utoipa::openapi::OpenAp
         .routes(routes!(handlers::create_fit, handlers::list_fits))
         .routes(routes!(handlers::get_fit, handlers::cancel_fit))
         .routes(routes!(handlers::fit_events))
-        .routes(routes!(handlers::fit_case));
+        .routes(routes!(handlers::fit_case))
+        .routes(routes!(studies::create_study, studies::list_studies))
+        .routes(routes!(studies::get_study, studies::cancel_study))
+        .routes(routes!(studies::study_events))
+        .routes(routes!(studies::study_document))
+        .routes(routes!(studies::study_plot))
+        .routes(routes!(analysis::drag_factor))
+        .routes(routes!(analysis::segment_speeds));
     if let Some(token) = token {
         v1 = v1.route_layer(axum::middleware::from_fn(move |req: Request, next: Next| {
             let token = token.clone();

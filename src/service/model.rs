@@ -1,4 +1,4 @@
-//! Response bodies of the fit resources, and the OpenAPI schemas of the core types the core does
+//! Response bodies of the job resources (fits and studies), and the OpenAPI schemas of the core types the core does
 //! not derive them for (the fit's progress and search summaries).
 
 use std::borrow::Cow;
@@ -9,18 +9,18 @@ use utoipa::openapi::{RefOr, Schema};
 use utoipa::{IntoParams, PartialSchema, ToSchema};
 
 use crate::fit::{Snapshot, Stage, StageSummary, Stopped};
-use crate::store::{FitRecord, FitStatus, FitSummaryRecord};
+use crate::store::{JobRecord, JobStatus, JobSummaryRecord};
 
 use super::jobs::LiveState;
 
-/// A fit: its status, latest progress and, once it has one, its report.
+/// The state every job resource (fit or study) carries.
 #[derive(Clone, Debug, Serialize, ToSchema)]
-pub struct FitResource {
-    /// Fit id (a UUID).
+pub struct JobState {
+    /// Job id (a UUID).
     pub id: String,
     /// Lifecycle status.
-    pub status: FitStatus,
-    /// The case's `name`.
+    pub status: JobStatus,
+    /// The submitted document's `name`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub name: Option<String>,
     /// Submission time, RFC 3339 UTC.
@@ -32,16 +32,63 @@ pub struct FitResource {
     /// Latest progress snapshot (null before the first one).
     #[schema(value_type = Option<Snapshot>)]
     pub progress: Option<Box<RawValue>>,
+    /// Why the job failed or was interrupted.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub detail: Option<String>,
+}
+
+fn raw(json: Option<String>) -> Option<Box<RawValue>> {
+    json.and_then(|j| RawValue::from_string(j).ok())
+}
+
+impl JobState {
+    /// The state of a stored row, with the live state (fresher progress and status) of a job this
+    /// process is running laid over it; also returns the row's result JSON.
+    pub fn new(record: JobRecord, live: Option<&LiveState>) -> (Self, Option<Box<RawValue>>) {
+        let (status, progress) = match live {
+            // Once the row is terminal it is the whole truth (the live state may lag behind it).
+            Some(l) if !l.status.is_terminal() && !record.status.is_terminal() => (
+                l.status,
+                l.progress.as_ref().and_then(|s| serde_json::value::to_raw_value(s).ok()).or(raw(record.progress_json)),
+            ),
+            _ => (record.status, raw(record.progress_json)),
+        };
+        let state = Self {
+            id: record.id,
+            status,
+            name: record.name,
+            created_at: record.created_at,
+            started_at: record.started_at,
+            finished_at: record.finished_at,
+            progress,
+            detail: record.detail,
+        };
+        (state, raw(record.result_json))
+    }
+}
+
+/// A fit: its status, latest progress and, once it has one, its report.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct FitResource {
+    /// Status, progress and timestamps.
+    #[serde(flatten)]
+    pub job: JobState,
     /// The `crashfit.fit/1` report: present for `done` and `cancelled` fits, and for fits
     /// interrupted by a graceful shutdown (best result so far, `stopped: cancelled`).
     #[serde(skip_serializing_if = "Option::is_none")]
     #[schema(value_type = Option<crate::fit::FitReport>)]
     pub report: Option<Box<RawValue>>,
-    /// Why the fit failed or was interrupted.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub detail: Option<String>,
     /// Related resources.
     pub links: FitLinks,
+}
+
+impl FitResource {
+    /// The resource of a stored fit and, when this process runs it, its live state.
+    pub fn new(record: JobRecord, live: Option<&LiveState>) -> Self {
+        let links = FitLinks::of(&record.id);
+        let (job, report) = JobState::new(record, live);
+        Self { job, report, links }
+    }
 }
 
 /// Where to find a fit's related resources.
@@ -67,62 +114,82 @@ impl FitLinks {
     }
 }
 
-fn raw(json: Option<String>) -> Option<Box<RawValue>> {
-    json.and_then(|j| RawValue::from_string(j).ok())
+/// A study: its status, latest progress and, once it has one, its result.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct StudyResource {
+    /// Status, progress (`evaluations` counts finished runs) and timestamps.
+    #[serde(flatten)]
+    pub job: JobState,
+    /// The `crashfit.study_result/1` document, the same as `crashfit study` prints: present for
+    /// `done` and `cancelled` studies, and for studies interrupted by a graceful shutdown (the runs
+    /// finished before it; `stopped` says why it ended).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<Object>)]
+    pub result: Option<Box<RawValue>>,
+    /// Related resources.
+    pub links: StudyLinks,
 }
 
-impl FitResource {
-    /// The resource from its stored row, with the live state (fresher progress and status) of a
-    /// fit this process is running laid over it.
-    pub fn new(record: FitRecord, live: Option<&LiveState>) -> Self {
-        let (status, progress, detail) = match live {
-            // Once the row is terminal it is the whole truth (the live state may lag behind it).
-            Some(l) if !l.status.is_terminal() && !record.status.is_terminal() => (
-                l.status,
-                l.progress.as_ref().and_then(|s| serde_json::value::to_raw_value(s).ok()).or(raw(record.progress_json)),
-                record.detail,
-            ),
-            _ => (record.status, raw(record.progress_json), record.detail),
-        };
+impl StudyResource {
+    /// The resource of a stored study and, when this process runs it, its live state.
+    pub fn new(record: JobRecord, live: Option<&LiveState>) -> Self {
+        let links = StudyLinks::of(&record.id);
+        let (job, result) = JobState::new(record, live);
+        Self { job, result, links }
+    }
+}
+
+/// Where to find a study's related resources.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct StudyLinks {
+    /// This resource.
+    #[serde(rename = "self")]
+    pub this: String,
+    /// Its server-sent event stream.
+    pub events: String,
+    /// The study document exactly as submitted.
+    pub study: String,
+    /// The result table as CSV (once there is a result).
+    pub csv: String,
+    /// The result plot as SVG (once there is a result).
+    pub plot: String,
+}
+
+impl StudyLinks {
+    /// The links of study `id`.
+    pub fn of(id: &str) -> Self {
         Self {
-            links: FitLinks::of(&record.id),
-            id: record.id,
-            status,
-            name: record.name,
-            created_at: record.created_at,
-            started_at: record.started_at,
-            finished_at: record.finished_at,
-            progress,
-            report: raw(record.report_json),
-            detail,
+            this: format!("/v1/studies/{id}"),
+            events: format!("/v1/studies/{id}/events"),
+            study: format!("/v1/studies/{id}/study"),
+            csv: format!("/v1/studies/{id}.csv"),
+            plot: format!("/v1/studies/{id}/plot.svg"),
         }
     }
 }
 
-/// One fit in a list.
+/// The fields of one job in a list.
 #[derive(Clone, Debug, Serialize, ToSchema)]
-pub struct FitSummary {
-    /// Fit id.
+pub struct JobSummary {
+    /// Job id.
     pub id: String,
-    /// Lifecycle status (as stored; a running fit's progress is on its own resource).
-    pub status: FitStatus,
-    /// The case's `name`.
+    /// Lifecycle status (as stored; a running job's progress is on its own resource).
+    pub status: JobStatus,
+    /// The submitted document's `name`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub name: Option<String>,
-    /// Best error of the report, percent, once there is one.
+    /// Best evidence error of the result, percent, once there is one (fits, and studies whose case
+    /// has evidence).
     pub error_percent: Option<f64>,
     /// Submission time, RFC 3339 UTC.
     pub created_at: String,
     /// When it reached a terminal status, RFC 3339 UTC.
     pub finished_at: Option<String>,
-    /// Related resources.
-    pub links: FitLinks,
 }
 
-impl From<FitSummaryRecord> for FitSummary {
-    fn from(r: FitSummaryRecord) -> Self {
+impl From<JobSummaryRecord> for JobSummary {
+    fn from(r: JobSummaryRecord) -> Self {
         Self {
-            links: FitLinks::of(&r.id),
             id: r.id,
             status: r.status,
             name: r.name,
@@ -130,6 +197,38 @@ impl From<FitSummaryRecord> for FitSummary {
             created_at: r.created_at,
             finished_at: r.finished_at,
         }
+    }
+}
+
+/// One fit in a list.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct FitSummary {
+    /// The fit's id, status and times.
+    #[serde(flatten)]
+    pub job: JobSummary,
+    /// Related resources.
+    pub links: FitLinks,
+}
+
+impl From<JobSummaryRecord> for FitSummary {
+    fn from(r: JobSummaryRecord) -> Self {
+        Self { links: FitLinks::of(&r.id), job: r.into() }
+    }
+}
+
+/// One study in a list.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct StudySummary {
+    /// The study's id, status and times.
+    #[serde(flatten)]
+    pub job: JobSummary,
+    /// Related resources.
+    pub links: StudyLinks,
+}
+
+impl From<JobSummaryRecord> for StudySummary {
+    fn from(r: JobSummaryRecord) -> Self {
+        Self { links: StudyLinks::of(&r.id), job: r.into() }
     }
 }
 
@@ -142,7 +241,16 @@ pub struct FitList {
     pub next_cursor: Option<String>,
 }
 
-/// Query of `GET /v1/fits`.
+/// A page of studies, newest first.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct StudyList {
+    /// The studies on this page.
+    pub items: Vec<StudySummary>,
+    /// Pass as `cursor` to get the next (older) page; null on the last page.
+    pub next_cursor: Option<String>,
+}
+
+/// Query of `GET /v1/fits` and `GET /v1/studies`.
 #[derive(Clone, Debug, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
@@ -164,22 +272,22 @@ pub struct CreateParams {
     pub wait: bool,
 }
 
-/// The payload of every fit event (`snapshot`, `progress`, `done`).
+/// The payload of every job event (`snapshot`, `progress`, `done`) of a fit or a study.
 #[derive(Clone, Debug, Serialize, ToSchema)]
-pub struct FitEvent {
-    /// Fit id.
+pub struct JobEvent {
+    /// Job id.
     pub id: String,
     /// Lifecycle status.
-    pub status: FitStatus,
+    pub status: JobStatus,
     /// Latest progress snapshot.
     #[schema(value_type = Option<Snapshot>)]
     pub progress: Option<Box<RawValue>>,
-    /// Why the fit failed or was interrupted.
+    /// Why the job failed or was interrupted.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub detail: Option<String>,
 }
 
-impl FitEvent {
+impl JobEvent {
     /// The event for a live state.
     pub fn live(id: &str, s: &LiveState) -> Self {
         Self {
@@ -190,9 +298,9 @@ impl FitEvent {
         }
     }
 
-    /// The event for a fit resource.
-    pub fn of(r: &FitResource) -> Self {
-        Self { id: r.id.clone(), status: r.status, progress: r.progress.clone(), detail: r.detail.clone() }
+    /// The event for a job's resource state.
+    pub fn of(job: &JobState) -> Self {
+        Self { id: job.id.clone(), status: job.status, progress: job.progress.clone(), detail: job.detail.clone() }
     }
 }
 
@@ -260,18 +368,20 @@ enum StoppedDoc {
 }
 schema_as!(Stopped, StoppedDoc, "Stopped");
 
-/// A progress report of a running fit, sent between generations and simplex steps.
+/// A progress report of a running job: a fit's between generations and simplex steps, a study's
+/// after every batch of runs.
 #[allow(dead_code)]
 #[derive(ToSchema)]
 struct SnapshotDoc {
-    /// The running stage.
+    /// The running stage (a study: `global` while running, `done` after its last run).
     stage: Stage,
-    /// Simulations evaluated so far.
+    /// Fit: simulations evaluated so far. Study: runs (or refits) finished so far.
     evaluations: u64,
-    /// Best error so far, percent (penalties included).
+    /// Best error so far, percent (penalties included); for a study the lowest evidence error
+    /// of its runs, null when the case has no evidence.
     best_error_percent: f64,
-    /// The best parameters so far, in physical units (each in its `fit.vary` parameter's unit),
-    /// in `fit.vary` order.
+    /// The best parameters so far, in physical units (each in its parameter's unit), in
+    /// `fit.vary` order; for a study the parameter values of the run with the lowest error.
     best_params: Vec<f64>,
     /// Wall time since the fit started, s.
     elapsed_s: f64,

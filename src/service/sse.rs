@@ -1,6 +1,7 @@
-//! `GET /v1/fits/{id}/events`: a `snapshot` event on connect, a `progress` event (with an `id`)
-//! on every change, a final `done` event, then the stream ends. Slow readers skip intermediate
-//! snapshots (the channel keeps only the latest) instead of stalling the fit.
+//! `GET /v1/fits/{id}/events` and `GET /v1/studies/{id}/events`: a `snapshot` event on connect, a
+//! `progress` event (with an `id`) on every change, a final `done` event, then the stream ends.
+//! Slow readers skip intermediate snapshots (the channel keeps only the latest) instead of
+//! stalling the job.
 
 use std::convert::Infallible;
 use std::sync::Arc;
@@ -11,16 +12,16 @@ use futures_util::stream::{self, Stream};
 use tokio::sync::watch;
 use tokio_util::sync::CancellationToken;
 
-use super::jobs::{LiveFit, LiveState};
-use super::model::{FitEvent, FitResource};
+use super::jobs::{LiveJob, LiveState};
+use super::model::JobEvent;
 
-/// How long a stream stays open after shutdown begins, waiting for its fit's final state.
+/// How long a stream stays open after shutdown begins, waiting for its job's final state.
 const SHUTDOWN_GRACE: Duration = Duration::from_secs(2);
 
 enum Phase {
     Snapshot,
     Follow,
-    Done(FitEvent),
+    Done(JobEvent),
     Closed,
 }
 
@@ -28,13 +29,13 @@ struct EventStream {
     id: String,
     phase: Phase,
     rx: Option<watch::Receiver<LiveState>>,
-    stored: FitEvent,
+    stored: JobEvent,
     shutdown: CancellationToken,
-    // Keeps the live fit (and so its sender) alive for as long as someone is watching.
-    _live: Option<Arc<LiveFit>>,
+    // Keeps the live job (and so its sender) alive for as long as someone is watching.
+    _live: Option<Arc<LiveJob>>,
 }
 
-fn event(name: &str, data: &FitEvent, id: Option<u64>) -> Event {
+fn event(name: &str, data: &JobEvent, id: Option<u64>) -> Event {
     let event = Event::default().event(name).json_data(data).unwrap_or_else(|_| Event::default().event(name));
     match id {
         Some(id) => event.id(id.to_string()),
@@ -42,17 +43,17 @@ fn event(name: &str, data: &FitEvent, id: Option<u64>) -> Event {
     }
 }
 
-/// The event stream of a fit: `live` when this process runs it, else its stored resource.
+/// The event stream of a job: `live` when this process runs it, else its `stored` state.
 pub fn events(
-    resource: &FitResource,
-    live: Option<Arc<LiveFit>>,
+    stored: JobEvent,
+    live: Option<Arc<LiveJob>>,
     shutdown: CancellationToken,
 ) -> Sse<impl Stream<Item = Result<Event, Infallible>>> {
     let state = EventStream {
-        id: resource.id.clone(),
+        id: stored.id.clone(),
         phase: Phase::Snapshot,
         rx: live.as_ref().map(|l| l.subscribe()),
-        stored: FitEvent::of(resource),
+        stored,
         shutdown,
         _live: live,
     };
@@ -64,7 +65,7 @@ pub fn events(
                 let (data, seq) = match &mut st.rx {
                     Some(rx) => {
                         let s = rx.borrow_and_update().clone();
-                        (FitEvent::live(&st.id, &s), Some(s.seq))
+                        (JobEvent::live(&st.id, &s), Some(s.seq))
                     }
                     None => (st.stored.clone(), None),
                 };
@@ -87,7 +88,7 @@ pub fn events(
                     changed = rx.changed() => {
                         changed.ok()?;
                         let s = rx.borrow_and_update().clone();
-                        let data = FitEvent::live(&st.id, &s);
+                        let data = JobEvent::live(&st.id, &s);
                         if s.status.is_terminal() {
                             Some((Ok(event("done", &data, Some(s.seq))), st))
                         } else {

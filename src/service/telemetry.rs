@@ -9,7 +9,7 @@ use axum::middleware::Next;
 use axum::response::Response;
 use metrics_exporter_prometheus::{Matcher, PrometheusBuilder, PrometheusHandle};
 
-use crate::store::FitStatus;
+use crate::store::{JobKind, JobStatus};
 
 use super::error::ApiError;
 use super::AppState;
@@ -72,6 +72,11 @@ fn describe() {
     describe_counter!("crashfit_fits_finished_total", "Fits this process finished, by status");
     describe_counter!("crashfit_fit_evaluations_total", "Simulations evaluated by fits");
     describe_gauge!("crashfit_fit_evaluations_per_second", "Evaluation rate summed over running fits");
+    describe_gauge!("crashfit_studies_queued", "Studies waiting for a worker in this process");
+    describe_gauge!("crashfit_studies_running", "Studies running in this process");
+    describe_gauge!("crashfit_studies_finished", "Stored studies per terminal status");
+    describe_counter!("crashfit_studies_finished_total", "Studies this process finished, by status");
+    describe_counter!("crashfit_study_runs_total", "Runs (or refits) finished by studies");
 }
 
 /// Middleware: count every request and time it to its response head, labelled by the route
@@ -95,16 +100,18 @@ pub async fn render(state: &AppState) -> Result<String, ApiError> {
     let Some(handle) = prometheus() else {
         return Ok("# another metrics recorder is installed in this process\n".into());
     };
-    let store = state.inner.store.clone();
-    let counts = tokio::task::spawn_blocking(move || store.count_by_status()).await??;
-    for status in FitStatus::ALL.into_iter().filter(|s| s.is_terminal()) {
-        let n = counts.iter().find(|(s, _)| *s == status).map_or(0, |(_, n)| *n);
-        metrics::gauge!("crashfit_fits_finished", "status" => status.as_str()).set(n as f64);
+    for (kind, gauge) in [(JobKind::Fit, "crashfit_fits_finished"), (JobKind::Study, "crashfit_studies_finished")] {
+        let store = state.inner.store.clone();
+        let counts = tokio::task::spawn_blocking(move || store.count_by_status(kind)).await??;
+        for status in JobStatus::ALL.into_iter().filter(|s| s.is_terminal()) {
+            let n = counts.iter().find(|(s, _)| *s == status).map_or(0, |(_, n)| *n);
+            metrics::gauge!(gauge, "status" => status.as_str()).set(n as f64);
+        }
     }
     let rate: f64 = state
         .inner
         .jobs
-        .live_states()
+        .live_states(JobKind::Fit)
         .iter()
         .filter_map(|s| s.progress.as_ref())
         .filter(|p| p.elapsed_s > 0.0)

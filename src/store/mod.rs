@@ -1,11 +1,15 @@
 //! The embedded job store: one SQLite database (rusqlite, bundled) in the service's data
-//! directory, holding every submitted fit — its case, status, last progress snapshot, final report
-//! and timestamps.
+//! directory, holding every submitted job — fits and studies, told apart by [`JobKind`] — with its
+//! submitted document, status, last progress snapshot, result and timestamps.
 //!
 //! The database runs in WAL mode with `synchronous = NORMAL`: a committed transaction survives the
 //! process being killed (`kill -9`); only a power loss can drop the last few. Every status change
 //! is a guarded `UPDATE … WHERE status IN (…)`, so a worker that outlives its store's view of the
-//! world (a fit already marked `interrupted` by a newer process) cannot overwrite it.
+//! world (a job already marked `interrupted` by a newer process) cannot overwrite it.
+//!
+//! Schema history (`PRAGMA user_version`): 1 had one table `fits`; 2 renames it `jobs`, adds the
+//! `kind` column (existing rows become fits) and a study's rendered `result_csv` and `result_svg`,
+//! so a data directory written by an older crashfit opens unchanged.
 //!
 //! Methods are synchronous and short; async callers run them on the blocking pool.
 
@@ -19,57 +23,84 @@ use serde::{Deserialize, Serialize};
 pub const DATABASE_FILE: &str = "crashfit.sqlite3";
 
 /// Schema version written to `PRAGMA user_version`.
-const SCHEMA_VERSION: i64 = 1;
+const SCHEMA_VERSION: i64 = 2;
 
-/// The lifecycle of a fit.
+/// What a job computes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum JobKind {
+    /// A fit of a case to its evidence (`crashfit.fit/1` report).
+    Fit,
+    /// A sensitivity study (`crashfit.study_result/1`, its CSV table and SVG plot).
+    Study,
+}
+
+impl JobKind {
+    /// The stored name, also the singular used in messages.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            JobKind::Fit => "fit",
+            JobKind::Study => "study",
+        }
+    }
+}
+
+impl std::fmt::Display for JobKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// The lifecycle of a job (fit or study).
 ///
-/// `queued → running → done | cancelled | failed | interrupted`; a queued fit can also go straight
+/// `queued → running → done | cancelled | failed | interrupted`; a queued job can also go straight
 /// to `cancelled` or `interrupted`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
-pub enum FitStatus {
+pub enum JobStatus {
     /// Accepted, waiting for a worker.
     Queued,
-    /// A worker is running the search.
+    /// A worker is running it.
     Running,
-    /// Finished by its own limits (converged, time or evaluation limit); the report is final.
+    /// Finished by its own limits (a fit: converged, time or evaluation limit; a study: every run,
+    /// or the server's time cap); the result is final.
     Done,
-    /// Cancelled by `DELETE`; the report holds the best result found before the cancel.
+    /// Cancelled by `DELETE`; the result holds what was found before the cancel (a fit's best so
+    /// far, a study's finished runs).
     Cancelled,
-    /// The fit could not finish (e.g. its best case failed to simulate); `detail` says why.
+    /// The job could not finish (e.g. a fit's best case failed to simulate); `detail` says why.
     Failed,
-    /// The server stopped while the fit was queued or running. After a graceful shutdown the
-    /// report holds the best result so far; after a crash only the last persisted progress
-    /// remains. The submitted case is kept: resubmit it to run the fit again.
+    /// The server stopped while the job was queued or running. After a graceful shutdown the
+    /// result holds what was found so far; after a crash only the last persisted progress
+    /// remains. The submitted document is kept: resubmit it to run the job again.
     Interrupted,
 }
 
-impl FitStatus {
+impl JobStatus {
     /// Every status, in lifecycle order.
-    pub const ALL: [FitStatus; 6] = [
-        FitStatus::Queued,
-        FitStatus::Running,
-        FitStatus::Done,
-        FitStatus::Cancelled,
-        FitStatus::Failed,
-        FitStatus::Interrupted,
+    pub const ALL: [JobStatus; 6] = [
+        JobStatus::Queued,
+        JobStatus::Running,
+        JobStatus::Done,
+        JobStatus::Cancelled,
+        JobStatus::Failed,
+        JobStatus::Interrupted,
     ];
 
     /// The stored and serialised name.
     pub fn as_str(self) -> &'static str {
         match self {
-            FitStatus::Queued => "queued",
-            FitStatus::Running => "running",
-            FitStatus::Done => "done",
-            FitStatus::Cancelled => "cancelled",
-            FitStatus::Failed => "failed",
-            FitStatus::Interrupted => "interrupted",
+            JobStatus::Queued => "queued",
+            JobStatus::Running => "running",
+            JobStatus::Done => "done",
+            JobStatus::Cancelled => "cancelled",
+            JobStatus::Failed => "failed",
+            JobStatus::Interrupted => "interrupted",
         }
     }
 
-    /// True once nothing will change the fit any more.
+    /// True once nothing will change the job any more.
     pub fn is_terminal(self) -> bool {
-        !matches!(self, FitStatus::Queued | FitStatus::Running)
+        !matches!(self, JobStatus::Queued | JobStatus::Running)
     }
 
     fn parse(s: &str) -> Option<Self> {
@@ -77,7 +108,7 @@ impl FitStatus {
     }
 }
 
-impl std::fmt::Display for FitStatus {
+impl std::fmt::Display for JobStatus {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.as_str())
     }
@@ -106,33 +137,40 @@ pub enum StoreError {
     /// A stored row holds a value this version cannot read.
     #[error("corrupt row {id}: {what}")]
     Corrupt {
-        /// The fit id.
+        /// The job id.
         id: String,
         /// What is wrong.
         what: String,
     },
 }
 
-/// A stored fit, everything included.
+/// A stored job, everything included.
 #[derive(Clone, Debug, PartialEq)]
-pub struct FitRecord {
+pub struct JobRecord {
     /// Insertion order, strictly increasing; the list cursor.
     pub seq: i64,
     /// Public id.
     pub id: String,
+    /// What it computes.
+    pub kind: JobKind,
     /// Current status.
-    pub status: FitStatus,
-    /// The case's `name`, if any.
+    pub status: JobStatus,
+    /// The submitted document's `name`, if any.
     pub name: Option<String>,
-    /// The case exactly as submitted (JSON text).
-    pub case_json: String,
-    /// The last persisted progress snapshot (JSON), if the fit ever reported.
+    /// The document exactly as submitted (JSON text): a fit's case, a study's study.
+    pub input_json: String,
+    /// The last persisted progress snapshot (JSON), if the job ever reported.
     pub progress_json: Option<String>,
-    /// The `crashfit.fit/1` report (JSON), once there is one.
-    pub report_json: Option<String>,
-    /// Why the fit failed or was interrupted.
+    /// The result (JSON), once there is one: a fit's `crashfit.fit/1` report, a study's
+    /// `crashfit.study_result/1`.
+    pub result_json: Option<String>,
+    /// A study's table as CSV, once there is a result.
+    pub result_csv: Option<String>,
+    /// A study's plot as SVG, once there is a result that can be drawn.
+    pub result_svg: Option<String>,
+    /// Why the job failed or was interrupted.
     pub detail: Option<String>,
-    /// Best error of the report, percent.
+    /// Best evidence error of the result, percent (fits; studies whose case has evidence).
     pub error_percent: Option<f64>,
     /// RFC 3339 UTC time of submission.
     pub created_at: String,
@@ -142,18 +180,18 @@ pub struct FitRecord {
     pub finished_at: Option<String>,
 }
 
-/// A stored fit without its (possibly large) case, progress and report.
+/// A stored job without its (possibly large) document, progress and result.
 #[derive(Clone, Debug, PartialEq)]
-pub struct FitSummaryRecord {
+pub struct JobSummaryRecord {
     /// Insertion order; the list cursor.
     pub seq: i64,
     /// Public id.
     pub id: String,
     /// Current status.
-    pub status: FitStatus,
-    /// The case's `name`, if any.
+    pub status: JobStatus,
+    /// The submitted document's `name`, if any.
     pub name: Option<String>,
-    /// Best error of the report, percent.
+    /// Best evidence error of the result, percent.
     pub error_percent: Option<f64>,
     /// RFC 3339 UTC time of submission.
     pub created_at: String,
@@ -161,14 +199,18 @@ pub struct FitSummaryRecord {
     pub finished_at: Option<String>,
 }
 
-/// The terminal write of a fit.
+/// The terminal write of a job.
 #[derive(Clone, Copy, Debug)]
 pub struct Finish<'a> {
     /// The terminal status.
-    pub status: FitStatus,
-    /// The report JSON, when the search produced one.
-    pub report_json: Option<&'a str>,
-    /// The report's best error, percent.
+    pub status: JobStatus,
+    /// The result JSON, when the job produced one.
+    pub result_json: Option<&'a str>,
+    /// A study's table as CSV.
+    pub result_csv: Option<&'a str>,
+    /// A study's plot as SVG.
+    pub result_svg: Option<&'a str>,
+    /// The result's best evidence error, percent.
     pub error_percent: Option<f64>,
     /// The last progress snapshot JSON (kept when `None`).
     pub progress_json: Option<&'a str>,
@@ -176,10 +218,25 @@ pub struct Finish<'a> {
     pub detail: Option<&'a str>,
 }
 
+impl<'a> Finish<'a> {
+    /// An end without a result (a job cancelled or interrupted before it started, or failed).
+    pub fn without_result(status: JobStatus, detail: Option<&'a str>) -> Self {
+        Self {
+            status,
+            result_json: None,
+            result_csv: None,
+            result_svg: None,
+            error_percent: None,
+            progress_json: None,
+            detail,
+        }
+    }
+}
+
 const NOW: &str = "strftime('%Y-%m-%dT%H:%M:%fZ', 'now')";
 
 /// The job store. Cheap to share behind an `Arc`; one connection, serialised by a mutex (writes
-/// are small and rare next to a fit's run time).
+/// are small and rare next to a job's run time).
 #[derive(Debug)]
 pub struct Store {
     conn: Mutex<Connection>,
@@ -187,9 +244,9 @@ pub struct Store {
 }
 
 impl Store {
-    /// Open (creating if needed) the store in `data_dir` and mark every fit that was queued or
-    /// running as `interrupted`: the process that owned it is gone. Returns the store and how many
-    /// fits were marked.
+    /// Open (creating if needed) the store in `data_dir`, migrating an older schema, and mark every
+    /// job that was queued or running as `interrupted`: the process that owned it is gone. Returns
+    /// the store and how many jobs were marked.
     pub fn open(data_dir: &Path) -> Result<(Self, usize), StoreError> {
         std::fs::create_dir_all(data_dir)
             .map_err(|source| StoreError::DataDir { path: data_dir.to_path_buf(), source })?;
@@ -202,7 +259,7 @@ impl Store {
         migrate(&conn)?;
         let store = Self { conn: Mutex::new(conn), path };
         let interrupted = store.interrupt_unfinished(
-            "the server stopped before this fit finished (it is not re-run automatically: resubmit its case)",
+            "the server stopped before this job finished (it is not re-run automatically: resubmit its document)",
         )?;
         Ok((store, interrupted))
     }
@@ -218,48 +275,60 @@ impl Store {
         self.conn.lock().unwrap_or_else(|p| p.into_inner())
     }
 
-    /// Record a new queued fit.
-    pub fn insert_queued(&self, id: &str, name: Option<&str>, case_json: &str) -> Result<i64, StoreError> {
+    /// Record a new queued job of `kind` with its submitted document.
+    pub fn insert_queued(
+        &self,
+        kind: JobKind,
+        id: &str,
+        name: Option<&str>,
+        input_json: &str,
+    ) -> Result<i64, StoreError> {
         let conn = self.conn();
         conn.execute(
-            &format!("INSERT INTO fits (id, status, name, case_json, created_at) VALUES (?1, 'queued', ?2, ?3, {NOW})"),
-            params![id, name, case_json],
+            &format!(
+                "INSERT INTO jobs (kind, id, status, name, input_json, created_at)
+                 VALUES (?1, ?2, 'queued', ?3, ?4, {NOW})"
+            ),
+            params![kind.as_str(), id, name, input_json],
         )?;
         Ok(conn.last_insert_rowid())
     }
 
-    /// `queued → running`; false when the fit was no longer queued.
+    /// `queued → running`; false when the job was no longer queued.
     pub fn mark_running(&self, id: &str) -> Result<bool, StoreError> {
         let n = self.conn().execute(
-            &format!("UPDATE fits SET status = 'running', started_at = {NOW} WHERE id = ?1 AND status = 'queued'"),
+            &format!("UPDATE jobs SET status = 'running', started_at = {NOW} WHERE id = ?1 AND status = 'queued'"),
             params![id],
         )?;
         Ok(n == 1)
     }
 
-    /// Persist the latest progress of a running fit; false when it is no longer running.
+    /// Persist the latest progress of a running job; false when it is no longer running.
     pub fn save_progress(&self, id: &str, progress_json: &str) -> Result<bool, StoreError> {
         let n = self.conn().execute(
-            "UPDATE fits SET progress_json = ?2 WHERE id = ?1 AND status = 'running'",
+            "UPDATE jobs SET progress_json = ?2 WHERE id = ?1 AND status = 'running'",
             params![id, progress_json],
         )?;
         Ok(n == 1)
     }
 
-    /// Move a queued or running fit to its terminal status; false when it had already left those
+    /// Move a queued or running job to its terminal status; false when it had already left those
     /// (finished, or interrupted by a newer process on the same directory).
     pub fn finish(&self, id: &str, finish: &Finish<'_>) -> Result<bool, StoreError> {
         debug_assert!(finish.status.is_terminal());
         let n = self.conn().execute(
             &format!(
-                "UPDATE fits SET status = ?2, report_json = ?3, error_percent = ?4,
-                     progress_json = COALESCE(?5, progress_json), detail = ?6, finished_at = {NOW}
+                "UPDATE jobs SET status = ?2, result_json = ?3, result_csv = ?4, result_svg = ?5,
+                     error_percent = ?6, progress_json = COALESCE(?7, progress_json), detail = ?8,
+                     finished_at = {NOW}
                  WHERE id = ?1 AND status IN ('queued', 'running')"
             ),
             params![
                 id,
                 finish.status.as_str(),
-                finish.report_json,
+                finish.result_json,
+                finish.result_csv,
+                finish.result_svg,
                 finish.error_percent,
                 finish.progress_json,
                 finish.detail
@@ -268,42 +337,45 @@ impl Store {
         Ok(n == 1)
     }
 
-    /// Mark every queued or running fit `interrupted` with `detail`; returns how many.
+    /// Mark every queued or running job `interrupted` with `detail`; returns how many.
     pub fn interrupt_unfinished(&self, detail: &str) -> Result<usize, StoreError> {
         Ok(self.conn().execute(
             &format!(
-                "UPDATE fits SET status = 'interrupted', detail = ?1, finished_at = {NOW}
+                "UPDATE jobs SET status = 'interrupted', detail = ?1, finished_at = {NOW}
                  WHERE status IN ('queued', 'running')"
             ),
             params![detail],
         )?)
     }
 
-    /// One fit, or `None` for an unknown id.
-    pub fn get(&self, id: &str) -> Result<Option<FitRecord>, StoreError> {
+    /// One job of `kind`, or `None` for an unknown id (or one of the other kind).
+    pub fn get(&self, kind: JobKind, id: &str) -> Result<Option<JobRecord>, StoreError> {
         let conn = self.conn();
         let row = conn
             .query_row(
-                "SELECT seq, id, status, name, case_json, progress_json, report_json, detail, error_percent,
-                        created_at, started_at, finished_at
-                 FROM fits WHERE id = ?1",
-                params![id],
+                "SELECT seq, id, status, name, input_json, progress_json, result_json, result_csv, result_svg,
+                        detail, error_percent, created_at, started_at, finished_at
+                 FROM jobs WHERE id = ?1 AND kind = ?2",
+                params![id, kind.as_str()],
                 |r| {
                     Ok((
                         r.get::<_, String>(2)?,
-                        FitRecord {
+                        JobRecord {
                             seq: r.get(0)?,
                             id: r.get(1)?,
-                            status: FitStatus::Queued,
+                            kind,
+                            status: JobStatus::Queued,
                             name: r.get(3)?,
-                            case_json: r.get(4)?,
+                            input_json: r.get(4)?,
                             progress_json: r.get(5)?,
-                            report_json: r.get(6)?,
-                            detail: r.get(7)?,
-                            error_percent: r.get(8)?,
-                            created_at: r.get(9)?,
-                            started_at: r.get(10)?,
-                            finished_at: r.get(11)?,
+                            result_json: r.get(6)?,
+                            result_csv: r.get(7)?,
+                            result_svg: r.get(8)?,
+                            detail: r.get(9)?,
+                            error_percent: r.get(10)?,
+                            created_at: r.get(11)?,
+                            started_at: r.get(12)?,
+                            finished_at: r.get(13)?,
                         },
                     ))
                 },
@@ -316,20 +388,21 @@ impl Store {
         .transpose()
     }
 
-    /// Up to `limit` fits, newest first, strictly older than the `before` cursor when given.
-    pub fn list(&self, limit: usize, before: Option<i64>) -> Result<Vec<FitSummaryRecord>, StoreError> {
+    /// Up to `limit` jobs of `kind`, newest first, strictly older than the `before` cursor when
+    /// given.
+    pub fn list(&self, kind: JobKind, limit: usize, before: Option<i64>) -> Result<Vec<JobSummaryRecord>, StoreError> {
         let conn = self.conn();
         let mut stmt = conn.prepare_cached(
-            "SELECT seq, id, status, name, error_percent, created_at, finished_at FROM fits
-             WHERE seq < ?1 ORDER BY seq DESC LIMIT ?2",
+            "SELECT seq, id, status, name, error_percent, created_at, finished_at FROM jobs
+             WHERE kind = ?1 AND seq < ?2 ORDER BY seq DESC LIMIT ?3",
         )?;
-        let rows = stmt.query_map(params![before.unwrap_or(i64::MAX), limit as i64], |r| {
+        let rows = stmt.query_map(params![kind.as_str(), before.unwrap_or(i64::MAX), limit as i64], |r| {
             Ok((
                 r.get::<_, String>(2)?,
-                FitSummaryRecord {
+                JobSummaryRecord {
                     seq: r.get(0)?,
                     id: r.get(1)?,
-                    status: FitStatus::Queued,
+                    status: JobStatus::Queued,
                     name: r.get(3)?,
                     error_percent: r.get(4)?,
                     created_at: r.get(5)?,
@@ -345,11 +418,11 @@ impl Store {
         .collect()
     }
 
-    /// How many fits are in each status (statuses with none are omitted).
-    pub fn count_by_status(&self) -> Result<Vec<(FitStatus, u64)>, StoreError> {
+    /// How many jobs of `kind` are in each status (statuses with none are omitted).
+    pub fn count_by_status(&self, kind: JobKind) -> Result<Vec<(JobStatus, u64)>, StoreError> {
         let conn = self.conn();
-        let mut stmt = conn.prepare_cached("SELECT status, COUNT(*) FROM fits GROUP BY status")?;
-        let rows = stmt.query_map([], |r| Ok((r.get::<_, String>(0)?, r.get::<_, i64>(1)?)))?;
+        let mut stmt = conn.prepare_cached("SELECT status, COUNT(*) FROM jobs WHERE kind = ?1 GROUP BY status")?;
+        let rows = stmt.query_map(params![kind.as_str()], |r| Ok((r.get::<_, String>(0)?, r.get::<_, i64>(1)?)))?;
         rows.map(|row| {
             let (status, n) = row?;
             Ok((parse_status("(count)", &status)?, n as u64))
@@ -358,37 +431,89 @@ impl Store {
     }
 }
 
-fn parse_status(id: &str, s: &str) -> Result<FitStatus, StoreError> {
-    FitStatus::parse(s).ok_or_else(|| StoreError::Corrupt { id: id.into(), what: format!("unknown status {s:?}") })
+fn parse_status(id: &str, s: &str) -> Result<JobStatus, StoreError> {
+    JobStatus::parse(s).ok_or_else(|| StoreError::Corrupt { id: id.into(), what: format!("unknown status {s:?}") })
 }
+
+/// Schema migrations: entry i takes `user_version` i to i + 1. Each runs in its own transaction.
+const MIGRATIONS: [&str; SCHEMA_VERSION as usize] = [
+    "BEGIN;
+     CREATE TABLE IF NOT EXISTS fits (
+         seq           INTEGER PRIMARY KEY AUTOINCREMENT,
+         id            TEXT NOT NULL UNIQUE,
+         status        TEXT NOT NULL CHECK (status IN
+                           ('queued', 'running', 'done', 'cancelled', 'failed', 'interrupted')),
+         name          TEXT,
+         case_json     TEXT NOT NULL,
+         progress_json TEXT,
+         report_json   TEXT,
+         detail        TEXT,
+         error_percent REAL,
+         created_at    TEXT NOT NULL,
+         started_at    TEXT,
+         finished_at   TEXT
+     );
+     CREATE INDEX IF NOT EXISTS fits_status ON fits (status);
+     PRAGMA user_version = 1;
+     COMMIT;",
+    // Studies join fits in one table, so they share the queue, the list cursor and the restart
+    // rules; rows written before this version are fits.
+    "BEGIN;
+     ALTER TABLE fits RENAME TO jobs;
+     ALTER TABLE jobs RENAME COLUMN case_json TO input_json;
+     ALTER TABLE jobs RENAME COLUMN report_json TO result_json;
+     ALTER TABLE jobs ADD COLUMN kind TEXT NOT NULL DEFAULT 'fit' CHECK (kind IN ('fit', 'study'));
+     ALTER TABLE jobs ADD COLUMN result_csv TEXT;
+     ALTER TABLE jobs ADD COLUMN result_svg TEXT;
+     CREATE INDEX IF NOT EXISTS jobs_kind_seq ON jobs (kind, seq);
+     PRAGMA user_version = 2;
+     COMMIT;",
+];
 
 fn migrate(conn: &Connection) -> Result<(), StoreError> {
     let version: i64 = conn.pragma_query_value(None, "user_version", |r| r.get(0))?;
     if version > SCHEMA_VERSION {
         return Err(StoreError::NewerSchema { found: version });
     }
-    if version < 1 {
-        conn.execute_batch(
-            "BEGIN;
-             CREATE TABLE IF NOT EXISTS fits (
-                 seq           INTEGER PRIMARY KEY AUTOINCREMENT,
-                 id            TEXT NOT NULL UNIQUE,
-                 status        TEXT NOT NULL CHECK (status IN
-                                   ('queued', 'running', 'done', 'cancelled', 'failed', 'interrupted')),
-                 name          TEXT,
-                 case_json     TEXT NOT NULL,
-                 progress_json TEXT,
-                 report_json   TEXT,
-                 detail        TEXT,
-                 error_percent REAL,
-                 created_at    TEXT NOT NULL,
-                 started_at    TEXT,
-                 finished_at   TEXT
-             );
-             CREATE INDEX IF NOT EXISTS fits_status ON fits (status);
-             PRAGMA user_version = 1;
-             COMMIT;",
-        )?;
+    for step in &MIGRATIONS[version as usize..] {
+        conn.execute_batch(step)?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_version_1_data_dir_opens_with_its_fits_intact() {
+        let dir = std::env::temp_dir().join(format!("crashfit-store-v1-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        {
+            // What crashfit wrote before studies were jobs: schema 1, one finished fit.
+            let conn = Connection::open(dir.join(DATABASE_FILE)).unwrap();
+            conn.execute_batch(MIGRATIONS[0]).unwrap();
+            conn.execute(
+                "INSERT INTO fits (id, status, name, case_json, report_json, error_percent, created_at, finished_at)
+                 VALUES ('old', 'done', 'n', '{\"c\":1}', '{\"r\":2}', 1.5, 't0', 't1')",
+                [],
+            )
+            .unwrap();
+        }
+        let (store, interrupted) = Store::open(&dir).unwrap();
+        assert_eq!(interrupted, 0);
+        let fit = store.get(JobKind::Fit, "old").unwrap().expect("the old fit is kept");
+        assert_eq!((fit.status, fit.input_json.as_str()), (JobStatus::Done, r#"{"c":1}"#));
+        assert_eq!(fit.result_json.as_deref(), Some(r#"{"r":2}"#));
+        assert_eq!(fit.error_percent, Some(1.5));
+        assert!(store.get(JobKind::Study, "old").unwrap().is_none(), "a fit is not a study");
+        assert_eq!(store.list(JobKind::Fit, 10, None).unwrap().len(), 1);
+        drop(store);
+        // Opening again leaves the migrated schema alone.
+        let (store, _) = Store::open(&dir).unwrap();
+        assert!(store.get(JobKind::Fit, "old").unwrap().is_some());
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

@@ -51,6 +51,9 @@ pub enum StudyStopped {
     Completed,
     /// The progress receiver asked to stop; `rows` holds the runs finished before.
     Cancelled,
+    /// A time limit set by whoever ran the study (the service's cap on study time) ran out;
+    /// `rows` holds the runs finished before. The study itself never sets this.
+    TimeLimit,
 }
 
 /// A run that could not be simulated (its output cells are empty).

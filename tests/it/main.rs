@@ -9,5 +9,6 @@ mod evidence;
 mod fit;
 mod runout;
 mod service;
+mod service_studies;
 mod study;
 mod tire;

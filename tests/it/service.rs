@@ -14,24 +14,24 @@ use axum::Router;
 use crashfit::case::{Case, CaseSpec};
 use crashfit::fit::FitProblem;
 use crashfit::service::{self, app, AppState, Config};
-use crashfit::store::{FitStatus, Store};
+use crashfit::store::{JobKind, JobStatus, Store};
 use serde_json::{json, Value};
 use tower::ServiceExt;
 
 use crate::common::{fixture_spec, fixture_text, run};
 
 /// Every test runs under this bound.
-const TEST_TIMEOUT: Duration = Duration::from_secs(120);
+pub(crate) const TEST_TIMEOUT: Duration = Duration::from_secs(120);
 
 // ---------------------------------------------------------------------------------------------
 // Helpers
 // ---------------------------------------------------------------------------------------------
 
 /// A scratch directory removed on drop.
-struct TempDir(PathBuf);
+pub(crate) struct TempDir(pub(crate) PathBuf);
 
 impl TempDir {
-    fn new(label: &str) -> Self {
+    pub(crate) fn new(label: &str) -> Self {
         static N: AtomicU32 = AtomicU32::new(0);
         let path = std::env::temp_dir().join(format!(
             "crashfit-{label}-{}-{}",
@@ -50,19 +50,19 @@ impl Drop for TempDir {
     }
 }
 
-fn config(dir: &TempDir) -> Config {
+pub(crate) fn config(dir: &TempDir) -> Config {
     let mut c = Config::new(&dir.0);
     c.limits.workers = 2;
     c
 }
 
-fn state(config: Config) -> AppState {
+pub(crate) fn state(config: Config) -> AppState {
     AppState::open(config).expect("state opens")
 }
 
 /// The rest-pose skid fit of `tests/it/fit.rs` (truth 15 m/s, 60 °/s), made cheap: the largest
 /// valid time step, and `max_evaluations` as given. Limited by evaluations, so deterministic.
-fn skid_fit(max_evaluations: u64) -> CaseSpec {
+pub(crate) fn skid_fit(max_evaluations: u64) -> CaseSpec {
     let mut truth = fixture_spec("braked_steered.json");
     truth.simulation.time_step_s = 0.002;
     let rest = run(truth.clone()).vehicles.remove(0).rest;
@@ -90,41 +90,41 @@ fn skid_fit(max_evaluations: u64) -> CaseSpec {
 /// A fit that runs until cancelled (well inside the server's caps). Its run-outs are cut at 0.5 s
 /// so that one generation, the core's cancellation granularity, stays short even on a loaded
 /// machine.
-fn long_fit() -> CaseSpec {
+pub(crate) fn long_fit() -> CaseSpec {
     let mut spec = skid_fit(1_000_000);
     spec.simulation.max_time_s = 0.5;
     spec
 }
 
-fn post(uri: &str, body: impl Into<Body>) -> Request<Body> {
+pub(crate) fn post(uri: &str, body: impl Into<Body>) -> Request<Body> {
     Request::post(uri).header(header::CONTENT_TYPE, "application/json").body(body.into()).unwrap()
 }
 
-fn get(uri: &str) -> Request<Body> {
+pub(crate) fn get(uri: &str) -> Request<Body> {
     Request::get(uri).body(Body::empty()).unwrap()
 }
 
-fn delete(uri: &str) -> Request<Body> {
+pub(crate) fn delete(uri: &str) -> Request<Body> {
     Request::delete(uri).body(Body::empty()).unwrap()
 }
 
-struct Answer {
-    status: StatusCode,
-    headers: axum::http::HeaderMap,
-    body: Vec<u8>,
+pub(crate) struct Answer {
+    pub(crate) status: StatusCode,
+    pub(crate) headers: axum::http::HeaderMap,
+    pub(crate) body: Vec<u8>,
 }
 
 impl Answer {
-    fn json(&self) -> Value {
+    pub(crate) fn json(&self) -> Value {
         serde_json::from_slice(&self.body)
             .unwrap_or_else(|e| panic!("not JSON ({e}): {}", String::from_utf8_lossy(&self.body)))
     }
 
-    fn header(&self, name: &str) -> Option<&str> {
+    pub(crate) fn header(&self, name: &str) -> Option<&str> {
         self.headers.get(name).and_then(|v| v.to_str().ok())
     }
 
-    fn assert_problem(&self, status: StatusCode) -> Value {
+    pub(crate) fn assert_problem(&self, status: StatusCode) -> Value {
         assert_eq!(self.status, status, "{}", String::from_utf8_lossy(&self.body));
         assert_eq!(self.header("content-type"), Some("application/problem+json"));
         let p = self.json();
@@ -135,7 +135,7 @@ impl Answer {
     }
 }
 
-async fn send(app: &Router, req: Request<Body>) -> Answer {
+pub(crate) async fn send(app: &Router, req: Request<Body>) -> Answer {
     let res = app.clone().oneshot(req).await.unwrap();
     let status = res.status();
     let headers = res.headers().clone();
@@ -143,25 +143,31 @@ async fn send(app: &Router, req: Request<Body>) -> Answer {
     Answer { status, headers, body }
 }
 
-fn case_body(spec: &CaseSpec) -> Vec<u8> {
+pub(crate) fn case_body(spec: &CaseSpec) -> Vec<u8> {
     serde_json::to_vec(spec).unwrap()
 }
 
 /// Poll `GET /v1/fits/{id}` until `done(resource)` holds.
 async fn poll(app: &Router, id: &str, what: &str, done: impl Fn(&Value) -> bool) -> Value {
+    poll_path(app, &format!("/v1/fits/{id}"), what, done).await
+}
+
+/// Poll `GET path` (a job resource) until `done(resource)` holds.
+pub(crate) async fn poll_path(app: &Router, path: &str, what: &str, done: impl Fn(&Value) -> bool) -> Value {
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
-        let fit = send(app, get(&format!("/v1/fits/{id}"))).await.json();
-        if done(&fit) {
-            return fit;
+        let job = send(app, get(path)).await.json();
+        if done(&job) {
+            return job;
         }
-        assert!(Instant::now() < deadline, "timed out waiting for {what}: {fit}");
+        assert!(Instant::now() < deadline, "timed out waiting for {what}: {job}");
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
 }
 
-fn evaluations(fit: &Value) -> u64 {
-    fit["progress"]["evaluations"].as_u64().unwrap_or(0)
+/// A job's progress count: a fit's evaluations, a study's finished runs.
+pub(crate) fn evaluations(job: &Value) -> u64 {
+    job["progress"]["evaluations"].as_u64().unwrap_or(0)
 }
 
 /// A report's JSON text with its one wall-clock field zeroed. Reports are compared as text:
@@ -184,14 +190,14 @@ fn report_text(resource: &[u8]) -> String {
 }
 
 /// A server on 127.0.0.1:0 in this process, stopped by `stop`.
-struct Server {
+pub(crate) struct Server {
     addr: SocketAddr,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     task: tokio::task::JoinHandle<Result<(), service::ServiceError>>,
 }
 
 impl Server {
-    async fn start(state: AppState) -> Self {
+    pub(crate) async fn start(state: AppState) -> Self {
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let addr = listener.local_addr().unwrap();
         let (tx, rx) = tokio::sync::oneshot::channel::<()>();
@@ -201,11 +207,11 @@ impl Server {
         Self { addr, stop: Some(tx), task }
     }
 
-    fn url(&self, path: &str) -> String {
+    pub(crate) fn url(&self, path: &str) -> String {
         format!("http://{}{path}", self.addr)
     }
 
-    async fn stop(mut self) {
+    pub(crate) async fn stop(mut self) {
         let _ = self.stop.take().unwrap().send(());
         tokio::time::timeout(Duration::from_secs(6), self.task).await.expect("server stops").unwrap().unwrap();
     }
@@ -213,20 +219,20 @@ impl Server {
 
 /// One server-sent event.
 #[derive(Debug, Clone)]
-struct SseEvent {
-    event: String,
-    id: Option<u64>,
-    data: Value,
+pub(crate) struct SseEvent {
+    pub(crate) event: String,
+    pub(crate) id: Option<u64>,
+    pub(crate) data: Value,
 }
 
 /// Reads events from a streaming response.
-struct SseReader {
+pub(crate) struct SseReader {
     response: reqwest::Response,
     buffer: String,
 }
 
 impl SseReader {
-    fn new(response: reqwest::Response) -> Self {
+    pub(crate) fn new(response: reqwest::Response) -> Self {
         assert_eq!(response.status(), 200);
         let ct = response.headers()["content-type"].to_str().unwrap().to_string();
         assert!(ct.starts_with("text/event-stream"), "{ct}");
@@ -234,7 +240,7 @@ impl SseReader {
     }
 
     /// The next event, or `None` when the stream has ended. Keep-alive comments are skipped.
-    async fn next(&mut self) -> Option<SseEvent> {
+    pub(crate) async fn next(&mut self) -> Option<SseEvent> {
         loop {
             if let Some(end) = self.buffer.find("\n\n") {
                 let block: String = self.buffer.drain(..end + 2).collect();
@@ -799,9 +805,9 @@ async fn sigterm_with_an_open_stream_and_a_running_fit_exits_within_5_s_and_pers
 
         let (store, interrupted_now) = Store::open(&dir.0).unwrap();
         assert_eq!(interrupted_now, 0, "the shutdown itself recorded the fit's end");
-        let record = store.get(&id).unwrap().unwrap();
-        assert_eq!(record.status, FitStatus::Interrupted);
-        let report: Value = serde_json::from_str(record.report_json.as_deref().expect("best so far kept")).unwrap();
+        let record = store.get(JobKind::Fit, &id).unwrap().unwrap();
+        assert_eq!(record.status, JobStatus::Interrupted);
+        let report: Value = serde_json::from_str(record.result_json.as_deref().expect("best so far kept")).unwrap();
         assert_eq!(report["stopped"], "cancelled");
         assert!(report["evaluations"].as_u64().unwrap() > 0);
     })

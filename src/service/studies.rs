@@ -1,0 +1,328 @@
+//! `/v1/studies`: sensitivity studies (`crashfit.study/1`) as jobs, the same machinery as fits —
+//! the one job store, queue and worker pool, cancellation, SSE and restart rules — with the
+//! result's CSV table and SVG plot rendered once, when the study ends, and stored beside it.
+//!
+//! The table is `GET /v1/studies/{id}.csv`: axum's router cannot match a parameter followed by a
+//! suffix in one segment, so `GET /v1/studies/{id}` answers it when the id ends in `.csv`.
+
+use std::ops::ControlFlow;
+use std::time::{Duration, Instant};
+
+use axum::extract::rejection::QueryRejection;
+use axum::extract::{Path, Query, State};
+use axum::http::StatusCode;
+use axum::response::Response;
+use axum::Json;
+
+use crate::fit::{Progress, Snapshot};
+use crate::store::{JobKind, JobRecord};
+use crate::study::{render_svg, Study, StudyLimits, StudyResult, StudySpec, StudyStopped};
+use crate::validate::Problems;
+
+use super::body::{parse_checked, JsonBody};
+use super::error::responses::{BodyProblems, JobProblems, ListProblems, QueueProblems};
+use super::error::{ApiError, Problem};
+use super::handlers::{
+    cancel_job, fit_time_cap, job_events, job_response, json_response, list_page, load, load_with_live,
+    simulation_caps, submit_job, typed_response,
+};
+use super::jobs::{result_json, JobFailure, JobOutput, Work};
+use super::model::{CreateParams, JobEvent, ListParams, StudyList, StudyResource};
+use super::{AppState, Limits};
+
+/// Media type of `GET /v1/studies/{id}.csv`.
+pub const CSV: &str = "text/csv; charset=utf-8";
+/// Media type of `GET /v1/studies/{id}/plot.svg`.
+pub const SVG: &str = "image/svg+xml";
+
+impl Limits {
+    /// The core's limits on a study's size, from the server's caps.
+    pub fn study_limits(&self) -> StudyLimits {
+        StudyLimits { max_runs: self.max_study_runs, max_refits: self.max_study_refits }
+    }
+}
+
+/// The server's caps on a study beyond its size: its base case's simulation time, and the
+/// wall-clock limit and budget of each refit of an evidence-uncertainty study.
+fn study_caps(limits: &Limits, spec: &StudySpec, problems: &mut Problems) {
+    simulation_caps(limits, &spec.case, "/case", problems);
+    let Some(e) = &spec.evidence_uncertainty else { return };
+    match (e.time_limit_s, &spec.case.fit) {
+        (Some(t), _) => fit_time_cap(limits, t, "/evidence_uncertainty/time_limit_s", problems),
+        (None, Some(fit)) => fit_time_cap(limits, fit.time_limit_s, "/case/fit/time_limit_s", problems),
+        (None, None) => {}
+    }
+    let budget = match (e.max_evaluations, &spec.case.fit) {
+        (Some(n), _) => Some((n, "/evidence_uncertainty/max_evaluations")),
+        (None, Some(fit)) => Some((fit.max_evaluations, "/case/fit/max_evaluations")),
+        (None, None) => None,
+    };
+    if let Some((n, pointer)) = budget.filter(|(n, _)| *n > limits.max_fit_evaluations) {
+        problems.push(pointer, format!("{n} exceeds this server's cap of {}", limits.max_fit_evaluations));
+    }
+}
+
+/// Forwards to the service's adapter, and stops the study once `deadline` has passed.
+struct TimeCap<'a> {
+    inner: &'a mut dyn Progress,
+    deadline: Instant,
+    reached: bool,
+}
+
+impl Progress for TimeCap<'_> {
+    fn report(&mut self, snapshot: &Snapshot) -> ControlFlow<()> {
+        let flow = self.inner.report(snapshot);
+        if flow.is_continue() && Instant::now() >= self.deadline {
+            self.reached = true;
+            return ControlFlow::Break(());
+        }
+        flow
+    }
+}
+
+/// Lowest evidence error of the finished runs, percent.
+fn best_error_percent(result: &StudyResult) -> Option<f64> {
+    let column = result.column_index("error_percent")?;
+    result.rows.iter().filter_map(|r| r[column]).min_by(f64::total_cmp)
+}
+
+/// A study's work: run it within the server's time cap, then render its table and plot.
+fn study_work(study: &Study, time_cap: Duration, progress: &mut dyn Progress) -> Result<JobOutput, JobFailure> {
+    let mut capped = TimeCap { inner: progress, deadline: Instant::now() + time_cap, reached: false };
+    let mut result = study.run(&mut capped);
+    if capped.reached && result.stopped == StudyStopped::Cancelled {
+        result.stopped = StudyStopped::TimeLimit;
+    }
+    let svg = render_svg(&result).map_err(|e| tracing::warn!(error = %e, "the study's plot cannot be drawn")).ok();
+    Ok(JobOutput {
+        stopped_early: result.stopped == StudyStopped::Cancelled,
+        result_json: result_json(&result)?,
+        result_csv: Some(result.to_csv()),
+        result_svg: svg,
+        error_percent: best_error_percent(&result),
+    })
+}
+
+async fn resource(state: &AppState, id: String) -> Result<StudyResource, ApiError> {
+    let (record, live) = load_with_live(state, JobKind::Study, id).await?;
+    Ok(StudyResource::new(record, live.as_ref()))
+}
+
+fn study_response(status: StatusCode, resource: &StudyResource) -> Result<Response, ApiError> {
+    job_response(status, resource, &resource.links.this)
+}
+
+/// Start a study.
+///
+/// Validates the `crashfit.study/1` document (its base case included, every problem named by its
+/// JSON pointer in the document), stores it and queues it on the same workers as fits:
+/// `202 Accepted` with `Location: /v1/studies/{id}`. The server caps the number of runs (and of
+/// refits), the base case's `simulation.max_time_s`, each refit's time limit and budget, and the
+/// study's wall time (a study that reaches it ends `done` with `stopped: time_limit` and the runs
+/// finished by then). With `?wait=true` the answer waits up to the server's wait limit: `200`
+/// with the finished study, or `202` if it is still running. `503` with `Retry-After` when every
+/// worker is busy and the queue is full.
+#[utoipa::path(
+    post,
+    path = "/v1/studies",
+    tag = "studies",
+    params(CreateParams),
+    request_body(content = StudySpec, content_type = "application/json", description = "A `crashfit.study/1` document"),
+    responses(
+        (status = 200, description = "`wait=true`: the finished study", body = StudyResource),
+        (status = 202, description = "Accepted; follow `Location`", body = StudyResource,
+            headers(("Location" = String, description = "The study's URL"))),
+        BodyProblems,
+        QueueProblems,
+    ),
+    security((), ("bearer" = []))
+)]
+pub async fn create_study(
+    State(state): State<AppState>,
+    query: Result<Query<CreateParams>, QueryRejection>,
+    JsonBody(bytes): JsonBody,
+) -> Result<Response, ApiError> {
+    let Query(params) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
+    let limits = state.limits().clone();
+    let (study, text) = tokio::task::spawn_blocking(move || {
+        parse_checked(&bytes, |spec: StudySpec, problems| {
+            study_caps(&limits, &spec, problems);
+            Study::new(spec, &limits.study_limits())
+        })
+    })
+    .await??;
+    let name = study.spec.name.clone();
+    let time_cap = state.limits().max_study_time;
+    let work: Work = Box::new(move |progress| study_work(&study, time_cap, progress));
+    let (live, finished) = submit_job(&state, JobKind::Study, work, text, name, params.wait).await?;
+    let resource = resource(&state, live.id.clone()).await?;
+    study_response(if finished { StatusCode::OK } else { StatusCode::ACCEPTED }, &resource)
+}
+
+/// List studies, newest first.
+#[utoipa::path(
+    get,
+    path = "/v1/studies",
+    tag = "studies",
+    params(ListParams),
+    responses(
+        (status = 200, description = "A page of studies", body = StudyList),
+        ListProblems,
+    ),
+    security((), ("bearer" = []))
+)]
+pub async fn list_studies(
+    State(state): State<AppState>,
+    query: Result<Query<ListParams>, QueryRejection>,
+) -> Result<Json<StudyList>, ApiError> {
+    let (rows, next_cursor) = list_page(&state, JobKind::Study, query).await?;
+    Ok(Json(StudyList { items: rows.into_iter().map(Into::into).collect(), next_cursor }))
+}
+
+/// A study: status, progress and, once it has ended, its result.
+///
+/// `progress.evaluations` counts finished runs; `result` is the `crashfit.study_result/1` document.
+/// `GET /v1/studies/{id}.csv` is the result table (see its own entry).
+#[utoipa::path(
+    get,
+    path = "/v1/studies/{id}",
+    tag = "studies",
+    params(("id" = String, Path, description = "Study id")),
+    responses(
+        (status = 200, description = "The study", body = StudyResource),
+        JobProblems,
+    ),
+    security((), ("bearer" = []))
+)]
+pub async fn get_study(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
+    if let Some(id) = id.strip_suffix(".csv") {
+        return artifact(&state, id.to_string(), CSV, "table", |r| r.result_csv).await;
+    }
+    study_response(StatusCode::OK, &resource(&state, id).await?)
+}
+
+/// A study's result table as CSV.
+///
+/// Byte for byte what `crashfit study --csv` prints: one row per run, first the parameters (`param`, `param:vehicle` or `brake_factor:vehicle:wheel`, in the
+/// parameter's unit), then each output per vehicle (`output:vehicle`), then `error_percent` when
+/// the case has evidence. Units are SI as in the column names (m, m/s, deg, deg/s, s, J). `409`
+/// while the study runs; `404` also for a study that ended without a result (failed, or
+/// interrupted by a crash).
+#[utoipa::path(
+    get,
+    path = "/v1/studies/{id}.csv",
+    tag = "studies",
+    params(("id" = String, Path, description = "Study id")),
+    responses(
+        (status = 200, description = "The table", content_type = "text/csv", body = String),
+        JobProblems,
+        (status = 409, description = "Not finished yet", body = Problem, content_type = "application/problem+json"),
+    ),
+    security((), ("bearer" = []))
+)]
+pub async fn study_csv() {
+    // Documentation only: `get_study` answers this path (see the module docs).
+}
+
+/// A study's plot as SVG.
+///
+/// The same drawing as `crashfit study --plot` makes. `409` while the study runs; `404` also for a study that ended without a plot (no result, or nothing to draw).
+#[utoipa::path(
+    get,
+    path = "/v1/studies/{id}/plot.svg",
+    tag = "studies",
+    params(("id" = String, Path, description = "Study id")),
+    responses(
+        (status = 200, description = "The plot", content_type = "image/svg+xml", body = String),
+        JobProblems,
+        (status = 409, description = "Not finished yet", body = Problem, content_type = "application/problem+json"),
+    ),
+    security((), ("bearer" = []))
+)]
+pub async fn study_plot(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
+    artifact(&state, id, SVG, "plot", |r| r.result_svg).await
+}
+
+/// A rendered part of a study's result: 409 while it runs, 404 when it ended without one.
+async fn artifact(
+    state: &AppState,
+    id: String,
+    content_type: &'static str,
+    what: &str,
+    pick: impl FnOnce(JobRecord) -> Option<String>,
+) -> Result<Response, ApiError> {
+    let record = load(state, JobKind::Study, id).await?;
+    if !record.status.is_terminal() {
+        return Err(ApiError::Conflict(format!(
+            "study {} is {}; its {what} is there once it ends",
+            record.id, record.status
+        )));
+    }
+    let (id, status) = (record.id.clone(), record.status);
+    match pick(record) {
+        Some(body) => Ok(typed_response(StatusCode::OK, content_type, body.into_bytes())),
+        None => Err(ApiError::NotFound(format!("study {id} ended ({status}) without a {what}"))),
+    }
+}
+
+/// Cancel a study.
+///
+/// A queued study ends at once; a running one stops after its current batch of runs (about a
+/// quarter of a second of work) and keeps the runs finished before (`status: cancelled`, result
+/// with `stopped: cancelled`). Answers `200` with the final study once it has stopped, `202` if
+/// it is still stopping, `409` if it had already finished.
+#[utoipa::path(
+    delete,
+    path = "/v1/studies/{id}",
+    tag = "studies",
+    params(("id" = String, Path, description = "Study id")),
+    responses(
+        (status = 200, description = "Cancelled; the study as it ended", body = StudyResource),
+        (status = 202, description = "Cancel requested; still stopping", body = StudyResource),
+        JobProblems,
+        (status = 409, description = "Already finished", body = Problem, content_type = "application/problem+json"),
+    ),
+    security((), ("bearer" = []))
+)]
+pub async fn cancel_study(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
+    let stopped = cancel_job(&state, JobKind::Study, &id).await?;
+    let resource = resource(&state, id).await?;
+    study_response(if stopped { StatusCode::OK } else { StatusCode::ACCEPTED }, &resource)
+}
+
+/// Follow a study's progress (server-sent events).
+///
+/// Event `snapshot` on connect, `progress` (with an `id`) after every batch of runs, then `done`
+/// when the study reaches a terminal status, and the stream ends. Every event's data is a
+/// `JobEvent` whose `progress.evaluations` counts finished runs; fetch the study for its result.
+#[utoipa::path(
+    get,
+    path = "/v1/studies/{id}/events",
+    tag = "studies",
+    params(("id" = String, Path, description = "Study id")),
+    responses(
+        (status = 200, description = "Event stream; each event's `data` is a JobEvent",
+            content_type = "text/event-stream", body = JobEvent),
+        JobProblems,
+    ),
+    security((), ("bearer" = []))
+)]
+pub async fn study_events(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
+    job_events(&state, JobKind::Study, id).await
+}
+
+/// The study document, exactly as submitted.
+#[utoipa::path(
+    get,
+    path = "/v1/studies/{id}/study",
+    tag = "studies",
+    params(("id" = String, Path, description = "Study id")),
+    responses(
+        (status = 200, description = "The submitted `crashfit.study/1` document", body = StudySpec),
+        JobProblems,
+    ),
+    security((), ("bearer" = []))
+)]
+pub async fn study_document(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
+    Ok(json_response(StatusCode::OK, load(&state, JobKind::Study, id).await?.input_json.into_bytes()))
+}
