@@ -73,14 +73,12 @@ fn pointers(answer: &Answer) -> Vec<String> {
 // Analysis
 // ---------------------------------------------------------------------------------------------
 
-/// The paper's spin check as a drag-factor request in its own US units.
+/// The paper's spin check as a drag-factor request in its own US units (3000 lb, 1500 lb·ft·s²,
+/// 20 mph and 500 °/s, CG 31.0 ft, tyres 46.1 / 45.1 / 40.5 / 40.5 ft at 743.7 / 743.7 / 756.3 /
+/// 756.3 lb, µ 0.75): the `drag_factor` member of the fixture the README's walk-through posts.
 fn paper_segment() -> Value {
-    let tire = |ft: f64, lb: f64| json!({ "distance_ft": ft, "load_lb": lb });
-    json!({
-        "weight_lb": 3000.0, "yaw_inertia_lbfts2": 1500.0, "cg_distance_ft": 31.0, "friction": 0.75,
-        "tires": [tire(46.1, 743.7), tire(45.1, 743.7), tire(40.5, 756.3), tire(40.5, 756.3)],
-        "start_speed_mph": 20.0, "start_yaw_rate_dps": 500.0
-    })
+    let doc: Value = serde_json::from_str(&fixture_text("analysis/spin_check_drag_factor.json")).unwrap();
+    doc["drag_factor"].clone()
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
