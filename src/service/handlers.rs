@@ -392,7 +392,9 @@ pub async fn healthz(State(state): State<AppState>) -> Response {
 /// `crashfit_http_request_duration_seconds{method,route}` (histogram, s), `crashfit_fits_queued`,
 /// `crashfit_fits_running`, `crashfit_fits_finished{status}` (stored fits per terminal status),
 /// `crashfit_fits_finished_total{status}` (this process), `crashfit_fit_evaluations_total` and
-/// `crashfit_fit_evaluations_per_second` (summed over running fits).
+/// `crashfit_fit_evaluations_per_second` (summed over running fits); for studies
+/// `crashfit_studies_queued`, `crashfit_studies_running`, `crashfit_studies_finished{status}`,
+/// `crashfit_studies_finished_total{status}` and `crashfit_study_runs_total`.
 #[utoipa::path(
     get,
     path = "/metrics",
