@@ -19,6 +19,7 @@ pub mod jobs;
 pub mod model;
 pub mod sse;
 pub mod telemetry;
+pub mod web;
 
 use std::future::{Future, IntoFuture};
 use std::net::SocketAddr;
@@ -212,6 +213,7 @@ post-impact run-outs) or fit it to scene evidence. JSON uses SI units with the u
     tags(
         (name = "simulate", description = "Synchronous simulation of a case"),
         (name = "fits", description = "Fits as persisted jobs: create, follow, cancel, list"),
+        (name = "fixtures", description = "Example cases shipped with the server (the web page offers them)"),
         (name = "operations", description = "Health and metrics (never need the token)")
     ),
     modifiers(&BearerScheme),
@@ -243,7 +245,9 @@ fn routes(token: Option<Arc<str>>) -> (Router<AppState>, utoipa::openapi::OpenAp
         .routes(routes!(handlers::create_fit, handlers::list_fits))
         .routes(routes!(handlers::get_fit, handlers::cancel_fit))
         .routes(routes!(handlers::fit_events))
-        .routes(routes!(handlers::fit_case));
+        .routes(routes!(handlers::fit_case))
+        .routes(routes!(web::list_fixtures))
+        .routes(routes!(web::get_fixture));
     if let Some(token) = token {
         v1 = v1.route_layer(axum::middleware::from_fn(move |req: Request, next: Next| {
             let token = token.clone();
@@ -336,6 +340,7 @@ pub fn app(state: AppState) -> Router {
         )
         .route("/docs/scalar.js", get(scalar_js))
         .merge(docs)
+        .merge(web::page_routes())
         .fallback(not_found)
         .layer(DefaultBodyLimit::max(state.limits().max_body_bytes))
         .layer(axum::middleware::from_fn(telemetry::track));

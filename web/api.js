@@ -1,0 +1,120 @@
+// The service's /v1 calls, always same-origin, with the bearer token when one is set.
+
+let token = "";
+
+export function setToken(value) {
+  token = value.trim();
+}
+
+function headers(extra = {}) {
+  const h = { Accept: "application/json", ...extra };
+  if (token) h.Authorization = `Bearer ${token}`;
+  return h;
+}
+
+/** Thrown for every non-2xx answer; `problem` is the problem+json document when there is one. */
+export class ApiError extends Error {
+  constructor(status, problem) {
+    super(problem?.detail || problem?.title || `HTTP ${status}`);
+    this.status = status;
+    this.problem = problem;
+  }
+}
+
+async function request(method, path, body, signal) {
+  const init = { method, headers: headers(body === undefined ? {} : { "Content-Type": "application/json" }), signal };
+  if (body !== undefined) init.body = typeof body === "string" ? body : JSON.stringify(body);
+  let res;
+  try {
+    res = await fetch(path, init);
+  } catch (e) {
+    if (e.name === "AbortError") throw e;
+    throw new ApiError(0, { title: "Network error", detail: `the server could not be reached (${e.message})` });
+  }
+  const text = await res.text();
+  let json = null;
+  try {
+    json = text ? JSON.parse(text) : null;
+  } catch {
+    json = null;
+  }
+  if (!res.ok) {
+    throw new ApiError(res.status, json && typeof json === "object" ? json : { title: `HTTP ${res.status}`, detail: text.slice(0, 300) });
+  }
+  return { status: res.status, body: json };
+}
+
+export const listFixtures = () => request("GET", "/v1/fixtures").then((r) => r.body.items);
+export const getFixture = (name) => request("GET", `/v1/fixtures/${encodeURIComponent(name)}`).then((r) => r.body);
+export const simulate = (caseDoc, signal) => request("POST", "/v1/simulate", caseDoc, signal).then((r) => r.body);
+export const createFit = (caseDoc) => request("POST", "/v1/fits", caseDoc).then((r) => r.body);
+export const getFit = (id) => request("GET", `/v1/fits/${encodeURIComponent(id)}`).then((r) => r.body);
+export const cancelFit = (id) => request("DELETE", `/v1/fits/${encodeURIComponent(id)}`).then((r) => r.body);
+
+/**
+ * Follow a fit's events. EventSource cannot send an Authorization header, so the stream is read
+ * with fetch (which can); when streaming is unavailable or breaks off, the fit is polled instead.
+ * `onEvent(name, data)` gets `snapshot`, `progress` and `done`; resolves after `done`.
+ */
+export async function followFit(id, onEvent, signal) {
+  try {
+    const res = await fetch(`/v1/fits/${encodeURIComponent(id)}/events`, {
+      headers: headers({ Accept: "text/event-stream" }),
+      signal,
+    });
+    if (!res.ok) throw new ApiError(res.status, await res.json().catch(() => null));
+    if (!res.body) throw new Error("no streaming body");
+    const reader = res.body.pipeThrough(new TextDecoderStream()).getReader();
+    let buffer = "";
+    for (;;) {
+      const { value, done } = await reader.read();
+      if (done) break;
+      buffer += value.replace(/\r\n/g, "\n");
+      let end;
+      while ((end = buffer.indexOf("\n\n")) >= 0) {
+        const block = buffer.slice(0, end);
+        buffer = buffer.slice(end + 2);
+        const event = parseEvent(block);
+        if (!event) continue;
+        onEvent(event.name, event.data);
+        if (event.name === "done") return;
+      }
+    }
+  } catch (e) {
+    if (e.name === "AbortError") throw e;
+    if (e instanceof ApiError && e.status !== 0) throw e;
+  }
+  // The stream ended without `done` (or could not be read): poll until the fit has finished.
+  for (;;) {
+    const fit = await getFit(id);
+    const terminal = !["queued", "running"].includes(fit.status);
+    onEvent(terminal ? "done" : "progress", { id: fit.id, status: fit.status, progress: fit.progress, detail: fit.detail });
+    if (terminal) return;
+    await new Promise((resolve, reject) => {
+      const t = setTimeout(resolve, 500);
+      signal?.addEventListener("abort", () => {
+        clearTimeout(t);
+        reject(new DOMException("aborted", "AbortError"));
+      });
+    });
+  }
+}
+
+function parseEvent(block) {
+  let name = "message";
+  const data = [];
+  for (const line of block.split("\n")) {
+    if (line.startsWith(":")) continue;
+    const colon = line.indexOf(":");
+    const field = colon < 0 ? line : line.slice(0, colon);
+    const value = colon < 0 ? "" : line.slice(colon + 1).replace(/^ /, "");
+    if (field === "event") name = value;
+    else if (field === "data") data.push(value);
+  }
+  if (data.length === 0) return null;
+  try {
+    return { name, data: JSON.parse(data.join("\n")) };
+  } catch {
+    return null;
+  }
+}
