@@ -11,3 +11,4 @@ mod runout;
 mod service;
 mod study;
 mod tire;
+mod web;
