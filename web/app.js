@@ -227,7 +227,9 @@ function loadFile(file) {
       showGeneral([`${file.name} is not valid JSON: ${e.message}`]);
       return;
     }
-    loadCase(doc, `file:${file.name}`);
+    // A saved fit report opens as its fitted case and result.
+    if (doc?.format === "crashfit.fit/1" && doc.case) loadCase(doc.case, `file:${file.name}`, doc.result ?? null);
+    else loadCase(doc, `file:${file.name}`);
   };
   reader.onerror = () => showGeneral([`${file.name} could not be read`]);
   reader.readAsText(file);
