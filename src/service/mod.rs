@@ -21,6 +21,7 @@ pub mod model;
 pub mod sse;
 pub mod studies;
 pub mod telemetry;
+pub mod web;
 
 use std::future::{Future, IntoFuture};
 use std::net::SocketAddr;
@@ -228,6 +229,7 @@ drag-factor and segment-speed equations. JSON uses SI units with the unit in eve
         (name = "fits", description = "Fits as persisted jobs: create, follow, cancel, list"),
         (name = "studies", description = "Sensitivity studies as persisted jobs: create, follow, cancel, list, CSV, plot"),
         (name = "analysis", description = "The paper's drag-factor and segment-speed equations (synchronous)"),
+        (name = "fixtures", description = "Example cases shipped with the server (the web page offers them)"),
         (name = "operations", description = "Health and metrics (never need the token)")
     ),
     modifiers(&BearerScheme),
@@ -267,7 +269,9 @@ fn routes(token: Option<Arc<str>>) -> (Router<AppState>, utoipa::openapi::OpenAp
         .routes(routes!(studies::study_document))
         .routes(routes!(studies::study_plot))
         .routes(routes!(analysis::drag_factor))
-        .routes(routes!(analysis::segment_speeds));
+        .routes(routes!(analysis::segment_speeds))
+        .routes(routes!(web::list_fixtures))
+        .routes(routes!(web::get_fixture));
     if let Some(token) = token {
         v1 = v1.route_layer(axum::middleware::from_fn(move |req: Request, next: Next| {
             let token = token.clone();
@@ -360,6 +364,7 @@ pub fn app(state: AppState) -> Router {
         )
         .route("/docs/scalar.js", get(scalar_js))
         .merge(docs)
+        .merge(web::page_routes())
         .fallback(not_found)
         .layer(DefaultBodyLimit::max(state.limits().max_body_bytes))
         .layer(axum::middleware::from_fn(telemetry::track));

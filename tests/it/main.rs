@@ -12,3 +12,4 @@ mod service;
 mod service_studies;
 mod study;
 mod tire;
+mod web;
