@@ -7,6 +7,7 @@ mod collision;
 mod common;
 mod evidence;
 mod fit;
+mod recovery;
 mod runout;
 mod service;
 mod study;
