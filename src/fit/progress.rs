@@ -42,6 +42,12 @@ pub struct Snapshot {
 pub trait Progress: Send {
     /// Called with each snapshot.
     fn report(&mut self, snapshot: &Snapshot) -> ControlFlow<()>;
+
+    /// Polled before every evaluation: true stops the fit at once, without waiting for the next
+    /// snapshot (a generation can take a second). Default: never.
+    fn cancel_requested(&self) -> bool {
+        false
+    }
 }
 
 /// No progress reporting, never cancels.
@@ -66,7 +72,8 @@ pub struct ChannelProgress {
 }
 
 impl ChannelProgress {
-    /// An adapter sending into `sender`; setting `cancel` cancels the fit at the next report.
+    /// An adapter sending into `sender`; setting `cancel` cancels the fit before its next
+    /// evaluation.
     pub fn new(sender: SyncSender<Snapshot>, cancel: Arc<AtomicBool>) -> Self {
         Self { sender, cancel }
     }
@@ -81,5 +88,9 @@ impl Progress for ChannelProgress {
             Err(std::sync::mpsc::TrySendError::Disconnected(_)) => ControlFlow::Break(()),
             _ => ControlFlow::Continue(()),
         }
+    }
+
+    fn cancel_requested(&self) -> bool {
+        self.cancel.load(Ordering::Relaxed)
     }
 }

@@ -187,6 +187,8 @@ impl<'p> SearchControl<'p> {
         // that parallel runs stop at the same evaluation whatever the thread count.
         if self.started.elapsed().as_secs_f64() >= self.time_limit_s {
             self.request_stop(Stopped::TimeLimit);
+        } else if self.progress.lock().expect("progress lock").cancel_requested() {
+            self.request_stop(Stopped::Cancelled);
         }
         self.stopping.load(Ordering::Relaxed)
     }

@@ -306,7 +306,7 @@ pub async fn get_fit(State(state): State<AppState>, Path(id): Path<String>) -> R
 
 /// Cancel a fit.
 ///
-/// A queued fit ends at once; a running one stops at its next progress report and keeps its best
+/// A queued fit ends at once; a running one stops before its next evaluation and keeps its best
 /// result so far (`status: cancelled`, report with `stopped: cancelled`). Answers `200` with the
 /// final fit once it has stopped (normally well under a second), `202` if it is still stopping,
 /// `409` if the fit had already finished.
