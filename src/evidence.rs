@@ -717,7 +717,25 @@ impl Evidence {
             return 0.0;
         }
         let mut sum = 0.0;
-        self.evaluate(sims, scratch, |t| sum += t.weight * t.error);
+        self.evaluate(sims, None, scratch, |t| sum += t.weight * t.error);
+        100.0 * sum / self.weight_sum
+    }
+
+    /// A lower bound on [`Self::error_percent`] from the vehicles already simulated (`done[v]`):
+    /// the terms of those vehicles alone (every term is ≥ 0). Terms of other vehicles, and tyre
+    /// marks whose vehicle is unknown, are left out; `sims` entries of vehicles not done are not
+    /// read.
+    pub fn partial_error_percent(
+        &self,
+        sims: &[SimulatedVehicle<'_>],
+        done: &[bool],
+        scratch: &mut EvidenceScratch,
+    ) -> f64 {
+        if self.is_empty() {
+            return 0.0;
+        }
+        let mut sum = 0.0;
+        self.evaluate(sims, Some(done), scratch, |t| sum += t.weight * t.error);
         100.0 * sum / self.weight_sum
     }
 
@@ -726,7 +744,7 @@ impl Evidence {
     pub fn residuals(&self, sims: &[SimulatedVehicle<'_>], scratch: &mut EvidenceScratch) -> Vec<Residual> {
         let mut out = Vec::with_capacity(self.term_count);
         let id = |v: usize| self.vehicle_ids[v].clone();
-        self.evaluate(sims, scratch, |t| {
+        self.evaluate(sims, None, scratch, |t| {
             out.push(Residual {
                 kind: t.kind,
                 component: t.component,
@@ -751,10 +769,21 @@ impl Evidence {
         out
     }
 
-    /// Score every term and hand it to `sink`, in report order.
-    fn evaluate(&self, sims: &[SimulatedVehicle<'_>], scratch: &mut EvidenceScratch, mut sink: impl FnMut(&Term)) {
+    /// Score every term and hand it to `sink`, in report order; with `done`, only the terms of
+    /// the vehicles marked done (see [`Self::partial_error_percent`]).
+    fn evaluate(
+        &self,
+        sims: &[SimulatedVehicle<'_>],
+        done: Option<&[bool]>,
+        scratch: &mut EvidenceScratch,
+        mut sink: impl FnMut(&Term),
+    ) {
         assert!(sims.len() >= self.vehicle_ids.len(), "one simulated vehicle per case vehicle");
+        let is_done = |v: usize| done.is_none_or(|d| d[v]);
         for (i, r) in self.rest.iter().enumerate() {
+            if !is_done(r.vehicle) {
+                continue;
+            }
             let sim = &sims[r.vehicle];
             self.pose_terms(
                 ResidualKind::Rest,
@@ -768,8 +797,11 @@ impl Evidence {
             );
         }
         if !self.intermediate.is_empty() {
-            self.match_intermediate(sims, scratch);
+            self.match_intermediate(sims, done, scratch);
             for (i, t) in self.intermediate.iter().enumerate() {
+                if !is_done(t.vehicle) {
+                    continue;
+                }
                 let sim = &sims[t.vehicle];
                 let (p, h, time) = match sim.trajectory.get(scratch.matched[i]) {
                     Some(s) => (s.position_m, s.heading_rad, Some(s.t_s)),
@@ -784,6 +816,9 @@ impl Evidence {
             scratch.chunks_ready.clear();
             scratch.chunks_ready.resize(paths, false);
             for (i, m) in self.marks.iter().enumerate() {
+                if done.is_some() && !m.vehicle.is_some_and(is_done) {
+                    continue;
+                }
                 let fit = self.fit_mark(m, sims, scratch);
                 let mut term = Term::new(ResidualKind::TireMark, ResidualComponent::Rms, m.vehicle, i);
                 term.rms_m = Some(fit.rms_m);
@@ -795,6 +830,9 @@ impl Evidence {
             }
         }
         for (i, e) in self.edr.iter().enumerate() {
+            if !is_done(e.vehicle) {
+                continue;
+            }
             let sim = &sims[e.vehicle];
             let x = match e.quantity {
                 EdrQuantity::ImpactSpeedMps => sim.impact_speed_mps,
@@ -857,10 +895,13 @@ impl Evidence {
     /// Fill `scratch.matched` with each intermediate target's sample index: independent argmins,
     /// or in ordered mode the monotone assignment of least total cost (DP, O(K·N) per vehicle).
     /// Ties go to the earliest sample.
-    fn match_intermediate(&self, sims: &[SimulatedVehicle<'_>], scratch: &mut EvidenceScratch) {
+    fn match_intermediate(&self, sims: &[SimulatedVehicle<'_>], done: Option<&[bool]>, scratch: &mut EvidenceScratch) {
         scratch.matched.clear();
         scratch.matched.resize(self.intermediate.len(), usize::MAX);
         for (v, targets) in self.intermediate_by_vehicle.iter().enumerate() {
+            if done.is_some_and(|d| !d[v]) {
+                continue;
+            }
             let traj = sims[v].trajectory;
             let n = traj.len();
             if targets.is_empty() || n == 0 {
@@ -1175,7 +1216,7 @@ mod tests {
             delta_v_body_mps: Vec2::zeros(),
         };
         let mut scratch = EvidenceScratch::default();
-        ev.match_intermediate(&[sim], &mut scratch);
+        ev.match_intermediate(&[sim], None, &mut scratch);
         let m = scratch.matched.clone();
         assert!(m[0] <= m[1] && m[1] <= m[2], "{m:?}");
         let cost = |k: usize, j: usize| ev.match_cost(&ev.intermediate[k], &traj[j]);

@@ -13,7 +13,9 @@ use argmin::core::{
 use rand::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 
-use crate::fit::search::{stream_rng, SearchControl};
+use rayon::prelude::*;
+
+use crate::fit::search::{stream_rng, SearchControl, ThresholdCost};
 
 /// DE settings (physics.md §9.3 defaults).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -61,6 +63,7 @@ pub struct DifferentialEvolution<'a, 'c> {
     dim: usize,
     seed: u64,
     control: &'a SearchControl<'c>,
+    near_optimal_margin: f64,
     /// Current population (normalised coordinates) and costs, index-aligned.
     pub population: Vec<(Vec<f64>, f64)>,
     history: Vec<f64>,
@@ -69,8 +72,25 @@ pub struct DifferentialEvolution<'a, 'c> {
 
 impl<'a, 'c> DifferentialEvolution<'a, 'c> {
     /// A solver for a `dim`-dimensional unit box.
-    pub fn new(settings: DeSettings, dim: usize, seed: u64, control: &'a SearchControl<'c>) -> Self {
-        Self { settings, dim, seed, control, population: Vec::new(), history: Vec::new(), evaluations: 0 }
+    /// `near_optimal_margin` (pp): trials are scored in full unless they provably lose to their
+    /// target and lie further than this above the population's best.
+    pub fn new(
+        settings: DeSettings,
+        dim: usize,
+        seed: u64,
+        control: &'a SearchControl<'c>,
+        near_optimal_margin: f64,
+    ) -> Self {
+        Self {
+            settings,
+            dim,
+            seed,
+            control,
+            near_optimal_margin,
+            population: Vec::new(),
+            history: Vec::new(),
+            evaluations: 0,
+        }
     }
 
     /// Seeded Latin-hypercube sample: each axis split into `n` strata, one point per stratum.
@@ -148,7 +168,7 @@ type DeState = PopulationState<Vec<f64>, f64>;
 
 impl<O> Solver<O, DeState> for DifferentialEvolution<'_, '_>
 where
-    O: CostFunction<Param = Vec<f64>, Output = f64> + Sync,
+    O: CostFunction<Param = Vec<f64>, Output = f64> + ThresholdCost + Sync,
 {
     fn name(&self) -> &str {
         "differential evolution (DE/current-to-pbest/1/bin)"
@@ -172,7 +192,14 @@ where
         let generation = state.get_iter() + 1;
         let ranking = self.ranking();
         let trials: Vec<Vec<f64>> = (0..self.population.len()).map(|i| self.trial(generation, i, &ranking)).collect();
-        let costs = problem.bulk_cost(&trials)?;
+        // A trial worse than its target is discarded by the selection, and one further than the
+        // margin above the best cannot enter the near-optimal set: past the larger of the two its
+        // exact error is not needed, so its evaluation may stop early with a lower bound.
+        let floor = self.best().1 + self.near_optimal_margin;
+        let thresholds: Vec<f64> = self.population.iter().map(|(_, c)| c.max(floor)).collect();
+        let costs = problem.problem("cost_count", |op| {
+            trials.par_iter().zip(&thresholds).map(|(x, &t)| op.cost_above(x, t)).collect::<Result<Vec<f64>, Error>>()
+        })?;
         self.evaluations += trials.len() as u64;
         self.control.archive_batch(&trials, &costs);
         for (member, (trial, cost)) in self.population.iter_mut().zip(trials.into_iter().zip(costs)) {

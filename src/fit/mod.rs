@@ -262,6 +262,7 @@ impl FitProblem {
     pub fn settings(&self) -> SearchSettings {
         let mut s = SearchSettings::for_dim(self.space.dim(), self.fit.seed.unwrap_or(DEFAULT_SEED));
         s.time_limit_s = self.fit.time_limit_s;
+        s.near_optimal_margin = self.fit.near_optimal_within_percent;
         s.max_evaluations = self.fit.max_evaluations;
         s.extra_starts = self
             .fit

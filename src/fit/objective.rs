@@ -50,15 +50,24 @@ impl Objective<'_> {
     /// Error % (penalties included) of normalised point `x` (clipped to [0, 1]), simulated at the
     /// search step [`Objective::time_step_s`].
     pub fn error_percent(&self, x: &[f64]) -> f64 {
-        let mut case = self.space.apply(self.base, &self.space.values(x));
-        case.settings.time_step_s = self.time_step_s;
-        Self::evaluate(&case, self.evidence)
+        self.error_percent_above(x, f64::INFINITY)
     }
 
-    fn evaluate(case: &Case, evidence: &Evidence) -> f64 {
+    /// As [`Self::error_percent`], but once the vehicles simulated so far already score more than
+    /// `threshold`, the remaining run-outs are skipped and that partial score, a lower bound on
+    /// the error, is returned instead. The global stage passes a threshold above which a trial
+    /// can neither be selected nor enter the near-optimal set, so only the work is saved.
+    pub fn error_percent_above(&self, x: &[f64], threshold: f64) -> f64 {
+        let mut case = self.space.apply(self.base, &self.space.values(x));
+        case.settings.time_step_s = self.time_step_s;
+        Self::evaluate(&case, self.evidence, threshold)
+    }
+
+    fn evaluate(case: &Case, evidence: &Evidence, threshold: f64) -> f64 {
         SCRATCH.with(|cell| {
             let scratch = &mut *cell.borrow_mut();
-            match run_trial(case, &mut scratch.buffers) {
+            let early_exit = threshold.is_finite().then_some((evidence, threshold));
+            match run_trial(case, &mut scratch.buffers, early_exit, &mut scratch.evidence) {
                 Err(penalty) => penalty,
                 Ok(run) => {
                     let sims = simulated(case, &run, &scratch.buffers);
@@ -74,7 +83,7 @@ impl Objective<'_> {
     pub fn score_at_case_step(&self, values: &[f64]) -> (f64, Vec<Residual>) {
         let case = self.space.apply(self.base, values);
         let mut buffers = Vec::new();
-        match run_trial(&case, &mut buffers) {
+        match run_trial(&case, &mut buffers, None, &mut EvidenceScratch::default()) {
             Err(penalty) => (penalty, Vec::new()),
             Ok(run) => {
                 let sims = simulated(&case, &run, &buffers);
@@ -88,8 +97,15 @@ impl Objective<'_> {
 }
 
 /// Collide (when the case has a collision) and run every vehicle out. `Err` carries the penalty of
-/// an evaluation that could not be simulated.
-fn run_trial(case: &Case, buffers: &mut Vec<RunoutBuffers>) -> Result<TrialRun, f64> {
+/// an evaluation that could not be simulated or, with `early_exit` = (evidence, threshold), the
+/// partial error (penalties plus the terms of the vehicles run out so far) once it exceeds the
+/// threshold.
+fn run_trial(
+    case: &Case,
+    buffers: &mut Vec<RunoutBuffers>,
+    early_exit: Option<(&Evidence, f64)>,
+    scratch: &mut EvidenceScratch,
+) -> Result<TrialRun, f64> {
     let n = case.motions.len();
     buffers.resize_with(n, RunoutBuffers::default);
     let mut penalty = 0.0;
@@ -116,37 +132,56 @@ fn run_trial(case: &Case, buffers: &mut Vec<RunoutBuffers>) -> Result<TrialRun, 
         starts.copy_from_slice(&post);
         outcome = Some(o);
     }
-    let mut summaries = Vec::with_capacity(n);
-    for ((m, start), buf) in case.motions.iter().zip(&starts).zip(buffers.iter_mut()) {
-        let summary = simulate_runout(&m.model, case.friction, start, &m.controls, &case.settings, buf)
+    let mut run = TrialRun { outcome, summaries: Vec::with_capacity(n), penalty };
+    for (k, (m, start)) in case.motions.iter().zip(&starts).enumerate() {
+        let summary = simulate_runout(&m.model, case.friction, start, &m.controls, &case.settings, &mut buffers[k])
             .map_err(|_| PENALTY_INVALID_NUMERIC)?;
         if !summary.rest_reached {
             let y = &summary.final_state;
-            penalty += penalty_not_at_rest(y[idx::VX].hypot(y[idx::VY]), start.velocity_mps.norm());
+            run.penalty += penalty_not_at_rest(y[idx::VX].hypot(y[idx::VY]), start.velocity_mps.norm());
         }
-        summaries.push(summary);
+        run.summaries.push(summary);
+        if let Some((evidence, threshold)) = early_exit.filter(|_| k + 1 < n) {
+            let done: Vec<bool> = (0..n).map(|i| i <= k).collect();
+            let partial = run.penalty + evidence.partial_error_percent(&simulated(case, &run, buffers), &done, scratch);
+            if partial > threshold {
+                return Err(partial);
+            }
+        }
     }
-    Ok(TrialRun { outcome, summaries, penalty })
+    Ok(run)
 }
 
+/// Vehicles not yet run out (a partial trial) get an empty record; the evidence does not read it.
+static NO_WHEEL_PATHS: [Vec<crate::motion::WheelPathPoint>; 4] = [Vec::new(), Vec::new(), Vec::new(), Vec::new()];
+
 fn simulated<'b>(case: &Case, run: &TrialRun, buffers: &'b [RunoutBuffers]) -> Vec<SimulatedVehicle<'b>> {
-    run.summaries
-        .iter()
-        .zip(buffers)
-        .enumerate()
-        .map(|(i, (s, b))| {
+    (0..case.motions.len())
+        .map(|i| {
             let (delta_v_mps, delta_v_body_mps) = match &run.outcome {
                 Some(o) => (o.vehicles[i].delta_v_mps, o.vehicles[i].delta_velocity_body_mps),
                 None => (0.0, Vec2::zeros()),
             };
-            SimulatedVehicle {
-                trajectory: &b.trajectory,
-                wheel_paths: &b.wheel_paths,
-                rest_position_m: Vec2::new(s.final_state[idx::X], s.final_state[idx::Y]),
-                rest_heading_rad: s.final_state[idx::PSI],
-                impact_speed_mps: case.motions[i].state.velocity_mps.norm(),
-                delta_v_mps,
-                delta_v_body_mps,
+            let impact_speed_mps = case.motions[i].state.velocity_mps.norm();
+            match run.summaries.get(i) {
+                Some(s) => SimulatedVehicle {
+                    trajectory: &buffers[i].trajectory,
+                    wheel_paths: &buffers[i].wheel_paths,
+                    rest_position_m: Vec2::new(s.final_state[idx::X], s.final_state[idx::Y]),
+                    rest_heading_rad: s.final_state[idx::PSI],
+                    impact_speed_mps,
+                    delta_v_mps,
+                    delta_v_body_mps,
+                },
+                None => SimulatedVehicle {
+                    trajectory: &[],
+                    wheel_paths: &NO_WHEEL_PATHS,
+                    rest_position_m: Vec2::new(f64::NAN, f64::NAN),
+                    rest_heading_rad: f64::NAN,
+                    impact_speed_mps,
+                    delta_v_mps,
+                    delta_v_body_mps,
+                },
             }
         })
         .collect()

@@ -61,6 +61,9 @@ pub struct SearchSettings {
     pub max_restarts: usize,
     /// Extra Nelder–Mead-only starts, normalised.
     pub extra_starts: Vec<Vec<f64>>,
+    /// Margin of the near-optimal set above the best error, pp: the global stage scores every
+    /// trial that could fall inside it in full.
+    pub near_optimal_margin: f64,
 }
 
 impl SearchSettings {
@@ -78,6 +81,7 @@ impl SearchSettings {
             restart_improvement: 0.05,
             max_restarts: 10,
             extra_starts: Vec::new(),
+            near_optimal_margin: 0.5,
         }
     }
 }
@@ -264,11 +268,24 @@ impl CostFunction for BatchCost<'_, '_, '_> {
     type Output = f64;
 
     fn cost(&self, x: &Vec<f64>) -> Result<f64, Error> {
+        self.cost_above(x, f64::INFINITY)
+    }
+}
+
+/// A cost that may stop early once it is known to exceed a threshold, returning a lower bound
+/// above it (see [`Objective::error_percent_above`]).
+pub trait ThresholdCost {
+    /// The cost of `x`, or a lower bound on it that exceeds `threshold`.
+    fn cost_above(&self, x: &[f64], threshold: f64) -> Result<f64, Error>;
+}
+
+impl ThresholdCost for BatchCost<'_, '_, '_> {
+    fn cost_above(&self, x: &[f64], threshold: f64) -> Result<f64, Error> {
         if self.control.should_stop() {
             return Err(StopSearch.into());
         }
         self.control.count();
-        Ok(finite_or_penalty(self.objective.error_percent(x)))
+        Ok(finite_or_penalty(self.objective.error_percent_above(x, threshold)))
     }
 }
 
@@ -416,7 +433,7 @@ pub fn search(
     let mut de_settings = settings.de;
     // The global stage may use two thirds of the evaluation limit; polish and restarts get the rest.
     de_settings.max_evaluations = de_settings.max_evaluations.min(settings.max_evaluations * 2 / 3);
-    let de = DifferentialEvolution::new(de_settings, d, settings.seed, &control);
+    let de = DifferentialEvolution::new(de_settings, d, settings.seed, &control, settings.near_optimal_margin);
     // A stop request ends the stage with an error; what it evaluated is archived either way.
     let _ = Executor::new(BatchCost { objective, control: &control }, de).run();
     if control.best_error().is_infinite() {

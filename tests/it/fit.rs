@@ -183,3 +183,27 @@ fn paper_experiment_steering_free_recovers_speeds_and_beats_no_steering() {
         free.error_percent
     );
 }
+
+/// The global stage's early exit: with a threshold the objective may stop after the first
+/// vehicle's run-out, and what it returns is then a lower bound on the full error (never above
+/// it), and exactly the full error whenever the threshold is not exceeded.
+#[test]
+fn early_exit_returns_a_lower_bound_and_exact_errors_below_the_threshold() {
+    let p = problem(fixture_spec("fit_paper_steering_free.json"));
+    let time_step_s = crashfit::fit::search_time_step_s(&p.case);
+    let objective = crashfit::fit::Objective { base: &p.case, space: &p.space, evidence: &p.evidence, time_step_s };
+    let d = p.space.dim();
+    let mut cut_short = 0;
+    for k in 0..12 {
+        let x: Vec<f64> = (0..d).map(|j| ((k * 7 + j * 3) % 11) as f64 / 10.0).collect();
+        let full = objective.error_percent(&x);
+        let bound = objective.error_percent_above(&x, 0.0);
+        assert!(bound <= full, "bound {bound} above the full error {full} at {x:?}");
+        assert!(bound > 0.0);
+        if bound < full {
+            cut_short += 1;
+        }
+        assert_eq!(objective.error_percent_above(&x, full + 1.0), full, "below the threshold the error is exact");
+    }
+    assert!(cut_short > 0, "the second run-out was never skipped");
+}
