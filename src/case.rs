@@ -153,6 +153,19 @@ pub struct CollisionSpec {
     pub impulse_ratio: ImpulseRatioSpec,
 }
 
+/// How run-outs are integrated (`simulation.integrator`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum IntegratorName {
+    /// Classical RK4 at the fixed step `time_step_s` (default; physics.md §7, the reference).
+    #[default]
+    Rk4,
+    /// Error-controlled Bogacki–Shampine 3(2) steps (10⁻⁴ to 0.05 s) keeping each step's local
+    /// position error below `tolerance_m`; first step `time_step_s`. Several times faster; see
+    /// docs/physics-notes.md for its agreement with RK4.
+    Adaptive,
+}
+
 /// Numerical settings (`simulation`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields, default)]
@@ -167,7 +180,16 @@ pub struct SimulationSpec {
     pub min_brake_factor: f64,
     /// Interval between trajectory samples, s. Default 0.01; valid [time_step_s, 1].
     pub trajectory_interval_s: f64,
+    /// Time integration, `rk4` (default) or `adaptive`.
+    pub integrator: IntegratorName,
+    /// Local error bound per adaptive step on the CG position, m (`adaptive` only). Default 1e-5;
+    /// valid [1e-7, 1e-2].
+    pub tolerance_m: f64,
 }
+
+/// Default [`SimulationSpec::tolerance_m`], m: agrees with RK4 at a quarter of its 1 ms step to
+/// under a millimetre on the shipped cases.
+pub const DEFAULT_ADAPTIVE_TOLERANCE_M: f64 = 1e-5;
 
 impl Default for SimulationSpec {
     fn default() -> Self {
@@ -178,6 +200,8 @@ impl Default for SimulationSpec {
             load_transfer: d.load_transfer,
             min_brake_factor: d.min_brake_factor,
             trajectory_interval_s: d.trajectory_interval_s,
+            integrator: IntegratorName::Rk4,
+            tolerance_m: DEFAULT_ADAPTIVE_TOLERANCE_M,
         }
     }
 }
@@ -191,6 +215,10 @@ impl SimulationSpec {
             load_transfer: self.load_transfer,
             min_brake_factor: self.min_brake_factor,
             trajectory_interval_s: self.trajectory_interval_s,
+            integrator: match self.integrator {
+                IntegratorName::Rk4 => crate::motion::Integrator::Rk4,
+                IntegratorName::Adaptive => crate::motion::Integrator::Adaptive { tolerance_m: self.tolerance_m },
+            },
         }
     }
 }
@@ -543,6 +571,7 @@ pub fn validate_spec(spec: &CaseSpec, problems: &mut Problems) {
     problems.range("/simulation/time_step_s", s.time_step_s, 1e-5, 0.002, "s");
     problems.range("/simulation/min_brake_factor", s.min_brake_factor, 0.0, 1.0, "");
     problems.range("/simulation/trajectory_interval_s", s.trajectory_interval_s, s.time_step_s.max(1e-5), 1.0, "s");
+    problems.range("/simulation/tolerance_m", s.tolerance_m, 1e-7, 1e-2, "m");
 }
 
 /// One vehicle's side of the collision, as reported.

@@ -18,6 +18,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::case::{simulate_case, Case, CaseResult, CaseSpec};
 use crate::evidence::{Evidence, Residual};
+use crate::motion::{Integrator, RunoutSettings};
 use crate::validate::Problems;
 
 pub use objective::Objective;
@@ -32,19 +33,19 @@ pub const DEFAULT_SEED: u64 = 1;
 /// Largest `fit.time_limit_s` accepted, s.
 pub const MAX_TIME_LIMIT_S: f64 = 3600.0;
 
-/// Longest RK4 step of the search's simulations, s (physics.md §7 allows up to 2 ms).
-pub const MAX_SEARCH_TIME_STEP_S: f64 = 0.002;
-/// Largest dt·µ·g/ε the search step may reach: the regularised contact band's stability limit
-/// of physics.md §7.
-pub const CONTACT_BAND_STABILITY: f64 = 1.5;
+/// Local position error bound of the search's adaptive run-outs, m.
+pub const SEARCH_TOLERANCE_M: f64 = 1e-4;
 
-/// The RK4 step the search simulates at: the longest step up to [`MAX_SEARCH_TIME_STEP_S`] that
-/// keeps the regularised contact band stable at the case's road friction, and never shorter than
-/// the case's own step. The best point is re-simulated at the case's step for the report; on the
-/// shipped cases the two steps move rest positions by under 0.5 mm (docs/physics-notes.md).
-pub fn search_time_step_s(case: &Case) -> f64 {
-    let stable = CONTACT_BAND_STABILITY * crate::tire::COULOMB_EPS_MPS / (case.friction * crate::units::G);
-    stable.min(MAX_SEARCH_TIME_STEP_S).max(case.settings.time_step_s)
+/// How the search simulates: the case's settings with the adaptive integrator at
+/// [`SEARCH_TOLERANCE_M`] (or at the case's own adaptive tolerance when that is looser). The best
+/// point is re-simulated with the case's own settings for the report; on the shipped cases the
+/// search's rest positions lie within a few millimetres of RK4's (docs/physics-notes.md).
+pub fn search_settings(case: &Case) -> RunoutSettings {
+    let tolerance_m = match case.settings.integrator {
+        Integrator::Adaptive { tolerance_m } => tolerance_m.max(SEARCH_TOLERANCE_M),
+        Integrator::Rk4 => SEARCH_TOLERANCE_M,
+    };
+    RunoutSettings { integrator: Integrator::Adaptive { tolerance_m }, ..case.settings }
 }
 
 fn default_time_limit() -> f64 {
@@ -185,10 +186,10 @@ pub struct FitReport {
     /// Error of the best parameters simulated at the case's own step, percent (penalties
     /// included; a value ≥ 100 means an unphysical best).
     pub error_percent: f64,
-    /// The same error as the search saw it, at `search_time_step_s`, percent.
+    /// The same error as the search saw it (adaptive run-outs at `search_tolerance_m`), percent.
     pub search_error_percent: f64,
-    /// RK4 step of the search's simulations, s (the case's own step or longer, ≤ 0.002).
-    pub search_time_step_s: f64,
+    /// Local position error bound of the search's adaptive run-outs, m.
+    pub search_tolerance_m: f64,
     /// Best parameters.
     pub params: Vec<ParamValue>,
     /// The submitted case with the best values filled in.
@@ -281,14 +282,15 @@ impl FitProblem {
     /// Run with explicit settings.
     pub fn run_with(&self, settings: &SearchSettings, progress: &mut dyn Progress) -> Result<FitReport, FitError> {
         let started = std::time::Instant::now();
-        let time_step_s = search_time_step_s(&self.case);
-        let objective = Objective { base: &self.case, space: &self.space, evidence: &self.evidence, time_step_s };
+        let search_runout = search_settings(&self.case);
+        let objective =
+            Objective { base: &self.case, space: &self.space, evidence: &self.evidence, search: search_runout };
         let to_physical = |x: &[f64]| self.space.values(x);
         let outcome = search(&objective, settings, progress, &to_physical);
         let values = self.space.values(&outcome.best_x);
         let applied = self.space.apply(&self.case, &values);
         let result = simulate_case(&applied)?;
-        let (error_percent, residuals) = objective.score_at_case_step(&values);
+        let (error_percent, residuals) = objective.score_with_case_settings(&values);
         let params = self
             .space
             .params
@@ -309,7 +311,10 @@ impl FitProblem {
             format: FIT_FORMAT,
             error_percent,
             search_error_percent: outcome.best_error_percent,
-            search_time_step_s: time_step_s,
+            search_tolerance_m: match search_runout.integrator {
+                Integrator::Adaptive { tolerance_m } => tolerance_m,
+                Integrator::Rk4 => 0.0,
+            },
             params,
             case: self.space.write_back(&self.case.spec, &applied, &values),
             result,

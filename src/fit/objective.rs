@@ -12,7 +12,7 @@ use crate::evidence::{
 use crate::fit::space::ParameterSpace;
 use crate::geom::{world_to_body, Vec2};
 use crate::motion::model::idx;
-use crate::motion::{simulate_runout, InitialState, RunoutBuffers, RunoutSummary};
+use crate::motion::{simulate_runout, InitialState, RunoutBuffers, RunoutSettings, RunoutSummary};
 
 /// Per-thread working storage, reused across evaluations so that they do not allocate.
 #[derive(Default)]
@@ -34,9 +34,9 @@ pub struct Objective<'a> {
     pub space: &'a ParameterSpace,
     /// What the simulation must match.
     pub evidence: &'a Evidence,
-    /// RK4 step of the search's simulations, s ([`crate::fit::search_time_step_s`]); the report's
-    /// final numbers use the case's own step.
-    pub time_step_s: f64,
+    /// How the search simulates ([`crate::fit::search_settings`]); the report's final numbers
+    /// use the case's own settings.
+    pub search: RunoutSettings,
 }
 
 /// What a trial simulated, kept only as long as the buffers it points into.
@@ -48,7 +48,7 @@ struct TrialRun {
 
 impl Objective<'_> {
     /// Error % (penalties included) of normalised point `x` (clipped to [0, 1]), simulated at the
-    /// search step [`Objective::time_step_s`].
+    /// search's settings [`Objective::search`].
     pub fn error_percent(&self, x: &[f64]) -> f64 {
         self.error_percent_above(x, f64::INFINITY)
     }
@@ -59,7 +59,7 @@ impl Objective<'_> {
     /// can neither be selected nor enter the near-optimal set, so only the work is saved.
     pub fn error_percent_above(&self, x: &[f64], threshold: f64) -> f64 {
         let mut case = self.space.apply(self.base, &self.space.values(x));
-        case.settings.time_step_s = self.time_step_s;
+        case.settings = self.search;
         Self::evaluate(&case, self.evidence, threshold)
     }
 
@@ -78,9 +78,9 @@ impl Objective<'_> {
     }
 
     /// Error % (penalties included) and per-target residuals of physical `values`, simulated once
-    /// at the case's own step (the report's numbers). Without a simulation (a degenerate
+    /// with the case's own settings (the report's numbers). Without a simulation (a degenerate
     /// collision, a numeric failure) the residuals are empty and the error is the penalty.
-    pub fn score_at_case_step(&self, values: &[f64]) -> (f64, Vec<Residual>) {
+    pub fn score_with_case_settings(&self, values: &[f64]) -> (f64, Vec<Residual>) {
         let case = self.space.apply(self.base, values);
         let mut buffers = Vec::new();
         match run_trial(&case, &mut buffers, None, &mut EvidenceScratch::default()) {

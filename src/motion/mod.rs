@@ -14,6 +14,6 @@ pub use controls::{BrakeFactors, Controls, SteeringProgramme};
 pub use model::VehicleModel;
 pub use output::RunoutResult;
 pub use runout::{
-    simulate_runout, InitialState, RunoutBuffers, RunoutError, RunoutSettings, RunoutSummary, TrajectorySample,
-    WheelPathPoint,
+    simulate_runout, InitialState, Integrator, RunoutBuffers, RunoutError, RunoutSettings, RunoutSummary,
+    TrajectorySample, WheelPathPoint,
 };

@@ -117,6 +117,9 @@ pub struct StageInputs<'a> {
     /// last accepted step's first stage (NaN: none). Frozen per step, so each stage stays a pure
     /// function of (t, y) and these inputs.
     pub rolling_hints: [f64; 4],
+    /// The load fixed point stops once a pass changes the accelerations by less than this, m/s²
+    /// ([`LOAD_CONVERGENCE_MPS2`] unless the integrator asks otherwise).
+    pub load_tolerance_mps2: f64,
 }
 
 /// What one force evaluation found at a step's start, besides the derivative.
@@ -234,7 +237,7 @@ pub fn derivative(
         let change = (a_new.0 - a_body.0).abs().max((a_new.1 - a_body.1).abs());
         a_body = a_new;
         // Converged: another pass would move the loads by less than m·tol·h/track ≈ 0.1 N.
-        if iteration + 1 < iterations && change < LOAD_CONVERGENCE_MPS2 {
+        if iteration + 1 < iterations && change < inputs.load_tolerance_mps2 {
             break;
         }
     }

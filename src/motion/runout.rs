@@ -1,9 +1,11 @@
-//! The run-out integrator: fixed-step RK4 from the post-impact state to rest (physics.md §7).
+//! The run-out integrator: fixed-step RK4 from the post-impact state to rest (physics.md §7), or
+//! an error-controlled embedded Runge–Kutta pair for searches and studies (docs/physics-notes.md).
 
 use crate::geom::{body_to_world, Vec2};
 use crate::motion::controls::Controls;
 use crate::motion::model::{
-    derivative, idx, StageInputs, StageReport, State, Steer, VehicleModel, LOAD_ITERATIONS, N_STATES,
+    derivative, idx, StageInputs, StageReport, State, Steer, VehicleModel, LOAD_CONVERGENCE_MPS2, LOAD_ITERATIONS,
+    N_STATES,
 };
 
 /// Rest threshold v_rest on the CG speed and on |ω|·ρ_max, m/s.
@@ -28,7 +30,34 @@ pub struct RunoutSettings {
     pub min_brake_factor: f64,
     /// Interval between stored trajectory samples, s. Default 0.01; valid [dt, 1].
     pub trajectory_interval_s: f64,
+    /// How the run-out is integrated. Default [`Integrator::Rk4`] at `time_step_s`.
+    pub integrator: Integrator,
 }
+
+/// The run-out's time integration.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Integrator {
+    /// Classical RK4 at the fixed step `time_step_s` (physics.md §7; the reference).
+    Rk4,
+    /// Bogacki–Shampine 3(2) with step-size control: each step's local error estimate must stay
+    /// below `tolerance_m` in position (and the matching heading, velocity and yaw-rate bounds,
+    /// see [`adaptive_error_scale`]). Steps run from [`ADAPTIVE_MIN_STEP_S`] to
+    /// [`ADAPTIVE_MAX_STEP_S`]; the first is `time_step_s`. Trajectory samples and wheel paths
+    /// between step ends come from cubic Hermite interpolation.
+    Adaptive {
+        /// Local error bound per step on the CG position, m.
+        tolerance_m: f64,
+    },
+}
+
+/// Shortest adaptive step, s: a step this short is accepted whatever its error estimate (it only
+/// binds at force discontinuities such as a wheel locking).
+pub const ADAPTIVE_MIN_STEP_S: f64 = 1e-4;
+/// Longest adaptive step, s.
+pub const ADAPTIVE_MAX_STEP_S: f64 = 0.05;
+/// The adaptive integrator converges the loads of every stage (physics.md §6.2), stopping once a
+/// pass moves the accelerations by less than this, m/s² (the loads by about 0.3 N).
+pub const ADAPTIVE_LOAD_TOLERANCE_MPS2: f64 = 1e-3;
 
 impl Default for RunoutSettings {
     fn default() -> Self {
@@ -38,6 +67,7 @@ impl Default for RunoutSettings {
             load_transfer: true,
             min_brake_factor: 0.01,
             trajectory_interval_s: 0.01,
+            integrator: Integrator::Rk4,
         }
     }
 }
@@ -157,6 +187,10 @@ pub fn simulate_runout(
         brake_factors: controls.brake_factors.with_floor(settings.min_brake_factor).0,
         load_transfer: settings.load_transfer,
         rolling_hints: [f64::NAN; 4],
+        load_tolerance_mps2: match settings.integrator {
+            Integrator::Rk4 => LOAD_CONVERGENCE_MPS2,
+            Integrator::Adaptive { .. } => ADAPTIVE_LOAD_TOLERANCE_MPS2,
+        },
     };
     let road_wheel = |t: f64| {
         (controls.steering.angle_at(t) / vehicle.steering_ratio)
@@ -191,10 +225,17 @@ pub fn simulate_runout(
     let mut report = StageReport::default();
     let dt = settings.time_step_s;
     let t_max = settings.max_time_s;
+    // Adaptive mode: the next trial step, and the first-stage derivative of the next step (the
+    // last stage of the step just accepted, already evaluated with converged loads).
+    let mut h_trial = dt;
+    let mut first_stage: Option<(State, (f64, f64))> = None;
 
     loop {
         let delta0 = road_wheel(t);
-        let (k1, a_start) = derivative(&inputs, &y, Steer::new(delta0), a_guess, LOAD_ITERATIONS, Some(&mut report));
+        let (k1, a_start) = match first_stage.take() {
+            Some(k) => k,
+            None => derivative(&inputs, &y, Steer::new(delta0), a_guess, LOAD_ITERATIONS, Some(&mut report)),
+        };
         let jerk =
             if last_h > 0.0 { ((a_start.0 - a_last.0) / last_h, (a_start.1 - a_last.1) / last_h) } else { (0.0, 0.0) };
         a_last = a_start;
@@ -211,28 +252,75 @@ pub fn simulate_runout(
             break;
         }
 
-        // Step length: dt, shortened to land on the next breakpoint or on t_max.
+        // Step length: dt (or the adaptive trial step), shortened to land on the next breakpoint
+        // or on t_max.
         while next_bp < breakpoints.len() && breakpoints[next_bp].0 <= t + 1e-9 * dt {
             next_bp += 1;
         }
-        let mut t_next = t + dt;
-        if next_bp < breakpoints.len() && breakpoints[next_bp].0 <= t + dt * (1.0 + 1e-6) {
-            t_next = breakpoints[next_bp].0;
-        }
-        t_next = t_next.min(t_max);
-        let h = t_next - t;
-
-        let half = Steer::new(road_wheel(t + 0.5 * h));
+        let step_end = |h: f64| {
+            let mut t_next = t + h;
+            if next_bp < breakpoints.len() && breakpoints[next_bp].0 <= t + h * (1.0 + 1e-6) {
+                t_next = breakpoints[next_bp].0;
+            }
+            t_next.min(t_max)
+        };
         // Each stage starts its load fixed point from the previous stage's accelerations.
         let at = |tau: f64| (a_start.0 + tau * jerk.0, a_start.1 + tau * jerk.1);
-        let (k2, _) = derivative(&inputs, &axpy(&y, 0.5 * h, &k1), half, at(0.5 * h), 1, None);
-        let (k3, _) = derivative(&inputs, &axpy(&y, 0.5 * h, &k2), half, at(0.5 * h), 1, None);
-        let (k4, _) = derivative(&inputs, &axpy(&y, h, &k3), Steer::new(road_wheel(t_next)), at(h), 1, None);
-        last_h = h;
-        a_guess = at(h);
-        for i in 0..N_STATES {
-            y[i] += h / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
-        }
+
+        let (y_next, t_next) = match settings.integrator {
+            Integrator::Rk4 => {
+                let t_next = step_end(dt);
+                let h = t_next - t;
+                let half = Steer::new(road_wheel(t + 0.5 * h));
+                let (k2, _) = derivative(&inputs, &axpy(&y, 0.5 * h, &k1), half, at(0.5 * h), 1, None);
+                let (k3, _) = derivative(&inputs, &axpy(&y, 0.5 * h, &k2), half, at(0.5 * h), 1, None);
+                let (k4, _) = derivative(&inputs, &axpy(&y, h, &k3), Steer::new(road_wheel(t_next)), at(h), 1, None);
+                let mut y_next = y;
+                for i in 0..N_STATES {
+                    y_next[i] += h / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
+                }
+                (y_next, t_next)
+            }
+            Integrator::Adaptive { tolerance_m } => {
+                let scale = adaptive_error_scale(tolerance_m, vehicle.max_wheel_radius_m);
+                let start_report = report;
+                let step = loop {
+                    let t_next = step_end(h_trial);
+                    let h = t_next - t;
+                    let step = bogacki_shampine_step(&inputs, &y, &k1, h, &road_wheel, t, &at, &scale, &mut report);
+                    if step.error <= 1.0 || h_trial <= ADAPTIVE_MIN_STEP_S {
+                        break (step, t_next);
+                    }
+                    h_trial = (h * (0.9 * step.error.powf(-1.0 / 3.0)).max(0.2)).max(ADAPTIVE_MIN_STEP_S);
+                };
+                let ((accepted, t_next), h) = (step, step.1 - t);
+                // A step cut short by a breakpoint or t_max says nothing about the step the error
+                // allows: the trial step carries over.
+                if h >= h_trial * (1.0 - 1e-9) {
+                    let growth = if accepted.error > 0.0 { 0.9 * accepted.error.powf(-1.0 / 3.0) } else { 5.0 };
+                    h_trial = (h * growth.clamp(0.2, 5.0)).clamp(ADAPTIVE_MIN_STEP_S, ADAPTIVE_MAX_STEP_S);
+                }
+                let dense = Hermite { y0: &y, f0: &k1, y1: &accepted.y, f1: &accepted.f_end, t0: t, h };
+                while next_sample_t < t_next - 1e-9 * dt {
+                    let yi = dense.at(next_sample_t);
+                    buffers.trajectory.push(sample(&yi, next_sample_t, road_wheel(next_sample_t)));
+                    next_sample_t += settings.trajectory_interval_s;
+                }
+                // Wheel paths between the step ends: candidates every quarter spacing, so that a
+                // point is stored within a quarter spacing of where the fixed step would store it.
+                let travel = (0..4).map(|k| accepted.y[idx::S_WHEEL + k] - y[idx::S_WHEEL + k]).fold(0.0f64, f64::max);
+                let pieces = (4.0 * travel / WHEEL_PATH_SPACING_M).ceil().min(4000.0) as usize;
+                for j in 1..pieces {
+                    let tj = t + h * j as f64 / pieces as f64;
+                    recorder.record(vehicle, &dense.at(tj), tj, &start_report, buffers);
+                }
+                first_stage = Some((accepted.f_end, accepted.a_end));
+                (accepted.y, t_next)
+            }
+        };
+        last_h = t_next - t;
+        a_guess = at(last_h);
+        y = y_next;
         t = t_next;
         steps += 1;
         if !y.iter().all(|v| v.is_finite()) {
@@ -272,6 +360,95 @@ pub fn simulate_runout(
         wheel_lift,
         steps,
     })
+}
+
+/// Per-state error scales of the adaptive step: the position tolerance, the heading that moves the
+/// farthest wheel by as much, and the velocity and yaw rate that would do so over one second
+/// (what a velocity error becomes over a typical remaining run-out). Path lengths and work are
+/// integrals of the controlled states and are not controlled themselves.
+pub fn adaptive_error_scale(tolerance_m: f64, max_wheel_radius_m: f64) -> [f64; 6] {
+    let heading = tolerance_m / max_wheel_radius_m.max(0.1);
+    [tolerance_m, tolerance_m, heading, tolerance_m, tolerance_m, heading]
+}
+
+/// One accepted-or-rejected Bogacki–Shampine step.
+#[derive(Clone, Copy)]
+struct TrialStep {
+    /// The third-order solution at the step end.
+    y: State,
+    /// The derivative at the step end (the next step's first stage, first same as last).
+    f_end: State,
+    /// The converged accelerations at the step end.
+    a_end: (f64, f64),
+    /// Largest scaled local error estimate; ≤ 1 passes.
+    error: f64,
+}
+
+/// A Bogacki–Shampine 3(2) step of length `h` from (t, y) with first stage `k1`. The last stage is
+/// evaluated with converged loads and fills `report`, as it starts the next step.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn bogacki_shampine_step(
+    inputs: &StageInputs<'_>,
+    y: &State,
+    k1: &State,
+    h: f64,
+    road_wheel: &impl Fn(f64) -> f64,
+    t: f64,
+    at: &impl Fn(f64) -> (f64, f64),
+    scale: &[f64; 6],
+    report: &mut StageReport,
+) -> TrialStep {
+    let (k2, _) = derivative(
+        inputs,
+        &axpy(y, 0.5 * h, k1),
+        Steer::new(road_wheel(t + 0.5 * h)),
+        at(0.5 * h),
+        LOAD_ITERATIONS,
+        None,
+    );
+    let (k3, _) = derivative(
+        inputs,
+        &axpy(y, 0.75 * h, &k2),
+        Steer::new(road_wheel(t + 0.75 * h)),
+        at(0.75 * h),
+        LOAD_ITERATIONS,
+        None,
+    );
+    let mut y_end = *y;
+    for i in 0..N_STATES {
+        y_end[i] += h * (2.0 / 9.0 * k1[i] + 1.0 / 3.0 * k2[i] + 4.0 / 9.0 * k3[i]);
+    }
+    let (k4, a_end) = derivative(inputs, &y_end, Steer::new(road_wheel(t + h)), at(h), LOAD_ITERATIONS, Some(report));
+    // Third- minus second-order weights: (2/9 − 7/24, 1/3 − 1/4, 4/9 − 1/3, −1/8).
+    let error = (0..6)
+        .map(|i| {
+            let e = h * (-5.0 / 72.0 * k1[i] + 1.0 / 12.0 * k2[i] + 1.0 / 9.0 * k3[i] - 1.0 / 8.0 * k4[i]);
+            (e / scale[i]).abs()
+        })
+        .fold(0.0f64, f64::max);
+    TrialStep { y: y_end, f_end: k4, a_end, error: if error.is_nan() { f64::INFINITY } else { error } }
+}
+
+/// Cubic Hermite interpolation of the state across one step from its end values and derivatives.
+struct Hermite<'s> {
+    y0: &'s State,
+    f0: &'s State,
+    y1: &'s State,
+    f1: &'s State,
+    t0: f64,
+    h: f64,
+}
+
+impl Hermite<'_> {
+    fn at(&self, t: f64) -> State {
+        let s = ((t - self.t0) / self.h).clamp(0.0, 1.0);
+        let (s2, s3) = (s * s, s * s * s);
+        let (h00, h10, h01, h11) = (2.0 * s3 - 3.0 * s2 + 1.0, s3 - 2.0 * s2 + s, 3.0 * s2 - 2.0 * s3, s3 - s2);
+        std::array::from_fn(|i| {
+            h00 * self.y0[i] + h10 * self.h * self.f0[i] + h01 * self.y1[i] + h11 * self.h * self.f1[i]
+        })
+    }
 }
 
 #[inline]

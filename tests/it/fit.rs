@@ -190,8 +190,8 @@ fn paper_experiment_steering_free_recovers_speeds_and_beats_no_steering() {
 #[test]
 fn early_exit_returns_a_lower_bound_and_exact_errors_below_the_threshold() {
     let p = problem(fixture_spec("fit_paper_steering_free.json"));
-    let time_step_s = crashfit::fit::search_time_step_s(&p.case);
-    let objective = crashfit::fit::Objective { base: &p.case, space: &p.space, evidence: &p.evidence, time_step_s };
+    let search = crashfit::fit::search_settings(&p.case);
+    let objective = crashfit::fit::Objective { base: &p.case, space: &p.space, evidence: &p.evidence, search };
     let d = p.space.dim();
     let mut cut_short = 0;
     for k in 0..12 {

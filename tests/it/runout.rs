@@ -1,10 +1,10 @@
 //! Run-out physics against closed forms, conservation and the published spin check.
 
-use crashfit::case::CaseSpec;
+use crashfit::case::{CaseSpec, IntegratorName};
 use crashfit::geom::Vec2;
 use crashfit::motion::{
-    simulate_runout, BrakeFactors, Controls, InitialState, RunoutBuffers, RunoutSettings, SteeringProgramme,
-    VehicleModel,
+    simulate_runout, BrakeFactors, Controls, InitialState, Integrator, RunoutBuffers, RunoutSettings,
+    SteeringProgramme, VehicleModel,
 };
 use crashfit::units::{m_to_ft, G, M_PER_FT};
 use crashfit::vehicle::VehicleSpec;
@@ -21,14 +21,24 @@ fn single(spec: &CaseSpec) -> crashfit::motion::RunoutResult {
     result.vehicles.remove(0)
 }
 
+/// The case as given (fixed-step RK4) and the same case on the adaptive integrator at its default
+/// tolerance: the closed-form and reference checks below hold for both.
+fn with_both_integrators(spec: CaseSpec) -> [(&'static str, CaseSpec); 2] {
+    let mut adaptive = spec.clone();
+    adaptive.simulation.integrator = IntegratorName::Adaptive;
+    [("rk4", spec), ("adaptive", adaptive)]
+}
+
 #[test]
 fn straight_locked_skid_matches_v2_over_2mug() {
     // Closed form v²/(2µg) = 5.434 m; tolerance 0.5 % (issue acceptance).
-    let r = single(&fixture_spec("straight_skid.json"));
-    let expected = V20MPH * V20MPH / (2.0 * MU * G);
-    assert!(r.rest_reached);
-    assert!((r.travel_m - expected).abs() < 0.005 * expected, "travel {} vs {expected}", r.travel_m);
-    assert!(r.rest.position_m[1].abs() < 1e-9 && r.rotation_deg.abs() < 1e-9);
+    for (integrator, spec) in with_both_integrators(fixture_spec("straight_skid.json")) {
+        let r = single(&spec);
+        let expected = V20MPH * V20MPH / (2.0 * MU * G);
+        assert!(r.rest_reached);
+        assert!((r.travel_m - expected).abs() < 0.005 * expected, "{integrator}: travel {} vs {expected}", r.travel_m);
+        assert!(r.rest.position_m[1].abs() < 1e-9 && r.rotation_deg.abs() < 1e-9);
+    }
 }
 
 #[test]
@@ -37,9 +47,11 @@ fn half_braked_skid_is_twice_as_long() {
     let mut spec = fixture_spec("straight_skid.json");
     let b = &mut spec.motion[0].after_impact.brake_factors;
     (b.front_left, b.front_right, b.rear_left, b.rear_right) = (0.5, 0.5, 0.5, 0.5);
-    let r = single(&spec);
-    let expected = V20MPH * V20MPH / (MU * G);
-    assert!((r.travel_m - expected).abs() < 1e-3, "travel {} vs {expected}", r.travel_m);
+    for (integrator, spec) in with_both_integrators(spec) {
+        let r = single(&spec);
+        let expected = V20MPH * V20MPH / (MU * G);
+        assert!((r.travel_m - expected).abs() < 1e-3, "{integrator}: travel {} vs {expected}", r.travel_m);
+    }
 }
 
 fn rolling_variant() -> CaseSpec {
@@ -61,7 +73,9 @@ fn friction_work_equals_initial_kinetic_energy() {
         ("braked and steered", fixture_spec("braked_steered.json")),
         ("rolling", rolling_variant()),
     ];
-    for (label, spec) in cases {
+    for (label, spec) in cases.into_iter().flat_map(|(label, spec)| {
+        with_both_integrators(spec).map(move |(integrator, spec)| (format!("{label} ({integrator})"), spec))
+    }) {
         let r = single(&spec);
         assert!(r.rest_reached, "{label} did not reach rest");
         let ke0 = r.kinetic_energy_j.translational + r.kinetic_energy_j.rotational;
@@ -85,7 +99,13 @@ fn spin_check_matches_the_reference() {
     // physics.md §8 Coulomb reference: CG travel ≈ 31.4 ft (9.58 m), tolerance 2 % (issue), and the
     // reference table: rotation 390° ± 1°, rest at 1.85 s ± 0.02 s, wheel paths
     // 43.3 / 45.4 / 40.8 / 43.4 ft ± 0.1 ft, drag factor 0.425 ± 0.005. KE₀ = 131,847 J.
-    let r = single(&fixture_spec("spin_check.json"));
+    for (integrator, spec) in with_both_integrators(fixture_spec("spin_check.json")) {
+        println!("{integrator}:");
+        check_spin_reference(&single(&spec));
+    }
+}
+
+fn check_spin_reference(r: &crashfit::motion::RunoutResult) {
     println!(
         "spin check: CG travel {:.2} ft (displacement {:.2} ft); paper (PC-Crash) 31.0 ft, reference 31.4 ft; \
          rotation {:.1} deg, rest {:.3} s, drag factor {:.4}",
@@ -140,12 +160,14 @@ fn same_case_gives_identical_bytes() {
 
 #[test]
 fn rest_freezes_the_vehicle() {
-    let r = single(&fixture_spec("braked_steered.json"));
-    assert!(r.rest_reached);
-    let last = r.trajectory.last().unwrap();
-    assert_eq!(last.speed_mps, 0.0);
-    assert_eq!(last.yaw_rate_dps, 0.0);
-    assert_eq!(last.t_s, r.rest.time_s);
+    for (integrator, spec) in with_both_integrators(fixture_spec("braked_steered.json")) {
+        let r = single(&spec);
+        assert!(r.rest_reached, "{integrator}");
+        let last = r.trajectory.last().unwrap();
+        assert_eq!(last.speed_mps, 0.0);
+        assert_eq!(last.yaw_rate_dps, 0.0);
+        assert_eq!(last.t_s, r.rest.time_s);
+    }
 }
 
 #[test]
@@ -153,11 +175,86 @@ fn free_rolling_vehicle_stops_on_time_not_at_rest() {
     let mut spec = rolling_variant();
     spec.simulation.min_brake_factor = 0.0;
     spec.simulation.max_time_s = 3.0;
-    let r = single(&spec);
-    assert!(!r.rest_reached);
-    assert!(r.warnings.iter().any(|w| w == "not_at_rest"));
-    assert!((r.rest.time_s - 3.0).abs() < 1e-12);
-    assert!(r.trajectory.last().unwrap().speed_mps > 0.5);
+    for (integrator, spec) in with_both_integrators(spec) {
+        let r = single(&spec);
+        assert!(!r.rest_reached, "{integrator}");
+        assert!(r.warnings.iter().any(|w| w == "not_at_rest"));
+        assert!((r.rest.time_s - 3.0).abs() < 1e-12, "{integrator}: {}", r.rest.time_s);
+        assert!(r.trajectory.last().unwrap().speed_mps > 0.5);
+    }
+}
+
+/// Every shipped run-out case, both vehicles: the adaptive integrator's rest poses against RK4 at
+/// a quarter of the 1 ms step (an independent, converged reference: RK4 moves them < 0.2 mm
+/// between 1 ms and 0.25 ms). Tolerances: 1 mm and 0.01° at the default tolerance, 5 mm and 0.05°
+/// at the fit search's, both within physics.md §7's step-halving bound of 1 cm and 0.1°.
+#[test]
+fn adaptive_rest_poses_agree_with_fine_rk4() {
+    let fixtures = [
+        "straight_skid.json",
+        "spin_check.json",
+        "spin_check_cg_height.json",
+        "braked_steered.json",
+        "flagship.json",
+        "flagship_no_steering.json",
+        "flagship_scene.json",
+        "flagship_tuned.json",
+        "fit_paper_steering_free.json",
+    ];
+    for name in fixtures {
+        let mut reference = fixture_spec(name);
+        reference.fit = None;
+        reference.simulation.time_step_s = 0.00025;
+        let want = run(reference.clone());
+        for (tolerance_m, max_position_m, max_heading_deg) in [
+            (crashfit::case::DEFAULT_ADAPTIVE_TOLERANCE_M, 1e-3, 0.01),
+            (crashfit::fit::SEARCH_TOLERANCE_M, 5e-3, 0.05),
+        ] {
+            let mut spec = reference.clone();
+            spec.simulation.time_step_s = 0.001;
+            spec.simulation.integrator = IntegratorName::Adaptive;
+            spec.simulation.tolerance_m = tolerance_m;
+            let got = run(spec);
+            for (a, b) in got.vehicles.iter().zip(&want.vehicles) {
+                let dp = (Vec2::from(a.rest.position_m) - Vec2::from(b.rest.position_m)).norm();
+                let dpsi = (a.rest.heading_deg - b.rest.heading_deg).abs();
+                println!(
+                    "{name} {} at {tolerance_m:e} m: rest {dp:.2e} m, {dpsi:.2e} deg from RK4 0.25 ms; {} vs {} steps",
+                    a.vehicle, a.steps, b.steps
+                );
+                assert!(dp < max_position_m && dpsi < max_heading_deg, "{name} {}: {dp} m, {dpsi} deg", a.vehicle);
+                assert_eq!(a.rest_reached, b.rest_reached);
+            }
+        }
+    }
+}
+
+/// The adaptive steps are longer than the sampling intervals, so its trajectory samples and wheel
+/// paths are interpolated: samples must still fall on the interval grid, and wheel-path points
+/// may lie no further apart than the path spacing plus the quarter spacing between interpolated
+/// candidates (the fixed step adds one step's travel instead).
+#[test]
+fn adaptive_trajectory_and_wheel_paths_keep_their_spacing() {
+    let spec = fixture_spec("flagship.json");
+    let case = crashfit::case::Case::try_from(spec).unwrap();
+    let (_, post) = crashfit::case::apply_collision(&case, case.collision.as_ref().unwrap()).unwrap();
+    for (m, start) in case.motions.iter().zip(&post) {
+        let settings = RunoutSettings { integrator: Integrator::Adaptive { tolerance_m: 1e-4 }, ..case.settings };
+        let mut buffers = RunoutBuffers::default();
+        let summary = simulate_runout(&m.model, case.friction, start, &m.controls, &settings, &mut buffers).unwrap();
+        assert!(summary.steps < summary.end_time_s as u64 * 500, "{} steps", summary.steps);
+        let samples = &buffers.trajectory;
+        for (k, s) in samples[..samples.len() - 1].iter().enumerate() {
+            assert!((s.t_s - k as f64 * settings.trajectory_interval_s).abs() < 1e-9, "sample {k} at {}", s.t_s);
+        }
+        assert_eq!(samples.last().unwrap().t_s, summary.end_time_s);
+        for path in &buffers.wheel_paths {
+            for w in path.windows(2) {
+                let gap = (w[1].position_m - w[0].position_m).norm();
+                assert!(gap < 1.26 * crashfit::motion::runout::WHEEL_PATH_SPACING_M, "gap {gap} m at {}", w[1].t_s);
+            }
+        }
+    }
 }
 
 #[test]
@@ -210,6 +307,7 @@ proptest! {
         steer in -540.0..540.0f64,
         rise in 0.05..0.5f64,
         mu in 0.2..1.2f64,
+        adaptive in prop::bool::ANY,
     ) {
         let model = VehicleModel::new(&vehicle);
         let start = InitialState { position_m: Vec2::new(1.0, -2.0), heading_rad: 0.3,
@@ -217,10 +315,11 @@ proptest! {
         let b = std::array::from_fn(|k| if lock[k] { 1.0 } else { brakes[k] });
         let controls = Controls { brake_factors: BrakeFactors(b),
                                   steering: SteeringProgramme::ramp(steer.to_radians(), rise) };
-        let settings = RunoutSettings { max_time_s: 10.0, ..RunoutSettings::default() };
+        let integrator = if adaptive { Integrator::Adaptive { tolerance_m: 1e-5 } } else { Integrator::Rk4 };
+        let settings = RunoutSettings { max_time_s: 10.0, integrator, ..RunoutSettings::default() };
         let mut buffers = RunoutBuffers::default();
         let summary = simulate_runout(&model, mu, &start, &controls, &settings, &mut buffers).expect("finite");
-        prop_assert!(summary.steps <= 10_002);
+        prop_assert!(summary.steps <= 10_002, "{} steps", summary.steps);
         prop_assert!(summary.final_state.iter().all(|v| v.is_finite()));
         let ke = |s: &crashfit::motion::TrajectorySample| {
             0.5 * model.mass_kg * s.velocity_mps.norm_squared() + 0.5 * model.yaw_inertia_kgm2 * s.yaw_rate_rps.powi(2)
