@@ -40,9 +40,11 @@ pub struct DeSettings {
 
 impl DeSettings {
     /// The defaults for a d-dimensional problem: F 0.6, CR 0.9, p 0.3, population
-    /// max(20, 8·d), 200 generations or 20,000 evaluations, stop on < 0.01 pp over 15
-    /// generations. (Smaller populations and windows converged faster but, on the paper's fit,
-    /// into a 1.5 % basin for some seeds; see docs/physics-notes.md.)
+    /// max(20, 8·d), 200 generations or max(2,000, 500·d) evaluations, stop on < 0.01 pp over
+    /// 15 generations. (Smaller populations and windows converged faster but, on the paper's fit,
+    /// into a 1.5 % basin for some seeds; past about 60 generations DE mostly creeps along the
+    /// valley of the best basin, which the simplex polish descends in far fewer evaluations; see
+    /// docs/physics-notes.md.)
     pub fn for_dim(d: usize) -> Self {
         Self {
             weight: 0.6,
@@ -50,7 +52,7 @@ impl DeSettings {
             pbest_share: 0.3,
             population: (8 * d).max(20),
             max_generations: 200,
-            max_evaluations: 20_000,
+            max_evaluations: (500 * d as u64).max(2_000),
             stall_improvement: 0.01,
             stall_generations: 15,
         }

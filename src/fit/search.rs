@@ -74,7 +74,7 @@ impl SearchSettings {
             time_limit_s: 60.0,
             max_evaluations: 60_000,
             de: DeSettings::for_dim(d),
-            polish_starts: 5,
+            polish_starts: 4,
             polish_separation: 0.2,
             polish_edge: 0.05,
             restart_edge: 0.02,
@@ -330,6 +330,10 @@ impl CostFunction for SimplexCost<'_, '_, '_> {
     }
 }
 
+/// A simplex stops once the spread (standard deviation) of its vertices' errors is below this,
+/// pp: a thousandth of a percentage point is far below what evidence can distinguish.
+const SIMPLEX_SD_TOLERANCE: f64 = 1e-4;
+
 /// Run Nelder–Mead from `vertices` (d + 1 points); returns its archived evaluations.
 fn simplex_run(
     objective: &Objective<'_>,
@@ -345,7 +349,7 @@ fn simplex_run(
         init_calls: vertices.len(),
         stop_noted: AtomicBool::new(false),
     };
-    let solver = NelderMead::new(vertices).with_sd_tolerance(1e-4).expect("valid tolerance");
+    let solver = NelderMead::new(vertices).with_sd_tolerance(SIMPLEX_SD_TOLERANCE).expect("valid tolerance");
     // Diameter stop: argmin stops on the cost spread; the budget bounds the rest.
     let _ = Executor::new(&cost, solver).configure(|s| s.max_iters(budget)).run();
     cost.log.into_inner().expect("log lock")

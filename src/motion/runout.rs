@@ -297,7 +297,7 @@ pub fn simulate_runout(
                 // A step cut short by a breakpoint or t_max says nothing about the step the error
                 // allows: the trial step carries over.
                 if h >= h_trial * (1.0 - 1e-9) {
-                    let growth = if accepted.error > 0.0 { 0.9 * accepted.error.powf(-1.0 / 3.0) } else { 5.0 };
+                    let growth = if accepted.error > 0.0 { 0.8 * accepted.error.powf(-1.0 / 3.0) } else { 5.0 };
                     h_trial = (h * growth.clamp(0.2, 5.0)).clamp(ADAPTIVE_MIN_STEP_S, ADAPTIVE_MAX_STEP_S);
                 }
                 let dense = Hermite { y0: &y, f0: &k1, y1: &accepted.y, f1: &accepted.f_end, t0: t, h };
