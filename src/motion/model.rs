@@ -94,6 +94,17 @@ impl VehicleModel {
         let s = &self.static_fz_n;
         [(s[0] - dx - dyf).max(0.0), (s[1] - dx + dyf).max(0.0), (s[2] + dx - dyr).max(0.0), (s[3] + dx + dyr).max(0.0)]
     }
+
+    /// ∂F_z/∂a_x and ∂F_z/∂a_y per wheel, kg (the unclamped loads of [`Self::wheel_loads_n`] are
+    /// linear in the accelerations).
+    #[inline]
+    pub fn load_sensitivities(&self) -> ([f64; 4], [f64; 4]) {
+        let mh = self.mass_kg * self.cg_height_m;
+        let x = 0.5 * mh / self.wheelbase_m;
+        let yf = mh * self.front_roll_share / self.tracks_m[0];
+        let yr = mh * (1.0 - self.front_roll_share) / self.tracks_m[1];
+        ([-x, -x, x, x], [-yf, yf, -yr, yr])
+    }
 }
 
 /// Maximum load fixed-point iterations per force evaluation (physics.md §6.2).
@@ -199,7 +210,11 @@ pub fn derivative(
     let mut fy = 0.0;
     let mut moment = 0.0;
     let mut power = 0.0;
+    let (dfz_dax, dfz_day) = v.load_sensitivities();
     for iteration in 0..iterations {
+        // Jacobian of the body force with respect to the accelerations, if each wheel's force
+        // scaled with its load (exact for sliding wheels): the Newton step below uses it.
+        let mut jacobian = [[0.0; 2]; 2];
         let fz = if transfer { v.wheel_loads_n(a_body) } else { v.static_fz_n };
         fx = 0.0;
         fy = 0.0;
@@ -220,6 +235,13 @@ pub fn derivative(
             } else {
                 (force.fx_n, force.fy_n)
             };
+            if fz[k] > 0.0 {
+                let (rx, ry) = (fxk / fz[k], fyk / fz[k]);
+                jacobian[0][0] += rx * dfz_dax[k];
+                jacobian[0][1] += rx * dfz_day[k];
+                jacobian[1][0] += ry * dfz_dax[k];
+                jacobian[1][1] += ry * dfz_day[k];
+            }
             let r = v.wheel_body_m[k];
             fx += fxk;
             fy += fyk;
@@ -234,12 +256,28 @@ pub fn derivative(
             }
         }
         let a_new = (fx / v.mass_kg, fy / v.mass_kg);
-        let change = (a_new.0 - a_body.0).abs().max((a_new.1 - a_body.1).abs());
-        a_body = a_new;
+        let residual = (a_new.0 - a_body.0, a_new.1 - a_body.1);
+        let change = residual.0.abs().max(residual.1.abs());
         // Converged: another pass would move the loads by less than m·tol·h/track ≈ 0.1 N.
-        if iteration + 1 < iterations && change < inputs.load_tolerance_mps2 {
+        if iteration + 1 >= iterations || change < inputs.load_tolerance_mps2 {
+            a_body = a_new;
             break;
         }
+        // Next pass: a Newton step on a = G(a) with the load-proportional Jacobian,
+        // (I − J/m)·Δa = G(a) − a, instead of the plain substitution a ← G(a); the loads'
+        // feedback on the forces is then taken out in one pass where substitution needs several.
+        let m = v.mass_kg;
+        let (j00, j01, j10, j11) =
+            (1.0 - jacobian[0][0] / m, -jacobian[0][1] / m, -jacobian[1][0] / m, 1.0 - jacobian[1][1] / m);
+        let det = j00 * j11 - j01 * j10;
+        a_body = if det.abs() > 0.1 && det.is_finite() {
+            (
+                a_body.0 + (j11 * residual.0 - j01 * residual.1) / det,
+                a_body.1 + (j00 * residual.1 - j10 * residual.0) / det,
+            )
+        } else {
+            a_new
+        };
     }
     if let Some(report) = report {
         report.wheel_lift = report.fz_n.iter().any(|&f| f <= 0.0);
