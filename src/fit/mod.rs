@@ -183,7 +183,7 @@ pub const MAX_BASINS: usize = 5;
 pub struct FitReport {
     /// Always `crashfit.fit/1`.
     pub format: &'static str,
-    /// Error of the best parameters simulated at the case's own step, percent (penalties
+    /// Error of the best parameters simulated with the case's own settings, percent (penalties
     /// included; a value ≥ 100 means an unphysical best).
     pub error_percent: f64,
     /// The same error as the search saw it (adaptive run-outs at `search_tolerance_m`), percent.

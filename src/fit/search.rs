@@ -331,7 +331,7 @@ impl CostFunction for SimplexCost<'_, '_, '_> {
 }
 
 /// A simplex stops once the spread (standard deviation) of its vertices' errors is below this,
-/// pp: a thousandth of a percentage point is far below what evidence can distinguish.
+/// pp: a ten-thousandth of a percentage point, far below what evidence can distinguish.
 const SIMPLEX_SD_TOLERANCE: f64 = 1e-4;
 
 /// Run Nelder–Mead from `vertices` (d + 1 points); returns its archived evaluations.

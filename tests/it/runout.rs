@@ -331,3 +331,54 @@ proptest! {
         }
     }
 }
+
+/// The Newton step of the load fixed point uses ∂F_z/∂a from `load_sensitivities`: they must be
+/// the derivatives of `wheel_loads_n` (central differences; the loads are linear, so the match
+/// is to rounding, 1e-9 relative).
+#[test]
+fn load_sensitivities_are_the_derivatives_of_the_loads() {
+    let mut spec = VehicleSpec::passenger_car();
+    spec.cg_height_m = Some(0.55);
+    let model = VehicleModel::new(&spec);
+    let (d_ax, d_ay) = model.load_sensitivities();
+    let (a, h) = ((-2.0, 1.5), 0.25);
+    let fd = |da: (f64, f64)| {
+        let (p, m) = (model.wheel_loads_n((a.0 + da.0, a.1 + da.1)), model.wheel_loads_n((a.0 - da.0, a.1 - da.1)));
+        std::array::from_fn::<f64, 4, _>(|k| (p[k] - m[k]) / (2.0 * h))
+    };
+    let (fd_ax, fd_ay) = (fd((h, 0.0)), fd((0.0, h)));
+    for k in 0..4 {
+        assert!((fd_ax[k] - d_ax[k]).abs() <= 1e-9 * d_ax[k].abs().max(1.0), "wheel {k}: {} vs {}", fd_ax[k], d_ax[k]);
+        assert!((fd_ay[k] - d_ay[k]).abs() <= 1e-9 * d_ay[k].abs().max(1.0), "wheel {k}: {} vs {}", fd_ay[k], d_ay[k]);
+    }
+}
+
+/// The converged loads are a fixed point of plain substitution: one more substitution pass from
+/// the accelerations the Newton-stepped iteration returns moves them by less than the convergence
+/// tolerance, for a spinning, sliding car with a high CG (strong load transfer) and for a braked,
+/// steered rolling one.
+#[test]
+fn converged_loads_are_a_fixed_point_of_substitution() {
+    use crashfit::motion::model::{derivative, idx, StageInputs, Steer, LOAD_CONVERGENCE_MPS2, LOAD_ITERATIONS};
+    let mut spec = VehicleSpec::passenger_car();
+    spec.cg_height_m = Some(0.7);
+    let model = VehicleModel::new(&spec);
+    for (brakes, steer_rad, yaw_rate) in [([1.0; 4], 0.0, 5.0), ([0.3, 0.3, 0.05, 0.05], 0.2, 1.0)] {
+        let inputs = StageInputs {
+            vehicle: &model,
+            friction: MU,
+            brake_factors: brakes,
+            load_transfer: true,
+            rolling_hints: [f64::NAN; 4],
+            load_tolerance_mps2: LOAD_CONVERGENCE_MPS2,
+        };
+        let mut y = [0.0; crashfit::motion::model::N_STATES];
+        (y[idx::PSI], y[idx::VX], y[idx::VY], y[idx::OMEGA]) = (0.4, 14.0, -6.0, yaw_rate);
+        let steer = Steer::new(steer_rad);
+        // Start far from the fixed point so that the Newton passes do the work.
+        let (_, a) = derivative(&inputs, &y, steer, (0.0, 0.0), LOAD_ITERATIONS, None);
+        let (_, again) = derivative(&inputs, &y, steer, a, 1, None);
+        let moved = (again.0 - a.0).abs().max((again.1 - a.1).abs());
+        assert!(moved < LOAD_CONVERGENCE_MPS2, "{brakes:?}: substitution moves the accelerations by {moved} m/s²");
+    }
+}
