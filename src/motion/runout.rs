@@ -53,6 +53,11 @@ pub enum Integrator {
 /// Shortest adaptive step, s: a step this short is accepted whatever its error estimate (it only
 /// binds at force discontinuities such as a wheel locking).
 pub const ADAPTIVE_MIN_STEP_S: f64 = 1e-4;
+/// Safety factors of the step-size rule h·safety·error^(−1/3): after an accepted step 0.8, which
+/// keeps the next step clear of rejection (fewer rejected steps than 0.9 for the same accuracy),
+/// and after a rejected one the customary 0.9.
+const ACCEPT_SAFETY: f64 = 0.8;
+const REJECT_SAFETY: f64 = 0.9;
 /// Longest adaptive step, s.
 pub const ADAPTIVE_MAX_STEP_S: f64 = 0.05;
 /// The adaptive integrator converges the loads of every stage (physics.md §6.2), stopping once a
@@ -229,6 +234,11 @@ pub fn simulate_runout(
     // last stage of the step just accepted, already evaluated with converged loads).
     let mut h_trial = dt;
     let mut first_stage: Option<(State, (f64, f64))> = None;
+    // The error scales depend only on the vehicle and the tolerance: fixed for the whole run.
+    let error_scale = match settings.integrator {
+        Integrator::Adaptive { tolerance_m } => adaptive_error_scale(tolerance_m, vehicle.max_wheel_radius_m),
+        Integrator::Rk4 => [f64::NAN; 6],
+    };
 
     loop {
         let delta0 = road_wheel(t);
@@ -281,23 +291,24 @@ pub fn simulate_runout(
                 }
                 (y_next, t_next)
             }
-            Integrator::Adaptive { tolerance_m } => {
-                let scale = adaptive_error_scale(tolerance_m, vehicle.max_wheel_radius_m);
+            Integrator::Adaptive { .. } => {
                 let start_report = report;
                 let step = loop {
                     let t_next = step_end(h_trial);
                     let h = t_next - t;
-                    let step = bogacki_shampine_step(&inputs, &y, &k1, h, &road_wheel, t, &at, &scale, &mut report);
+                    let step =
+                        bogacki_shampine_step(&inputs, &y, &k1, h, &road_wheel, t, &at, &error_scale, &mut report);
                     if step.error <= 1.0 || h_trial <= ADAPTIVE_MIN_STEP_S {
                         break (step, t_next);
                     }
-                    h_trial = (h * (0.9 * step.error.powf(-1.0 / 3.0)).max(0.2)).max(ADAPTIVE_MIN_STEP_S);
+                    h_trial = (h * (REJECT_SAFETY * step.error.powf(-1.0 / 3.0)).max(0.2)).max(ADAPTIVE_MIN_STEP_S);
                 };
                 let ((accepted, t_next), h) = (step, step.1 - t);
                 // A step cut short by a breakpoint or t_max says nothing about the step the error
                 // allows: the trial step carries over.
                 if h >= h_trial * (1.0 - 1e-9) {
-                    let growth = if accepted.error > 0.0 { 0.8 * accepted.error.powf(-1.0 / 3.0) } else { 5.0 };
+                    let growth =
+                        if accepted.error > 0.0 { ACCEPT_SAFETY * accepted.error.powf(-1.0 / 3.0) } else { 5.0 };
                     h_trial = (h * growth.clamp(0.2, 5.0)).clamp(ADAPTIVE_MIN_STEP_S, ADAPTIVE_MAX_STEP_S);
                 }
                 let dense = Hermite { y0: &y, f0: &k1, y1: &accepted.y, f1: &accepted.f_end, t0: t, h };
