@@ -5,7 +5,7 @@
 //! alongside the motion so that they share its accuracy.
 
 use crate::geom::Vec2;
-use crate::tire::{TireModel, WheelInput};
+use crate::tire::{TireModel, WheelForce, WheelInput};
 use crate::vehicle::VehicleSpec;
 
 /// Number of integrated states.
@@ -131,6 +131,11 @@ pub struct StageInputs<'a> {
     /// The load fixed point stops once a pass changes the accelerations by less than this, m/s²
     /// ([`LOAD_CONVERGENCE_MPS2`] unless the integrator asks otherwise).
     pub load_tolerance_mps2: f64,
+    /// Solve the load fixed point exactly when the tyre law is homogeneous in load
+    /// ([`TireModel::scales_with_load`]): one force pass, the Newton point, and the forces scaled
+    /// to its loads. Only for evaluations asked for [`LOAD_ITERATIONS`] passes; otherwise, or for
+    /// other laws, or when a wheel lifts, the fixed point iterates as physics.md §6.2 says.
+    pub exact_loads: bool,
 }
 
 /// What one force evaluation found at a step's start, besides the derivative.
@@ -182,7 +187,7 @@ pub fn derivative(
     steer: Steer,
     a_guess: (f64, f64),
     load_passes: usize,
-    mut report: Option<&mut StageReport>,
+    report: Option<&mut StageReport>,
 ) -> (State, (f64, f64)) {
     let v = inputs.vehicle;
     let (sin_psi, cos_psi) = y[idx::PSI].sin_cos();
@@ -205,23 +210,20 @@ pub fn derivative(
 
     let transfer = inputs.load_transfer && v.cg_height_m > 0.0;
     let iterations = if transfer { load_passes.clamp(1, LOAD_ITERATIONS) } else { 1 };
+    let rescale = transfer && inputs.exact_loads && load_passes >= LOAD_ITERATIONS;
     let mut a_body = a_guess;
-    let mut fx = 0.0;
-    let mut fy = 0.0;
-    let mut moment = 0.0;
-    let mut power = 0.0;
+    let mut fz = if transfer { v.wheel_loads_n(a_body) } else { v.static_fz_n };
+    // Per wheel: the wheel-frame force, and the same force in the body frame.
+    let mut wheels = [WheelForce::NAN; 4];
+    let mut body = [(0.0, 0.0); 4];
     let (dfz_dax, dfz_day) = v.load_sensitivities();
     for iteration in 0..iterations {
         // Jacobian of the body force with respect to the accelerations, if each wheel's force
         // scaled with its load (exact for sliding wheels): the Newton step below uses it.
         let mut jacobian = [[0.0; 2]; 2];
-        let fz = if transfer { v.wheel_loads_n(a_body) } else { v.static_fz_n };
-        fx = 0.0;
-        fy = 0.0;
-        moment = 0.0;
-        power = 0.0;
+        let (mut fx, mut fy) = (0.0, 0.0);
         for k in 0..4 {
-            let force = v.tire.wheel_force(&WheelInput {
+            wheels[k] = v.tire.wheel_force(&WheelInput {
                 v_x_mps: v_wheel[k].0,
                 v_y_mps: v_wheel[k].1,
                 fz_n: fz[k],
@@ -229,12 +231,8 @@ pub fn derivative(
                 brake_factor: inputs.brake_factors[k],
                 rolling_hint: inputs.rolling_hints[k],
             });
-            // Wheel frame → body frame.
-            let (fxk, fyk) = if k < 2 {
-                (force.fx_n * cos_d - force.fy_n * sin_d, force.fx_n * sin_d + force.fy_n * cos_d)
-            } else {
-                (force.fx_n, force.fy_n)
-            };
+            body[k] = to_body(&wheels[k], k, steer);
+            let (fxk, fyk) = body[k];
             if fz[k] > 0.0 {
                 let (rx, ry) = (fxk / fz[k], fyk / fz[k]);
                 jacobian[0][0] += rx * dfz_dax[k];
@@ -242,25 +240,14 @@ pub fn derivative(
                 jacobian[1][0] += ry * dfz_dax[k];
                 jacobian[1][1] += ry * dfz_day[k];
             }
-            let r = v.wheel_body_m[k];
             fx += fxk;
             fy += fyk;
-            moment += r.x * fyk - r.y * fxk + force.mz_nm;
-            power += fxk * c_body[k].0 + fyk * c_body[k].1 + force.mz_nm * omega;
-            if let Some(report) = report.as_deref_mut() {
-                let load_ratio = fz[k] / v.static_fz_n[k];
-                report.marking[k] = load_ratio > 0.2 && (force.locked || force.past_peak);
-                report.mark_intensity[k] = load_ratio.clamp(0.0, 2.0) * force.slip_intensity;
-                report.fz_n[k] = fz[k];
-                report.rolling_ratio[k] = force.rolling_ratio;
-            }
         }
         let a_new = (fx / v.mass_kg, fy / v.mass_kg);
         let residual = (a_new.0 - a_body.0, a_new.1 - a_body.1);
         let change = residual.0.abs().max(residual.1.abs());
         // Converged: another pass would move the loads by less than m·tol·h/track ≈ 0.1 N.
         if iteration + 1 >= iterations || change < inputs.load_tolerance_mps2 {
-            a_body = a_new;
             break;
         }
         // Next pass: a Newton step on a = G(a) with the load-proportional Jacobian,
@@ -278,9 +265,42 @@ pub fn derivative(
         } else {
             a_new
         };
+        let fz_next = v.wheel_loads_n(a_body);
+        // For a load-homogeneous tyre the Jacobian is exact, so the Newton point is the fixed
+        // point itself: scale the forces to its loads instead of evaluating them again. Only
+        // while every wheel keeps a load on both sides (a wheel lifting ends the linearity).
+        if rescale && iteration == 0 && fz.iter().chain(&fz_next).all(|&f| f > 0.0) {
+            let scaled: [Option<WheelForce>; 4] =
+                std::array::from_fn(|k| v.tire.rescaled_to_load(&wheels[k], fz[k], fz_next[k]));
+            if let [Some(fl), Some(fr), Some(rl), Some(rr)] = scaled {
+                wheels = [fl, fr, rl, rr];
+                body = std::array::from_fn(|k| to_body(&wheels[k], k, steer));
+                fz = fz_next;
+                break;
+            }
+        }
+        fz = fz_next;
     }
+
+    let (mut fx, mut fy, mut moment, mut power) = (0.0, 0.0, 0.0, 0.0);
+    for k in 0..4 {
+        let (fxk, fyk) = body[k];
+        let r = v.wheel_body_m[k];
+        fx += fxk;
+        fy += fyk;
+        moment += r.x * fyk - r.y * fxk + wheels[k].mz_nm;
+        power += fxk * c_body[k].0 + fyk * c_body[k].1 + wheels[k].mz_nm * omega;
+    }
+    a_body = (fx / v.mass_kg, fy / v.mass_kg);
     if let Some(report) = report {
-        report.wheel_lift = report.fz_n.iter().any(|&f| f <= 0.0);
+        for k in 0..4 {
+            let load_ratio = fz[k] / v.static_fz_n[k];
+            report.marking[k] = load_ratio > 0.2 && (wheels[k].locked || wheels[k].past_peak);
+            report.mark_intensity[k] = load_ratio.clamp(0.0, 2.0) * wheels[k].slip_intensity;
+            report.fz_n[k] = fz[k];
+            report.rolling_ratio[k] = wheels[k].rolling_ratio;
+        }
+        report.wheel_lift = fz.iter().any(|&f| f <= 0.0);
     }
 
     let mut dy = [0.0; N_STATES];
@@ -296,4 +316,14 @@ pub fn derivative(
     }
     dy[idx::W_FRICTION] = -power;
     (dy, a_body)
+}
+
+/// Wheel `k`'s force in the body frame (the front wheels are steered by `steer`).
+#[inline]
+fn to_body(force: &WheelForce, k: usize, steer: Steer) -> (f64, f64) {
+    if k < 2 {
+        (force.fx_n * steer.cos - force.fy_n * steer.sin, force.fx_n * steer.sin + force.fy_n * steer.cos)
+    } else {
+        (force.fx_n, force.fy_n)
+    }
 }

@@ -196,6 +196,7 @@ pub fn simulate_runout(
             Integrator::Rk4 => LOAD_CONVERGENCE_MPS2,
             Integrator::Adaptive { .. } => ADAPTIVE_LOAD_TOLERANCE_MPS2,
         },
+        exact_loads: matches!(settings.integrator, Integrator::Adaptive { .. }),
     };
     let road_wheel = |t: f64| {
         (controls.steering.angle_at(t) / vehicle.steering_ratio)

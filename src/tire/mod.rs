@@ -62,6 +62,38 @@ impl TireModel {
             TireModel::Linear => linear_wheel_force(input),
         }
     }
+
+    /// Whether the law is homogeneous in load: at fixed contact velocity, friction and brake
+    /// factor, F_x and F_y are proportional to F_z (and M_z to a fixed power of it). True for the
+    /// linear tyre and for TM-Easy sets given per unit load; false for tabulated sets, whose
+    /// curve shape changes with load.
+    #[inline]
+    pub fn scales_with_load(&self) -> bool {
+        match self {
+            TireModel::TmEasy(p) => matches!(p.load, TmEasyLoad::Proportional(_)),
+            TireModel::Linear => true,
+        }
+    }
+
+    /// The force at load `to_fz_n` with the same contact kinematics, from `force` at load
+    /// `from_fz_n` (both > 0), for a law that [`Self::scales_with_load`]; `None` otherwise.
+    ///
+    /// Exact for those laws: every force level of a per-unit-load TM-Easy set (dF0, F_M, F_S), the
+    /// brake request b·µ·F_z and the §4.4 stability cap scale with F_z while the slips at which
+    /// they act do not, so the §5.2 solve lands on the same slip and the same rolling ratio. Only
+    /// M_z has another power: it carries the contact length 2√(r0·F_z/c_z), so M_z ∝ F_z^1.5.
+    #[inline]
+    pub fn rescaled_to_load(&self, force: &WheelForce, from_fz_n: f64, to_fz_n: f64) -> Option<WheelForce> {
+        if !self.scales_with_load() {
+            return None;
+        }
+        let r = to_fz_n / from_fz_n;
+        let mz_nm = match self {
+            TireModel::TmEasy(_) if force.mz_nm != 0.0 => force.mz_nm * r * r.sqrt(),
+            _ => force.mz_nm,
+        };
+        Some(WheelForce { fx_n: force.fx_n * r, fy_n: force.fy_n * r, mz_nm, ..*force })
+    }
 }
 
 impl Default for TireModel {

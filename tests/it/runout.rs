@@ -356,29 +356,44 @@ fn load_sensitivities_are_the_derivatives_of_the_loads() {
 /// The converged loads are a fixed point of plain substitution: one more substitution pass from
 /// the accelerations the Newton-stepped iteration returns moves them by less than the convergence
 /// tolerance, for a spinning, sliding car with a high CG (strong load transfer) and for a braked,
-/// steered rolling one.
+/// steered rolling one. The exact solve for load-homogeneous tyres (one pass, forces rescaled to
+/// the Newton point's loads) must land on the fixed point to rounding, 1e-9 m/s²: the §5.2
+/// iteration is invariant under scaling F_z, so it finds the same slip at either load.
 #[test]
 fn converged_loads_are_a_fixed_point_of_substitution() {
     use crashfit::motion::model::{derivative, idx, StageInputs, Steer, LOAD_CONVERGENCE_MPS2, LOAD_ITERATIONS};
     let mut spec = VehicleSpec::passenger_car();
     spec.cg_height_m = Some(0.7);
     let model = VehicleModel::new(&spec);
-    for (brakes, steer_rad, yaw_rate) in [([1.0; 4], 0.0, 5.0), ([0.3, 0.3, 0.05, 0.05], 0.2, 1.0)] {
-        let inputs = StageInputs {
-            vehicle: &model,
-            friction: MU,
-            brake_factors: brakes,
-            load_transfer: true,
-            rolling_hints: [f64::NAN; 4],
-            load_tolerance_mps2: LOAD_CONVERGENCE_MPS2,
-        };
-        let mut y = [0.0; crashfit::motion::model::N_STATES];
-        (y[idx::PSI], y[idx::VX], y[idx::VY], y[idx::OMEGA]) = (0.4, 14.0, -6.0, yaw_rate);
-        let steer = Steer::new(steer_rad);
-        // Start far from the fixed point so that the Newton passes do the work.
-        let (_, a) = derivative(&inputs, &y, steer, (0.0, 0.0), LOAD_ITERATIONS, None);
-        let (_, again) = derivative(&inputs, &y, steer, a, 1, None);
-        let moved = (again.0 - a.0).abs().max((again.1 - a.1).abs());
-        assert!(moved < LOAD_CONVERGENCE_MPS2, "{brakes:?}: substitution moves the accelerations by {moved} m/s²");
+    for exact_loads in [false, true] {
+        // Sliding and spinning; braked and steered hard; and a light slip, where M_z acts.
+        let states =
+            [([1.0; 4], 0.0, -6.0, 5.0), ([0.3, 0.3, 0.05, 0.05], 0.2, -6.0, 1.0), ([0.1; 4], 0.03, -4.0, 0.3)];
+        for (brakes, steer_rad, v_y, yaw_rate) in states {
+            let inputs = StageInputs {
+                vehicle: &model,
+                friction: MU,
+                brake_factors: brakes,
+                load_transfer: true,
+                rolling_hints: [f64::NAN; 4],
+                load_tolerance_mps2: LOAD_CONVERGENCE_MPS2,
+                exact_loads,
+            };
+            let mut y = [0.0; crashfit::motion::model::N_STATES];
+            (y[idx::PSI], y[idx::VX], y[idx::VY], y[idx::OMEGA]) = (0.4, 14.0, v_y, yaw_rate);
+            let steer = Steer::new(steer_rad);
+            // Start far from the fixed point so that the Newton passes do the work.
+            let (dy, a) = derivative(&inputs, &y, steer, (0.0, 0.0), LOAD_ITERATIONS, None);
+            let (dy_again, again) = derivative(&inputs, &y, steer, a, 1, None);
+            let moved = (again.0 - a.0).abs().max((again.1 - a.1).abs());
+            let bound = if exact_loads { 1e-9 } else { LOAD_CONVERGENCE_MPS2 };
+            assert!(
+                moved < bound,
+                "{brakes:?}, exact {exact_loads}: substitution moves the accelerations by {moved} m/s²"
+            );
+            // The yaw acceleration (which carries M_z ∝ F_z^1.5) agrees as closely.
+            let yaw_moved = (dy_again[idx::OMEGA] - dy[idx::OMEGA]).abs();
+            assert!(yaw_moved < 10.0 * bound, "{brakes:?}, exact {exact_loads}: yaw acceleration moves by {yaw_moved}");
+        }
     }
 }

@@ -482,6 +482,58 @@ proptest! {
     }
 }
 
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(4000))]
+
+    /// The load homogeneity the run-out's exact load solve rests on: a force rescaled from one
+    /// load to another is the force evaluated at the other load, for every branch (free rolling,
+    /// braked rolling, lock, stability cap, aligning-torque fade). Tolerance: forces within
+    /// 2e-6·F_z (the §5.2 solve stops within 1e-6·F_z of the request at either load), M_z within
+    /// 2e-6·F_z·(contact length); flags and rolling ratio equal (ratio within 1e-5).
+    #[test]
+    fn rescaled_force_is_the_force_at_the_new_load(
+        v_x in velocity(),
+        v_y in velocity(),
+        fz in 50.0..20_000.0f64,
+        to_fz in 50.0..20_000.0f64,
+        mu in 0.1..1.5f64,
+        b in brake(),
+        linear in any::<bool>(),
+    ) {
+        let model = if linear { TireModel::Linear } else { TireModel::tmeasy_default() };
+        prop_assert!(model.scales_with_load());
+        let at = model.wheel_force(&input(v_x, v_y, fz, mu, b));
+        let want = model.wheel_force(&input(v_x, v_y, to_fz, mu, b));
+        let got = model.rescaled_to_load(&at, fz, to_fz).expect("homogeneous law");
+        let tol = 2e-6 * to_fz;
+        prop_assert!((got.fx_n - want.fx_n).abs() <= tol, "F_x {} vs {}", got.fx_n, want.fx_n);
+        prop_assert!((got.fy_n - want.fy_n).abs() <= tol, "F_y {} vs {}", got.fy_n, want.fy_n);
+        let length = 2.0 * (0.32 * to_fz / 2.5e5f64).sqrt();
+        prop_assert!((got.mz_nm - want.mz_nm).abs() <= tol * length, "M_z {} vs {}", got.mz_nm, want.mz_nm);
+        // Lock against roll compares two force levels that both scale with F_z, and the law is
+        // continuous across it (a wheel locks where its rolling force meets the sliding force).
+        // So the lock flag may differ only on a tie decided by rounding, where the forces agree
+        // either way (checked above).
+        if got.locked == want.locked {
+            prop_assert_eq!((got.locked, got.past_peak), (want.locked, want.past_peak));
+            prop_assert!((got.slip_intensity - want.slip_intensity).abs() <= 1e-5);
+            prop_assert!(got.rolling_ratio.is_nan() == want.rolling_ratio.is_nan());
+            if !want.rolling_ratio.is_nan() {
+                prop_assert!((got.rolling_ratio - want.rolling_ratio).abs() <= 1e-5);
+            }
+        }
+    }
+}
+
+/// A tabulated TM-Easy set changes its curve shape with load, so it does not claim homogeneity.
+#[test]
+fn tabulated_set_is_not_rescaled() {
+    let model = TireModel::TmEasy(TmEasyParams::from_table(user_table()).unwrap());
+    assert!(!model.scales_with_load());
+    let f = model.wheel_force(&input(10.0, -1.0, 3000.0, MU, 0.2));
+    assert!(model.rescaled_to_load(&f, 3000.0, 4000.0).is_none());
+}
+
 // ---------------------------------------------------------------- cost (run with --ignored)
 
 #[test]
