@@ -219,6 +219,7 @@ impl SimulationSpec {
                 IntegratorName::Rk4 => crate::motion::Integrator::Rk4,
                 IntegratorName::Adaptive => crate::motion::Integrator::Adaptive { tolerance_m: self.tolerance_m },
             },
+            record_wheel_paths: true,
         }
     }
 }
@@ -351,6 +352,17 @@ pub struct Case {
     pub settings: RunoutSettings,
     /// The evidence, validated and in SI.
     pub evidence: Option<Evidence>,
+}
+
+impl Case {
+    /// The case's run-out settings for a run that only scores the evidence (a search or a study
+    /// run): the wheel paths are recorded only when a tyre mark reads them.
+    pub fn scoring_settings(&self) -> RunoutSettings {
+        RunoutSettings {
+            record_wheel_paths: self.evidence.as_ref().is_some_and(Evidence::reads_wheel_paths),
+            ..self.settings
+        }
+    }
 }
 
 impl TryFrom<CaseSpec> for Case {

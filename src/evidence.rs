@@ -674,6 +674,12 @@ impl Evidence {
         self.term_count == 0
     }
 
+    /// True when some term reads the simulated wheel paths (a tyre mark): only then must the
+    /// run-outs record them ([`crate::motion::RunoutSettings::record_wheel_paths`]).
+    pub fn reads_wheel_paths(&self) -> bool {
+        !self.marks.is_empty()
+    }
+
     /// Number of error terms: two per pose with a heading, one per pose without, one per tyre mark
     /// and one per EDR target.
     pub fn term_count(&self) -> usize {

@@ -27,7 +27,14 @@ pub fn unit(angle_rad: f64) -> Vec2 {
 #[inline]
 pub fn body_to_world(v_body: Vec2, heading_rad: f64) -> Vec2 {
     let (s, c) = heading_rad.sin_cos();
-    Vec2::new(c * v_body.x - s * v_body.y, s * v_body.x + c * v_body.y)
+    rotate(v_body, s, c)
+}
+
+/// Rotate `v` CCW by the angle whose sine and cosine are given (for rotating several vectors by
+/// one heading with one `sin_cos`).
+#[inline]
+pub fn rotate(v: Vec2, sin: f64, cos: f64) -> Vec2 {
+    Vec2::new(cos * v.x - sin * v.y, sin * v.x + cos * v.y)
 }
 
 /// Rotate a world-axes vector into the body frame of a vehicle with heading `heading_rad`.

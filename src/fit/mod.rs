@@ -37,7 +37,8 @@ pub const MAX_TIME_LIMIT_S: f64 = 3600.0;
 pub const SEARCH_TOLERANCE_M: f64 = 1e-4;
 
 /// How the search simulates: the case's settings with the adaptive integrator at
-/// [`SEARCH_TOLERANCE_M`] (or at the case's own adaptive tolerance when that is looser). The best
+/// [`SEARCH_TOLERANCE_M`] (or at the case's own adaptive tolerance when that is looser), recording
+/// wheel paths only for tyre-mark evidence ([`Case::scoring_settings`]). The best
 /// point is re-simulated with the case's own settings for the report; on the shipped cases the
 /// search's rest positions lie within a few millimetres of RK4's (docs/physics-notes.md).
 pub fn search_settings(case: &Case) -> RunoutSettings {
@@ -45,7 +46,7 @@ pub fn search_settings(case: &Case) -> RunoutSettings {
         Integrator::Adaptive { tolerance_m } => tolerance_m.max(SEARCH_TOLERANCE_M),
         Integrator::Rk4 => SEARCH_TOLERANCE_M,
     };
-    RunoutSettings { integrator: Integrator::Adaptive { tolerance_m }, ..case.settings }
+    RunoutSettings { integrator: Integrator::Adaptive { tolerance_m }, ..case.scoring_settings() }
 }
 
 fn default_time_limit() -> f64 {

@@ -1,7 +1,7 @@
 //! The run-out integrator: fixed-step RK4 from the post-impact state to rest (physics.md §7), or
 //! an error-controlled embedded Runge–Kutta pair for searches and studies (docs/physics-notes.md).
 
-use crate::geom::{body_to_world, Vec2};
+use crate::geom::{rotate, Vec2};
 use crate::motion::controls::Controls;
 use crate::motion::model::{
     derivative, idx, StageInputs, StageReport, State, Steer, VehicleModel, LOAD_CONVERGENCE_MPS2, LOAD_ITERATIONS,
@@ -32,6 +32,10 @@ pub struct RunoutSettings {
     pub trajectory_interval_s: f64,
     /// How the run-out is integrated. Default [`Integrator::Rk4`] at `time_step_s`.
     pub integrator: Integrator,
+    /// Store the wheels' contact paths (the tyre marks) in [`RunoutBuffers::wheel_paths`].
+    /// Default true; searches and studies whose evidence has no tyre marks turn it off, as the
+    /// paths are then never read (the paths stay empty).
+    pub record_wheel_paths: bool,
 }
 
 /// The run-out's time integration.
@@ -73,6 +77,7 @@ impl Default for RunoutSettings {
             min_brake_factor: 0.01,
             trajectory_interval_s: 0.01,
             integrator: Integrator::Rk4,
+            record_wheel_paths: true,
         }
     }
 }
@@ -254,7 +259,9 @@ pub fn simulate_runout(
         // first stage from the solution at this accepted state (physics.md §5.2).
         inputs.rolling_hints = report.rolling_ratio;
         wheel_lift |= report.wheel_lift;
-        recorder.record(vehicle, &y, t, &report, buffers);
+        if settings.record_wheel_paths {
+            recorder.record(vehicle, &y, t, &report, buffers);
+        }
         if t >= next_sample_t - 1e-9 * dt {
             buffers.trajectory.push(sample(&y, t, delta0));
             next_sample_t += settings.trajectory_interval_s;
@@ -321,7 +328,11 @@ pub fn simulate_runout(
                 // Wheel paths between the step ends: candidates every quarter spacing, so that a
                 // point is stored within a quarter spacing of where the fixed step would store it.
                 let travel = (0..4).map(|k| accepted.y[idx::S_WHEEL + k] - y[idx::S_WHEEL + k]).fold(0.0f64, f64::max);
-                let pieces = (4.0 * travel / WHEEL_PATH_SPACING_M).ceil().min(4000.0) as usize;
+                let pieces = if settings.record_wheel_paths {
+                    (4.0 * travel / WHEEL_PATH_SPACING_M).ceil().min(4000.0) as usize
+                } else {
+                    0
+                };
                 for j in 1..pieces {
                     let tj = t + h * j as f64 / pieces as f64;
                     recorder.record(vehicle, &dense.at(tj), tj, &start_report, buffers);
@@ -358,7 +369,9 @@ pub fn simulate_runout(
     // Close the record with the final state.
     let delta_end = road_wheel(t);
     derivative(&inputs, &y, Steer::new(delta_end), a_guess, LOAD_ITERATIONS, Some(&mut report));
-    recorder.finish(vehicle, &y, t, &report, buffers);
+    if settings.record_wheel_paths {
+        recorder.finish(vehicle, &y, t, &report, buffers);
+    }
     if buffers.trajectory.last().is_none_or(|s| s.t_s < t) {
         buffers.trajectory.push(sample(&y, t, delta_end));
     }
@@ -525,12 +538,13 @@ impl PathRecorder {
         due: [bool; 4],
     ) {
         let cg = Vec2::new(y[idx::X], y[idx::Y]);
+        let (sin, cos) = y[idx::PSI].sin_cos();
         for k in 0..4 {
             if !due[k] {
                 continue;
             }
             buffers.wheel_paths[k].push(WheelPathPoint {
-                position_m: cg + body_to_world(vehicle.wheel_body_m[k], y[idx::PSI]),
+                position_m: cg + rotate(vehicle.wheel_body_m[k], sin, cos),
                 t_s: t,
                 marking: report.marking[k],
                 intensity: report.mark_intensity[k],

@@ -493,11 +493,12 @@ fn simulate_outputs(
         starts.copy_from_slice(&post);
         outcome = Some(o);
     }
+    let settings = case.scoring_settings();
     let mut summaries = Vec::with_capacity(n);
     for (((m, start), buf), spec) in
         case.motions.iter().zip(&starts).zip(scratch.buffers.iter_mut()).zip(&case.spec.vehicles)
     {
-        let s = simulate_runout(&m.model, case.friction, start, &m.controls, &case.settings, buf)
+        let s = simulate_runout(&m.model, case.friction, start, &m.controls, &settings, buf)
             .map_err(|e| format!("vehicle {}: {e}", spec.id))?;
         summaries.push(s);
     }

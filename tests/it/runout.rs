@@ -257,6 +257,31 @@ fn adaptive_trajectory_and_wheel_paths_keep_their_spacing() {
     }
 }
 
+/// Turning the wheel-path record off changes nothing else: the same steps, trajectory and rest
+/// pose to the bit, under both integrators. Scoring runs turn it on exactly when a tyre mark is
+/// evidence (`flagship_scene.json` has marks, the paper's fit (c) only poses).
+#[test]
+fn wheel_path_record_is_only_output() {
+    for (name, spec) in with_both_integrators(fixture_spec("flagship.json")) {
+        let case = crashfit::case::Case::try_from(spec).unwrap();
+        let (_, post) = crashfit::case::apply_collision(&case, case.collision.as_ref().unwrap()).unwrap();
+        for (m, start) in case.motions.iter().zip(&post) {
+            let mut with = RunoutBuffers::default();
+            let mut without = RunoutBuffers::default();
+            let a = simulate_runout(&m.model, case.friction, start, &m.controls, &case.settings, &mut with).unwrap();
+            let off = RunoutSettings { record_wheel_paths: false, ..case.settings };
+            let b = simulate_runout(&m.model, case.friction, start, &m.controls, &off, &mut without).unwrap();
+            assert_eq!(a, b, "{name}");
+            assert_eq!(with.trajectory, without.trajectory, "{name}");
+            assert!(with.wheel_paths.iter().all(|p| p.len() > 10), "{name}");
+            assert!(without.wheel_paths.iter().all(Vec::is_empty), "{name}");
+        }
+    }
+    let scoring = |f: &str| crashfit::case::Case::try_from(fixture_spec(f)).unwrap().scoring_settings();
+    assert!(scoring("flagship_scene.json").record_wheel_paths);
+    assert!(!scoring("fit_paper_steering_free.json").record_wheel_paths);
+}
+
 #[test]
 fn locked_skid_leaves_four_straight_marks() {
     let r = single(&fixture_spec("straight_skid.json"));
