@@ -234,7 +234,8 @@ pub fn derivative(
             body[k] = to_body(&wheels[k], k, steer);
             let (fxk, fyk) = body[k];
             if fz[k] > 0.0 {
-                let (rx, ry) = (fxk / fz[k], fyk / fz[k]);
+                let per_load = 1.0 / fz[k];
+                let (rx, ry) = (fxk * per_load, fyk * per_load);
                 jacobian[0][0] += rx * dfz_dax[k];
                 jacobian[0][1] += rx * dfz_day[k];
                 jacobian[1][0] += ry * dfz_dax[k];

@@ -502,8 +502,9 @@ pub struct TmEasyAtLoad {
     pub fz_n: f64,
     /// Reference slip velocity v_N (m/s).
     pub v_n_mps: f64,
-    /// Contact length L = 2√(r0·F_z/c_z) (m).
-    pub contact_length_m: f64,
+    /// 4·r0/c_z (m²/N): L² per unit load, so [`Self::contact_length_m`] takes its root only
+    /// when the aligning torque needs it.
+    length_sq_per_load: f64,
     /// Tyre width B (m).
     pub width_m: f64,
     // With (a, b) = (s_xN, s_yN) and p = a² + b² = s_N², every combined parameter Y(φ) of §4.1
@@ -590,7 +591,7 @@ impl TmEasyAtLoad {
             s_hat_y,
             fz_n,
             v_n_mps: p.v_n_mps,
-            contact_length_m: 2.0 * (p.r0_m * fz_n.max(0.0) / p.c_z_n_per_m).sqrt(),
+            length_sq_per_load: 4.0 * p.r0_m / p.c_z_n_per_m,
             width_m: p.width_m,
             k_df0: (sq(x.df0 * s_hat_x), sq(y.df0 * s_hat_y)),
             k_sm: (sq(x.s_m * inv_shat.0), sq(y.s_m * inv_shat.1)),
@@ -631,7 +632,7 @@ impl TmEasyAtLoad {
             s_hat_y: shape.s_hat.1,
             fz_n,
             v_n_mps: p.v_n_mps,
-            contact_length_m: 2.0 * (p.r0_m * fz_n.max(0.0) / p.c_z_n_per_m).sqrt(),
+            length_sq_per_load: 4.0 * p.r0_m / p.c_z_n_per_m,
             width_m: p.width_m,
             k_df0: (shape.k_df0.0 * fz2, shape.k_df0.1 * fz2),
             k_sm: shape.k_sm,
@@ -646,6 +647,12 @@ impl TmEasyAtLoad {
             fall_above_slide: c.x.f_m >= c.x.f_s && c.y.f_m >= c.y.f_s,
             rise_monotone: shape.k_df0.0 >= shape.k_df0.1 && c.x.f_m >= c.y.f_m && shape.k_sm.0 <= shape.k_sm.1,
         }
+    }
+
+    /// Contact length L = 2√(r0·F_z/c_z) (m).
+    #[inline]
+    pub fn contact_length_m(&self) -> f64 {
+        (self.length_sq_per_load * self.fz_n.max(0.0)).sqrt()
     }
 
     /// F_S (N) when sliding is isotropic (F_xS = F_yS, as in the default set), else `None`.

@@ -702,7 +702,7 @@ pub fn tmeasy_wheel_force(p: &TmEasyParams, input: &WheelInput) -> WheelForce {
     };
     let fy = stability_cap(sol.fy_n, mu, fz, v_y);
     let fade = aligning_fade(v_x);
-    let mz = if fade > 0.0 { -tm.contact_length_m * tm.trail_ratio(sol.s_y) * fy * fade } else { 0.0 };
+    let mz = if fade > 0.0 { -tm.contact_length_m() * tm.trail_ratio(sol.s_y) * fy * fade } else { 0.0 };
     WheelForce {
         fx_n: sol.fx_n,
         fy_n: fy,

@@ -87,12 +87,13 @@ pub(crate) fn skid_fit(max_evaluations: u64) -> CaseSpec {
     spec
 }
 
-/// A fit that runs until cancelled (well inside the server's caps). Its run-outs are cut at 0.5 s
-/// so that one generation, the core's cancellation granularity, stays short even on a loaded
-/// machine.
+/// A fit that runs until cancelled (well inside the server's caps): the paper's fit (c), eight
+/// parameters and some 5,500 evaluations, seconds of work on two idle cores, where the tests
+/// cancel or kill it within a few hundred milliseconds of seeing it run. One generation, the
+/// core's cancellation granularity, is 80 evaluations, well under 0.1 s.
 pub(crate) fn long_fit() -> CaseSpec {
-    let mut spec = skid_fit(1_000_000);
-    spec.simulation.max_time_s = 0.5;
+    let mut spec = fixture_spec("fit_paper_steering_free.json");
+    spec.fit.as_mut().expect("a fit case").time_limit_s = 100.0;
     spec
 }
 
