@@ -330,6 +330,9 @@ impl CostFunction for SimplexCost<'_, '_, '_> {
     }
 }
 
+/// Restarts run in rounds of this many, from the same incumbent, in parallel.
+const RESTARTS_PER_ROUND: usize = 2;
+
 /// A simplex stops once the spread (standard deviation) of its vertices' errors is below this,
 /// pp: a ten-thousandth of a percentage point, far below what evidence can distinguish.
 const SIMPLEX_SD_TOLERANCE: f64 = 1e-4;
@@ -482,33 +485,44 @@ pub fn search(
     });
 
     // 3. Restarts at the incumbent until two consecutive ones improve by less than the threshold.
+    // They run in pairs from the same incumbent, in parallel (the pair is the same whatever the
+    // thread count), and are judged in index order as if the second had followed the first.
     let before = control.evaluations();
     let mut small_improvements = 0;
-    for restart in 0..settings.max_restarts {
-        if control.should_stop() || small_improvements >= 2 {
-            break;
-        }
+    let mut restart = 0;
+    while restart < settings.max_restarts && small_improvements < 2 && !control.should_stop() {
         let (incumbent_error, incumbent) = control.best.lock().expect("best lock").clone();
         if incumbent.is_empty() {
             break;
         }
-        let budget = run_budget.min(remaining(&control));
+        let width = RESTARTS_PER_ROUND.min(settings.max_restarts - restart);
+        let budget = run_budget.min(remaining(&control) / width as u64);
         if budget < run_budget {
             control.note_limit();
             if budget <= d as u64 {
                 break;
             }
         }
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(stream_rng(settings.seed, 4, restart as u64, 0));
-        let run =
-            simplex_run(objective, &control, rotated_simplex(&incumbent, settings.restart_edge, &mut rng), budget);
-        control.archive_runs(vec![run]);
-        control.report(Stage::Restart);
-        if incumbent_error - control.best_error() < settings.restart_improvement {
-            small_improvements += 1;
-        } else {
-            small_improvements = 0;
+        let runs: Vec<Vec<Evaluated>> = (restart..restart + width)
+            .into_par_iter()
+            .map(|index| {
+                let mut rng = Xoshiro256PlusPlus::seed_from_u64(stream_rng(settings.seed, 4, index as u64, 0));
+                simplex_run(objective, &control, rotated_simplex(&incumbent, settings.restart_edge, &mut rng), budget)
+            })
+            .collect();
+        let mut judged_from = incumbent_error;
+        for run in &runs {
+            let best = run.iter().map(|e| e.error_percent).fold(judged_from, f64::min);
+            if judged_from - best < settings.restart_improvement {
+                small_improvements += 1;
+            } else {
+                small_improvements = 0;
+            }
+            judged_from = best;
         }
+        control.archive_runs(runs);
+        control.report(Stage::Restart);
+        restart += width;
     }
     stages.push(StageSummary {
         stage: Stage::Restart,
