@@ -125,8 +125,9 @@ pub struct StageInputs<'a> {
     /// Whether loads follow the accelerations (false: static loads).
     pub load_transfer: bool,
     /// Per wheel: warm start of the rolling-speed solve, the w/|v_x| the wheel rolled at in the
-    /// last accepted step's first stage (NaN: none). Frozen per step, so each stage stays a pure
-    /// function of (t, y) and these inputs.
+    /// last accepted step's first stage (NaN: none); the adaptive integrator hands each later
+    /// stage the ratios of the stage before it. Only the root search's start depends on it, within
+    /// the solve's tolerance, and each stage stays a pure function of (t, y) and these inputs.
     pub rolling_hints: [f64; 4],
     /// The load fixed point stops once a pass changes the accelerations by less than this, m/s²
     /// ([`LOAD_CONVERGENCE_MPS2`] unless the integrator asks otherwise).

@@ -424,27 +424,33 @@ fn bogacki_shampine_step(
     scale: &[f64; 6],
     report: &mut StageReport,
 ) -> TrialStep {
+    // Each later stage starts its rolling-speed solves from the stage before it, a quarter or
+    // half step away rather than the whole step from the step's start.
+    let mut staged = *inputs;
+    let mut stage_report = StageReport::default();
     let (k2, _) = derivative(
-        inputs,
+        &staged,
         &axpy(y, 0.5 * h, k1),
         Steer::new(road_wheel(t + 0.5 * h)),
         at(0.5 * h),
         LOAD_ITERATIONS,
-        None,
+        Some(&mut stage_report),
     );
+    staged.rolling_hints = stage_report.rolling_ratio;
     let (k3, _) = derivative(
-        inputs,
+        &staged,
         &axpy(y, 0.75 * h, &k2),
         Steer::new(road_wheel(t + 0.75 * h)),
         at(0.75 * h),
         LOAD_ITERATIONS,
-        None,
+        Some(&mut stage_report),
     );
+    staged.rolling_hints = stage_report.rolling_ratio;
     let mut y_end = *y;
     for i in 0..N_STATES {
         y_end[i] += h * (2.0 / 9.0 * k1[i] + 1.0 / 3.0 * k2[i] + 4.0 / 9.0 * k3[i]);
     }
-    let (k4, a_end) = derivative(inputs, &y_end, Steer::new(road_wheel(t + h)), at(h), LOAD_ITERATIONS, Some(report));
+    let (k4, a_end) = derivative(&staged, &y_end, Steer::new(road_wheel(t + h)), at(h), LOAD_ITERATIONS, Some(report));
     // Third- minus second-order weights: (2/9 − 7/24, 1/3 − 1/4, 4/9 − 1/3, −1/8).
     let error = (0..6)
         .map(|i| {
