@@ -2,7 +2,8 @@
 //! speed-up from one worker thread to two (issue 4's measure).
 //!
 //! `cargo bench --bench fit` (three fits per thread count, best wall time reported: each takes
-//! seconds, so this is a timed run rather than a criterion sample). `CRASHFIT_BENCH_FIXTURE` picks another fit case.
+//! seconds, so this is a timed run rather than a criterion sample). `CRASHFIT_BENCH_FIXTURE` picks
+//! another fit case.
 
 use std::time::Instant;
 
