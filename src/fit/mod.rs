@@ -42,11 +42,19 @@ pub const SEARCH_TOLERANCE_M: f64 = 1e-4;
 /// point is re-simulated with the case's own settings for the report; on the shipped cases the
 /// search's rest positions lie within a few millimetres of RK4's (docs/physics-notes.md).
 pub fn search_settings(case: &Case) -> RunoutSettings {
-    let tolerance_m = match case.settings.integrator {
+    RunoutSettings {
+        integrator: Integrator::Adaptive { tolerance_m: search_tolerance_m(case) },
+        ..case.scoring_settings()
+    }
+}
+
+/// The search's adaptive tolerance, m: [`SEARCH_TOLERANCE_M`], or the case's own adaptive
+/// tolerance when that is looser.
+pub fn search_tolerance_m(case: &Case) -> f64 {
+    match case.settings.integrator {
         Integrator::Adaptive { tolerance_m } => tolerance_m.max(SEARCH_TOLERANCE_M),
         Integrator::Rk4 => SEARCH_TOLERANCE_M,
-    };
-    RunoutSettings { integrator: Integrator::Adaptive { tolerance_m }, ..case.scoring_settings() }
+    }
 }
 
 fn default_time_limit() -> f64 {
@@ -283,9 +291,12 @@ impl FitProblem {
     /// Run with explicit settings.
     pub fn run_with(&self, settings: &SearchSettings, progress: &mut dyn Progress) -> Result<FitReport, FitError> {
         let started = std::time::Instant::now();
-        let search_runout = search_settings(&self.case);
-        let objective =
-            Objective { base: &self.case, space: &self.space, evidence: &self.evidence, search: search_runout };
+        let objective = Objective {
+            base: &self.case,
+            space: &self.space,
+            evidence: &self.evidence,
+            search: search_settings(&self.case),
+        };
         let to_physical = |x: &[f64]| self.space.values(x);
         let outcome = search(&objective, settings, progress, &to_physical);
         let values = self.space.values(&outcome.best_x);
@@ -312,10 +323,7 @@ impl FitProblem {
             format: FIT_FORMAT,
             error_percent,
             search_error_percent: outcome.best_error_percent,
-            search_tolerance_m: match search_runout.integrator {
-                Integrator::Adaptive { tolerance_m } => tolerance_m,
-                Integrator::Rk4 => 0.0,
-            },
+            search_tolerance_m: search_tolerance_m(&self.case),
             params,
             case: self.space.write_back(&self.case.spec, &applied, &values),
             result,

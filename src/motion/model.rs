@@ -4,7 +4,7 @@
 //! (m, m, rad, m/s, m/s, rad/s, m…, J). The path lengths and the friction work are integrated
 //! alongside the motion so that they share its accuracy.
 
-use crate::geom::Vec2;
+use crate::geom::{rotate, Vec2};
 use crate::tire::{TireModel, WheelForce, WheelInput};
 use crate::vehicle::VehicleSpec;
 
@@ -211,7 +211,7 @@ pub fn derivative(
 
     let transfer = inputs.load_transfer && v.cg_height_m > 0.0;
     let iterations = if transfer { load_passes.clamp(1, LOAD_ITERATIONS) } else { 1 };
-    let rescale = transfer && inputs.exact_loads && load_passes >= LOAD_ITERATIONS;
+    let rescale = transfer && inputs.exact_loads && load_passes >= LOAD_ITERATIONS && v.tire.scales_with_load();
     let mut a_body = a_guess;
     let mut fz = if transfer { v.wheel_loads_n(a_body) } else { v.static_fz_n };
     // Per wheel: the wheel-frame force, and the same force in the body frame.
@@ -324,7 +324,8 @@ pub fn derivative(
 #[inline]
 fn to_body(force: &WheelForce, k: usize, steer: Steer) -> (f64, f64) {
     if k < 2 {
-        (force.fx_n * steer.cos - force.fy_n * steer.sin, force.fx_n * steer.sin + force.fy_n * steer.cos)
+        let f = rotate(Vec2::new(force.fx_n, force.fy_n), steer.sin, steer.cos);
+        (f.x, f.y)
     } else {
         (force.fx_n, force.fy_n)
     }

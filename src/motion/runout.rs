@@ -311,7 +311,8 @@ pub fn simulate_runout(
                     }
                     h_trial = (h * (REJECT_SAFETY * step.error.powf(-1.0 / 3.0)).max(0.2)).max(ADAPTIVE_MIN_STEP_S);
                 };
-                let ((accepted, t_next), h) = (step, step.1 - t);
+                let (accepted, t_next) = step;
+                let h = t_next - t;
                 // A step cut short by a breakpoint or t_max says nothing about the step the error
                 // allows: the trial step carries over.
                 if h >= h_trial * (1.0 - 1e-9) {
@@ -327,15 +328,14 @@ pub fn simulate_runout(
                 }
                 // Wheel paths between the step ends: candidates every quarter spacing, so that a
                 // point is stored within a quarter spacing of where the fixed step would store it.
-                let travel = (0..4).map(|k| accepted.y[idx::S_WHEEL + k] - y[idx::S_WHEEL + k]).fold(0.0f64, f64::max);
-                let pieces = if settings.record_wheel_paths {
-                    (4.0 * travel / WHEEL_PATH_SPACING_M).ceil().min(4000.0) as usize
-                } else {
-                    0
-                };
-                for j in 1..pieces {
-                    let tj = t + h * j as f64 / pieces as f64;
-                    recorder.record(vehicle, &dense.at(tj), tj, &start_report, buffers);
+                if settings.record_wheel_paths {
+                    let travel =
+                        (0..4).map(|k| accepted.y[idx::S_WHEEL + k] - y[idx::S_WHEEL + k]).fold(0.0f64, f64::max);
+                    let pieces = (4.0 * travel / WHEEL_PATH_SPACING_M).ceil().min(4000.0) as usize;
+                    for j in 1..pieces {
+                        let tj = t + h * j as f64 / pieces as f64;
+                        recorder.record(vehicle, &dense.at(tj), tj, &start_report, buffers);
+                    }
                 }
                 first_stage = Some((accepted.f_end, accepted.a_end));
                 (accepted.y, t_next)

@@ -233,11 +233,17 @@ fn adaptive_rest_poses_agree_with_fine_rk4() {
 /// paths are interpolated: samples must still fall on the interval grid, and wheel-path points
 /// may lie no further apart than the path spacing plus the quarter spacing between interpolated
 /// candidates (the fixed step adds one step's travel instead).
-#[test]
-fn adaptive_trajectory_and_wheel_paths_keep_their_spacing() {
-    let spec = fixture_spec("flagship.json");
+/// A two-vehicle case ready to run out vehicle by vehicle: the validated case and each vehicle's
+/// post-impact state.
+fn post_impact(spec: CaseSpec) -> (crashfit::case::Case, [InitialState; 2]) {
     let case = crashfit::case::Case::try_from(spec).unwrap();
     let (_, post) = crashfit::case::apply_collision(&case, case.collision.as_ref().unwrap()).unwrap();
+    (case, post)
+}
+
+#[test]
+fn adaptive_trajectory_and_wheel_paths_keep_their_spacing() {
+    let (case, post) = post_impact(fixture_spec("flagship.json"));
     for (m, start) in case.motions.iter().zip(&post) {
         let settings = RunoutSettings { integrator: Integrator::Adaptive { tolerance_m: 1e-4 }, ..case.settings };
         let mut buffers = RunoutBuffers::default();
@@ -263,8 +269,7 @@ fn adaptive_trajectory_and_wheel_paths_keep_their_spacing() {
 #[test]
 fn wheel_path_record_is_only_output() {
     for (name, spec) in with_both_integrators(fixture_spec("flagship.json")) {
-        let case = crashfit::case::Case::try_from(spec).unwrap();
-        let (_, post) = crashfit::case::apply_collision(&case, case.collision.as_ref().unwrap()).unwrap();
+        let (case, post) = post_impact(spec);
         for (m, start) in case.motions.iter().zip(&post) {
             let mut with = RunoutBuffers::default();
             let mut without = RunoutBuffers::default();
