@@ -6,14 +6,14 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::collision::{collide, Body, BrachRatio, CollisionError, CollisionModel, Contact, Outcome, Regime};
+use crate::collision::{BrachRatio, CollisionError, CollisionModel, Contact, Outcome, Regime};
 use crate::evidence::{Evidence, EvidenceSpec};
 use crate::fit::FitSpec;
-use crate::geom::{unit, world_to_body, Vec2};
+use crate::geom::{unit, Vec2};
 use crate::motion::{
-    simulate_runout, BrakeFactors, Controls, InitialState, RunoutBuffers, RunoutError, RunoutResult, RunoutSettings,
-    SteeringProgramme, VehicleModel,
+    BrakeFactors, Controls, InitialState, RunoutError, RunoutResult, RunoutSettings, SteeringProgramme, VehicleModel,
 };
+use crate::pipeline::{collision_body, poi_outside_outlines_m, simulate_trial, TrialBuffers, TrialError};
 use crate::validate::Problems;
 use crate::vehicle::VehicleSpec;
 
@@ -688,36 +688,10 @@ pub const ENERGY_LOSS_SMALL_SHARE: f64 = 0.05;
 /// Energy loss above this share of the pre-impact kinetic energy raises `energy_loss_large`.
 pub const ENERGY_LOSS_LARGE_SHARE: f64 = 0.9;
 
-/// The collision's rigid body for vehicle `i` of a case.
-pub fn collision_body(m: &VehicleMotion) -> Body {
-    Body {
-        mass_kg: m.model.mass_kg,
-        yaw_inertia_kgm2: m.model.yaw_inertia_kgm2,
-        position_m: m.state.position_m,
-        heading_rad: m.state.heading_rad,
-        velocity_mps: m.state.velocity_mps,
-        yaw_rate_rps: m.state.yaw_rate_rps,
-    }
-}
-
-/// Collide the two vehicles of a case; returns the outcome and the two post-impact states.
-pub fn apply_collision(case: &Case, setup: &CollisionSetup) -> Result<(Outcome, [InitialState; 2]), CollisionError> {
-    let bodies = [collision_body(&case.motions[0]), collision_body(&case.motions[1])];
-    let outcome = collide(&bodies[0], &bodies[1], &setup.contact, &setup.model)?;
-    let post = std::array::from_fn(|i| InitialState {
-        velocity_mps: outcome.vehicles[i].velocity_mps,
-        yaw_rate_rps: outcome.vehicles[i].yaw_rate_rps,
-        ..case.motions[i].state
-    });
-    Ok((outcome, post))
-}
-
 /// Plausibility warnings on the collision geometry and energy (not errors).
 fn collision_warnings(case: &Case, setup: &CollisionSetup, outcome: &Outcome) -> Vec<String> {
     let mut warnings = Vec::new();
-    for (spec, m) in case.spec.vehicles.iter().zip(&case.motions) {
-        let c_body = world_to_body(setup.contact.point_m - m.state.position_m, m.state.heading_rad);
-        let outside = spec.distance_outside_outline_m(c_body);
+    for (spec, outside) in case.spec.vehicles.iter().zip(poi_outside_outlines_m(case, setup)) {
         if outside > POI_OUTSIDE_TOLERANCE_M {
             warnings.push(format!(
                 "poi_outside_outline: the impulse point lies {outside:.2} m outside {}'s outline",
@@ -805,25 +779,28 @@ fn collision_out(case: &Case, outcome: &Outcome) -> CollisionOut {
     }
 }
 
-/// Simulate a validated case: the collision (when there is one), then each vehicle's run-out from
-/// its post-impact state. The run-outs are independent of each other.
+/// Simulate a validated case at its own settings through the [pipeline](crate::pipeline) and
+/// assemble `crashfit.result/1`: the collision block and its warnings, and each vehicle's run-out.
 pub fn simulate_case(case: &Case) -> Result<CaseResult, CaseError> {
-    let mut warnings = Vec::new();
-    let mut collision = None;
-    let mut starts: Vec<InitialState> = case.motions.iter().map(|m| m.state).collect();
-    if let Some(setup) = &case.collision {
-        let (outcome, post) = apply_collision(case, setup).map_err(CaseError::Collision)?;
-        warnings = collision_warnings(case, setup, &outcome);
-        starts.copy_from_slice(&post);
-        collision = Some(collision_out(case, &outcome));
-    }
-    let mut buffers = RunoutBuffers::default();
-    let mut vehicles = Vec::with_capacity(case.motions.len());
-    for ((spec, m), start) in case.spec.vehicles.iter().zip(&case.motions).zip(&starts) {
-        let summary = simulate_runout(&m.model, case.friction, start, &m.controls, &case.settings, &mut buffers)
-            .map_err(|source| CaseError::Numeric { vehicle: spec.id.clone(), source })?;
-        vehicles.push(RunoutResult::new(&spec.id, &m.model, case.friction, &summary, &buffers));
-    }
+    let mut buffers = TrialBuffers::default();
+    let trial = simulate_trial(case, &case.settings, &mut buffers).map_err(|e| match e {
+        TrialError::Collision(e) => CaseError::Collision(e),
+        TrialError::Runout { vehicle, source } => {
+            CaseError::Numeric { vehicle: case.spec.vehicles[vehicle].id.clone(), source }
+        }
+    })?;
+    let (collision, warnings) = match (&case.collision, &trial.collision) {
+        (Some(setup), Some(outcome)) => (Some(collision_out(case, outcome)), collision_warnings(case, setup, outcome)),
+        _ => (None, Vec::new()),
+    };
+    let vehicles = case
+        .spec
+        .vehicles
+        .iter()
+        .zip(&case.motions)
+        .zip(trial.runouts.iter().zip(&buffers.runouts))
+        .map(|((spec, m), (summary, runout))| RunoutResult::new(&spec.id, &m.model, case.friction, summary, runout))
+        .collect();
     Ok(CaseResult { format: RESULT_FORMAT, name: case.spec.name.clone(), collision, vehicles, warnings })
 }
 

@@ -1,7 +1,7 @@
 //! # crashfit
 //!
 //! Traffic-collision reconstruction: a planar impulse–momentum collision, a four-wheel post-impact
-//! run-out to rest, and (in later modules) the fit of both to scene evidence.
+//! run-out to rest, and the fit of both to scene evidence.
 //!
 //! ## Units, frames and signs
 //!
@@ -30,7 +30,7 @@
 //! let controls = Controls { brake_factors: BrakeFactors::LOCKED, steering: SteeringProgramme::default() };
 //! let mut buffers = RunoutBuffers::default();
 //! let run = simulate_runout(&car, 0.75, &start, &controls, &RunoutSettings::default(), &mut buffers).unwrap();
-//! let distance = run.final_state[0];
+//! let distance = run.end.position_m.x;
 //! // v²/(2µg) = 5.434 m
 //! assert!((distance - 5.434).abs() < 0.03);
 //! ```
@@ -45,6 +45,7 @@ pub mod evidence;
 pub mod fit;
 pub mod geom;
 pub mod motion;
+pub mod pipeline;
 pub mod service;
 pub mod store;
 pub mod study;

@@ -9,11 +9,13 @@ pub mod marks;
 pub mod model;
 pub mod output;
 pub mod runout;
+pub mod summary;
 
 pub use controls::{BrakeFactors, Controls, SteeringProgramme};
 pub use model::VehicleModel;
 pub use output::RunoutResult;
 pub use runout::{
-    simulate_runout, InitialState, Integrator, RunoutBuffers, RunoutError, RunoutSettings, RunoutSummary,
-    TrajectorySample, WheelPathPoint,
+    simulate_runout, InitialState, Integrator, RunoutBuffers, RunoutError, RunoutSettings, TrajectorySample,
+    WheelPathPoint,
 };
+pub use summary::{EnergyBalance, RunoutState, RunoutSummary};

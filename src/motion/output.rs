@@ -3,8 +3,9 @@
 use serde::Serialize;
 
 use crate::motion::marks::mark_polylines;
-use crate::motion::model::{idx, VehicleModel};
-use crate::motion::runout::{RunoutBuffers, RunoutSummary};
+use crate::motion::model::VehicleModel;
+use crate::motion::runout::RunoutBuffers;
+use crate::motion::summary::RunoutSummary;
 use crate::units::{mps_to_kmh, mps_to_mph, G};
 use crate::vehicle::Wheel;
 
@@ -148,19 +149,10 @@ impl RunoutResult {
         summary: &RunoutSummary,
         buffers: &RunoutBuffers,
     ) -> Self {
-        let y0 = &summary.initial_state;
-        let y = &summary.final_state;
-        let v0_sq = y0[idx::VX].powi(2) + y0[idx::VY].powi(2);
-        let v_end_sq = y[idx::VX].powi(2) + y[idx::VY].powi(2);
-        let ke_trans = 0.5 * vehicle.mass_kg * v0_sq;
-        let ke_rot = 0.5 * vehicle.yaw_inertia_kgm2 * y0[idx::OMEGA].powi(2);
-        let ke0 = ke_trans + ke_rot;
-        let ke_end = 0.5 * vehicle.mass_kg * v_end_sq + 0.5 * vehicle.yaw_inertia_kgm2 * y[idx::OMEGA].powi(2);
-        let travel = y[idx::S_CG];
-        let displacement = (y[idx::X] - y0[idx::X]).hypot(y[idx::Y] - y0[idx::Y]);
-        let drag = |d: f64| if d > 0.0 { (v0_sq - v_end_sq) / (2.0 * G * d) } else { 0.0 };
-        let wheel_travel: [f64; 4] = std::array::from_fn(|k| y[idx::S_WHEEL + k]);
-        let static_work: f64 = (0..4).map(|k| vehicle.static_fz_n[k] * wheel_travel[k]).sum();
+        let (start, end) = (&summary.start, &summary.end);
+        let balance = summary.energy_balance(vehicle);
+        let travel = end.travel_m;
+        let displacement = summary.displacement_m();
         let mut warnings = Vec::new();
         if !summary.rest_reached {
             warnings.push("not_at_rest".to_string());
@@ -179,35 +171,35 @@ impl RunoutResult {
                 });
             }
         }
-        let v0 = v0_sq.sqrt();
+        let v0 = start.speed_squared().sqrt();
         Self {
             vehicle: id.to_string(),
             rest_reached: summary.rest_reached,
             rest: PoseOut {
-                position_m: [y[idx::X], y[idx::Y]],
-                heading_deg: y[idx::PSI].to_degrees(),
+                position_m: [end.position_m.x, end.position_m.y],
+                heading_deg: end.heading_rad.to_degrees(),
                 time_s: summary.end_time_s,
             },
             travel_m: travel,
             displacement_m: displacement,
-            rotation_deg: (y[idx::PSI] - y0[idx::PSI]).to_degrees(),
-            drag_factor: drag(travel),
-            drag_factor_displacement: drag(displacement),
+            rotation_deg: summary.rotation_rad().to_degrees(),
+            drag_factor: summary.drag_factor_over(travel),
+            drag_factor_displacement: summary.drag_factor_over(displacement),
             peak_yaw_rate_dps: summary.peak_yaw_rate_rps.to_degrees(),
             initial_speed_mps: v0,
             initial_speed_kmh: mps_to_kmh(v0),
             initial_speed_mph: mps_to_mph(v0),
             kinetic_energy_j: KineticEnergyOut {
-                translational: ke_trans,
-                rotational: ke_rot,
-                rotational_share: if ke0 > 0.0 { ke_rot / ke0 } else { 0.0 },
+                translational: balance.initial_translational_j,
+                rotational: balance.initial_rotational_j,
+                rotational_share: balance.rotational_share(),
             },
-            wheel_travel_m: wheel_travel.into(),
-            friction_work_j: y[idx::W_FRICTION],
+            wheel_travel_m: end.wheel_travel_m.into(),
+            friction_work_j: end.friction_work_j,
             energy_balance: EnergyBalanceOut {
-                tire_work_static_loads_j: friction * static_work,
-                kinetic_energy_lost_j: ke0 - ke_end,
-                effective_friction: if static_work > 0.0 { (ke0 - ke_end) / static_work } else { 0.0 },
+                tire_work_static_loads_j: friction * balance.static_load_travel_nm,
+                kinetic_energy_lost_j: balance.kinetic_energy_lost_j,
+                effective_friction: balance.effective_friction(),
             },
             naive_speed_mps: (2.0 * friction * G * travel).sqrt(),
             steps: summary.steps,

@@ -1,5 +1,5 @@
 //! The run-out integrator: fixed-step RK4 from the post-impact state to rest (physics.md §7), or
-//! an error-controlled embedded Runge–Kutta pair for searches and studies (docs/physics-notes.md).
+//! an error-controlled embedded Runge–Kutta pair for searches and studies (physics.md §7).
 
 use crate::geom::{rotate, Vec2};
 use crate::motion::controls::Controls;
@@ -7,6 +7,7 @@ use crate::motion::model::{
     derivative, idx, StageInputs, StageReport, State, Steer, VehicleModel, LOAD_CONVERGENCE_MPS2, LOAD_ITERATIONS,
     N_STATES,
 };
+use crate::motion::summary::{RunoutState, RunoutSummary};
 
 /// Rest threshold v_rest on the CG speed and on |ω|·ρ_max, m/s.
 pub const REST_SPEED_MPS: f64 = 0.01;
@@ -149,25 +150,6 @@ impl RunoutBuffers {
     }
 }
 
-/// How a run-out ended, plus the scalar quantities gathered on the way.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct RunoutSummary {
-    /// True when the vehicle came to rest before t_max (then frozen: velocities exactly zero).
-    pub rest_reached: bool,
-    /// Time of rest, or t_max when not at rest, s.
-    pub end_time_s: f64,
-    /// The final integrated state (layout in [`crate::motion::model`]).
-    pub final_state: State,
-    /// The initial state.
-    pub initial_state: State,
-    /// Largest |ω| seen, rad/s.
-    pub peak_yaw_rate_rps: f64,
-    /// Some wheel lost contact (load clamped at 0) at some time.
-    pub wheel_lift: bool,
-    /// Accepted RK4 steps.
-    pub steps: u64,
-}
-
 /// The run-out failed numerically.
 #[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
 pub enum RunoutError {
@@ -181,7 +163,10 @@ pub enum RunoutError {
 
 /// Simulate one vehicle from its post-impact state to rest or t_max.
 ///
-/// Pure function of its arguments; `buffers` only receives the trajectory and wheel paths.
+/// Pure function of its arguments; `buffers` only receives the trajectory and wheel paths. Each
+/// accepted step is taken by the integrator's stepper ([`rk4_step`] or [`AdaptiveStepper`]);
+/// sampling ([`TrajectorySampler`], [`PathRecorder`]) and the rest rule ([`RestDetector`]) are
+/// the same for both.
 pub fn simulate_runout(
     vehicle: &VehicleModel,
     friction: f64,
@@ -203,58 +188,42 @@ pub fn simulate_runout(
         },
         exact_loads: matches!(settings.integrator, Integrator::Adaptive { .. }),
     };
-    let road_wheel = |t: f64| {
-        (controls.steering.angle_at(t) / vehicle.steering_ratio)
-            .clamp(-vehicle.max_road_wheel_rad, vehicle.max_road_wheel_rad)
-    };
-    let breakpoints = controls.steering.points();
-    let mut next_bp = 0usize;
-
-    let mut y: State = [0.0; N_STATES];
-    y[idx::X] = initial.position_m.x;
-    y[idx::Y] = initial.position_m.y;
-    y[idx::PSI] = initial.heading_rad;
-    y[idx::VX] = initial.velocity_mps.x;
-    y[idx::VY] = initial.velocity_mps.y;
-    y[idx::OMEGA] = initial.yaw_rate_rps;
-    let initial_state = y;
+    let steering = RoadWheel { vehicle, controls };
+    let mut y = state_vector(initial);
+    let start = RunoutState::from_state(&y);
     if !y.iter().all(|v| v.is_finite()) {
         return Err(RunoutError::InvalidNumeric { time_s: 0.0 });
     }
 
+    let dt = settings.time_step_s;
+    let t_max = settings.max_time_s;
+    let mut clock = StepClock { breakpoints: controls.steering.points(), next: 0, dt, t_max };
+    let mut adaptive = match settings.integrator {
+        Integrator::Adaptive { tolerance_m } => Some(AdaptiveStepper::new(tolerance_m, vehicle, dt)),
+        Integrator::Rk4 => None,
+    };
     let mut recorder = PathRecorder::default();
+    let mut sampler =
+        TrajectorySampler { next_t_s: 0.0, interval_s: settings.trajectory_interval_s, slack_s: 1e-9 * dt };
+    let mut rest = RestDetector { radius_m: vehicle.max_wheel_radius_m, count: 0 };
+    let mut accelerations = AccelerationHistory::default();
+    let mut report = StageReport::default();
     let mut t = 0.0f64;
     let mut steps = 0u64;
-    let mut rest_count = 0u32;
     let mut rest_reached = false;
     let mut peak_yaw = y[idx::OMEGA].abs();
     let mut wheel_lift = false;
-    let mut a_guess = (0.0, 0.0);
-    let mut last_h = 0.0;
-    let mut a_last = (0.0, 0.0);
-    let mut next_sample_t = 0.0;
-    let mut report = StageReport::default();
-    let dt = settings.time_step_s;
-    let t_max = settings.max_time_s;
-    // Adaptive mode: the next trial step, and the first-stage derivative of the next step (the
-    // last stage of the step just accepted, already evaluated with converged loads).
-    let mut h_trial = dt;
-    let mut first_stage: Option<(State, (f64, f64))> = None;
-    // The error scales depend only on the vehicle and the tolerance: fixed for the whole run.
-    let error_scale = match settings.integrator {
-        Integrator::Adaptive { tolerance_m } => adaptive_error_scale(tolerance_m, vehicle.max_wheel_radius_m),
-        Integrator::Rk4 => [f64::NAN; 6],
-    };
 
     loop {
-        let delta0 = road_wheel(t);
-        let (k1, a_start) = match first_stage.take() {
+        let delta0 = steering.angle_at(t);
+        let first_stage = adaptive.as_mut().and_then(|a| a.first_stage.take());
+        let (k1, a_start) = match first_stage {
             Some(k) => k,
-            None => derivative(&inputs, &y, Steer::new(delta0), a_guess, LOAD_ITERATIONS, Some(&mut report)),
+            None => {
+                derivative(&inputs, &y, Steer::new(delta0), accelerations.guess, LOAD_ITERATIONS, Some(&mut report))
+            }
         };
-        let jerk =
-            if last_h > 0.0 { ((a_start.0 - a_last.0) / last_h, (a_start.1 - a_last.1) / last_h) } else { (0.0, 0.0) };
-        a_last = a_start;
+        let extrapolation = accelerations.extrapolate_from(a_start);
         // Warm-start the rolling-speed solves of this step's later stages and of the next step's
         // first stage from the solution at this accepted state (physics.md §5.2).
         inputs.rolling_hints = report.rolling_ratio;
@@ -262,69 +231,30 @@ pub fn simulate_runout(
         if settings.record_wheel_paths {
             recorder.record(vehicle, &y, t, &report, buffers);
         }
-        if t >= next_sample_t - 1e-9 * dt {
+        if sampler.due(t) {
             buffers.trajectory.push(sample(&y, t, delta0));
-            next_sample_t += settings.trajectory_interval_s;
+            sampler.advance();
         }
         if t >= t_max - 1e-9 * dt {
             break;
         }
 
-        // Step length: dt (or the adaptive trial step), shortened to land on the next breakpoint
-        // or on t_max.
-        while next_bp < breakpoints.len() && breakpoints[next_bp].0 <= t + 1e-9 * dt {
-            next_bp += 1;
-        }
-        let step_end = |h: f64| {
-            let mut t_next = t + h;
-            if next_bp < breakpoints.len() && breakpoints[next_bp].0 <= t + h * (1.0 + 1e-6) {
-                t_next = breakpoints[next_bp].0;
+        clock.pass_breakpoints_up_to(t);
+        let (y_next, t_next) = match adaptive.as_mut() {
+            None => {
+                let t_next = clock.step_end(t, dt);
+                (rk4_step(&inputs, &y, &k1, t, t_next, &steering, &extrapolation), t_next)
             }
-            t_next.min(t_max)
-        };
-        // Each stage starts its load fixed point from the previous stage's accelerations.
-        let at = |tau: f64| (a_start.0 + tau * jerk.0, a_start.1 + tau * jerk.1);
-
-        let (y_next, t_next) = match settings.integrator {
-            Integrator::Rk4 => {
-                let t_next = step_end(dt);
-                let h = t_next - t;
-                let half = Steer::new(road_wheel(t + 0.5 * h));
-                let (k2, _) = derivative(&inputs, &axpy(&y, 0.5 * h, &k1), half, at(0.5 * h), 1, None);
-                let (k3, _) = derivative(&inputs, &axpy(&y, 0.5 * h, &k2), half, at(0.5 * h), 1, None);
-                let (k4, _) = derivative(&inputs, &axpy(&y, h, &k3), Steer::new(road_wheel(t_next)), at(h), 1, None);
-                let mut y_next = y;
-                for i in 0..N_STATES {
-                    y_next[i] += h / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
-                }
-                (y_next, t_next)
-            }
-            Integrator::Adaptive { .. } => {
+            Some(stepper) => {
                 let start_report = report;
-                let step = loop {
-                    let t_next = step_end(h_trial);
-                    let h = t_next - t;
-                    let step =
-                        bogacki_shampine_step(&inputs, &y, &k1, h, &road_wheel, t, &at, &error_scale, &mut report);
-                    if step.error <= 1.0 || h_trial <= ADAPTIVE_MIN_STEP_S {
-                        break (step, t_next);
-                    }
-                    h_trial = (h * (REJECT_SAFETY * step.error.powf(-1.0 / 3.0)).max(0.2)).max(ADAPTIVE_MIN_STEP_S);
-                };
-                let (accepted, t_next) = step;
+                let (accepted, t_next) =
+                    stepper.step(&inputs, &y, &k1, t, &clock, &steering, &extrapolation, &mut report);
                 let h = t_next - t;
-                // A step cut short by a breakpoint or t_max says nothing about the step the error
-                // allows: the trial step carries over.
-                if h >= h_trial * (1.0 - 1e-9) {
-                    let growth =
-                        if accepted.error > 0.0 { ACCEPT_SAFETY * accepted.error.powf(-1.0 / 3.0) } else { 5.0 };
-                    h_trial = (h * growth.clamp(0.2, 5.0)).clamp(ADAPTIVE_MIN_STEP_S, ADAPTIVE_MAX_STEP_S);
-                }
                 let dense = Hermite { y0: &y, f0: &k1, y1: &accepted.y, f1: &accepted.f_end, t0: t, h };
-                while next_sample_t < t_next - 1e-9 * dt {
-                    let yi = dense.at(next_sample_t);
-                    buffers.trajectory.push(sample(&yi, next_sample_t, road_wheel(next_sample_t)));
-                    next_sample_t += settings.trajectory_interval_s;
+                while sampler.due_before(t_next) {
+                    let ts = sampler.next_t_s;
+                    buffers.trajectory.push(sample(&dense.at(ts), ts, steering.angle_at(ts)));
+                    sampler.advance();
                 }
                 // Wheel paths between the step ends: candidates every quarter spacing, so that a
                 // point is stored within a quarter spacing of where the fixed step would store it.
@@ -337,12 +267,11 @@ pub fn simulate_runout(
                         recorder.record(vehicle, &dense.at(tj), tj, &start_report, buffers);
                     }
                 }
-                first_stage = Some((accepted.f_end, accepted.a_end));
+                stepper.first_stage = Some((accepted.f_end, accepted.a_end));
                 (accepted.y, t_next)
             }
         };
-        last_h = t_next - t;
-        a_guess = at(last_h);
+        accelerations.accept_step(&extrapolation, t_next - t);
         y = y_next;
         t = t_next;
         steps += 1;
@@ -350,14 +279,7 @@ pub fn simulate_runout(
             return Err(RunoutError::InvalidNumeric { time_s: t });
         }
         peak_yaw = peak_yaw.max(y[idx::OMEGA].abs());
-
-        let speed = (y[idx::VX] * y[idx::VX] + y[idx::VY] * y[idx::VY]).sqrt();
-        if speed < REST_SPEED_MPS && y[idx::OMEGA].abs() * vehicle.max_wheel_radius_m < REST_SPEED_MPS {
-            rest_count += 1;
-        } else {
-            rest_count = 0;
-        }
-        if rest_count >= REST_STEPS {
+        if rest.at_rest_after(&y) {
             y[idx::VX] = 0.0;
             y[idx::VY] = 0.0;
             y[idx::OMEGA] = 0.0;
@@ -367,8 +289,8 @@ pub fn simulate_runout(
     }
 
     // Close the record with the final state.
-    let delta_end = road_wheel(t);
-    derivative(&inputs, &y, Steer::new(delta_end), a_guess, LOAD_ITERATIONS, Some(&mut report));
+    let delta_end = steering.angle_at(t);
+    derivative(&inputs, &y, Steer::new(delta_end), accelerations.guess, LOAD_ITERATIONS, Some(&mut report));
     if settings.record_wheel_paths {
         recorder.finish(vehicle, &y, t, &report, buffers);
     }
@@ -379,12 +301,226 @@ pub fn simulate_runout(
     Ok(RunoutSummary {
         rest_reached,
         end_time_s: t,
-        final_state: y,
-        initial_state,
+        start,
+        end: RunoutState::from_state(&y),
         peak_yaw_rate_rps: peak_yaw,
         wheel_lift,
         steps,
     })
+}
+
+/// The integrator's state vector at the start of a run-out (path lengths and work zero).
+fn state_vector(initial: &InitialState) -> State {
+    let mut y: State = [0.0; N_STATES];
+    y[idx::X] = initial.position_m.x;
+    y[idx::Y] = initial.position_m.y;
+    y[idx::PSI] = initial.heading_rad;
+    y[idx::VX] = initial.velocity_mps.x;
+    y[idx::VY] = initial.velocity_mps.y;
+    y[idx::OMEGA] = initial.yaw_rate_rps;
+    y
+}
+
+/// The front road-wheel angle the steering programme asks for, clamped to the vehicle's lock.
+struct RoadWheel<'a> {
+    vehicle: &'a VehicleModel,
+    controls: &'a Controls,
+}
+
+impl RoadWheel<'_> {
+    fn angle_at(&self, t: f64) -> f64 {
+        (self.controls.steering.angle_at(t) / self.vehicle.steering_ratio)
+            .clamp(-self.vehicle.max_road_wheel_rad, self.vehicle.max_road_wheel_rad)
+    }
+}
+
+/// Where steps end: a trial length, shortened to land on the next steering breakpoint or on t_max.
+struct StepClock<'a> {
+    breakpoints: &'a [(f64, f64)],
+    next: usize,
+    dt: f64,
+    t_max: f64,
+}
+
+impl StepClock<'_> {
+    /// Skip the breakpoints at or before `t` (the step starting at `t` aims for the next one).
+    fn pass_breakpoints_up_to(&mut self, t: f64) {
+        while self.next < self.breakpoints.len() && self.breakpoints[self.next].0 <= t + 1e-9 * self.dt {
+            self.next += 1;
+        }
+    }
+
+    /// End of a step of trial length `h` from `t`.
+    fn step_end(&self, t: f64, h: f64) -> f64 {
+        let mut t_next = t + h;
+        if self.next < self.breakpoints.len() && self.breakpoints[self.next].0 <= t + h * (1.0 + 1e-6) {
+            t_next = self.breakpoints[self.next].0;
+        }
+        t_next.min(self.t_max)
+    }
+}
+
+/// The body accelerations each stage's load fixed point starts from: the first stage's value,
+/// extrapolated linearly along the step with the rate of change over the last step.
+#[derive(Default)]
+struct AccelerationHistory {
+    /// Start of the next step's first-stage fixed point.
+    guess: (f64, f64),
+    /// First-stage accelerations of the step before.
+    last: (f64, f64),
+    /// Length of the step before, s (0 before the first step).
+    last_h: f64,
+}
+
+/// a(t + τ) ≈ a(t) + τ·ȧ across one step.
+struct Extrapolation {
+    start: (f64, f64),
+    rate: (f64, f64),
+}
+
+impl Extrapolation {
+    fn at(&self, tau: f64) -> (f64, f64) {
+        (self.start.0 + tau * self.rate.0, self.start.1 + tau * self.rate.1)
+    }
+}
+
+impl AccelerationHistory {
+    fn extrapolate_from(&mut self, start: (f64, f64)) -> Extrapolation {
+        let rate = if self.last_h > 0.0 {
+            ((start.0 - self.last.0) / self.last_h, (start.1 - self.last.1) / self.last_h)
+        } else {
+            (0.0, 0.0)
+        };
+        self.last = start;
+        Extrapolation { start, rate }
+    }
+
+    fn accept_step(&mut self, extrapolation: &Extrapolation, h: f64) {
+        self.last_h = h;
+        self.guess = extrapolation.at(h);
+    }
+}
+
+/// Decides when a trajectory sample is due: every `interval_s` of simulated time.
+struct TrajectorySampler {
+    next_t_s: f64,
+    interval_s: f64,
+    /// Rounding allowance on the sample times, s.
+    slack_s: f64,
+}
+
+impl TrajectorySampler {
+    /// A sample is due at the accepted state at `t`.
+    fn due(&self, t: f64) -> bool {
+        t >= self.next_t_s - self.slack_s
+    }
+
+    /// The next sample falls strictly inside the step ending at `t_end` (dense output).
+    fn due_before(&self, t_end: f64) -> bool {
+        self.next_t_s < t_end - self.slack_s
+    }
+
+    fn advance(&mut self) {
+        self.next_t_s += self.interval_s;
+    }
+}
+
+/// The rest rule (physics.md §7): the CG speed and |ω|·ρ_max stay below [`REST_SPEED_MPS`] for
+/// [`REST_STEPS`] consecutive accepted steps.
+struct RestDetector {
+    /// ρ_max, the farthest wheel's distance from the CG, m.
+    radius_m: f64,
+    count: u32,
+}
+
+impl RestDetector {
+    fn at_rest_after(&mut self, y: &State) -> bool {
+        let speed = (y[idx::VX] * y[idx::VX] + y[idx::VY] * y[idx::VY]).sqrt();
+        if speed < REST_SPEED_MPS && y[idx::OMEGA].abs() * self.radius_m < REST_SPEED_MPS {
+            self.count += 1;
+        } else {
+            self.count = 0;
+        }
+        self.count >= REST_STEPS
+    }
+}
+
+/// One classical RK4 step from (t, y) with first stage `k1` to `t_next` (physics.md §7). The later
+/// stages take one load pass from the extrapolated accelerations (docs/physics.md §6.2).
+fn rk4_step(
+    inputs: &StageInputs<'_>,
+    y: &State,
+    k1: &State,
+    t: f64,
+    t_next: f64,
+    steering: &RoadWheel<'_>,
+    at: &Extrapolation,
+) -> State {
+    let h = t_next - t;
+    let half = Steer::new(steering.angle_at(t + 0.5 * h));
+    let (k2, _) = derivative(inputs, &axpy(y, 0.5 * h, k1), half, at.at(0.5 * h), 1, None);
+    let (k3, _) = derivative(inputs, &axpy(y, 0.5 * h, &k2), half, at.at(0.5 * h), 1, None);
+    let (k4, _) = derivative(inputs, &axpy(y, h, &k3), Steer::new(steering.angle_at(t_next)), at.at(h), 1, None);
+    let mut y_next = *y;
+    for i in 0..N_STATES {
+        y_next[i] += h / 6.0 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
+    }
+    y_next
+}
+
+/// Step-size control of the adaptive integrator.
+struct AdaptiveStepper {
+    /// The next trial step, s.
+    h_trial: f64,
+    /// Per-state error scales, fixed for the run ([`adaptive_error_scale`]).
+    error_scale: [f64; 6],
+    /// The first-stage derivative and accelerations of the next step: the last stage of the step
+    /// just accepted, already evaluated with converged loads (first same as last).
+    first_stage: Option<(State, (f64, f64))>,
+}
+
+impl AdaptiveStepper {
+    fn new(tolerance_m: f64, vehicle: &VehicleModel, first_step_s: f64) -> Self {
+        Self {
+            h_trial: first_step_s,
+            error_scale: adaptive_error_scale(tolerance_m, vehicle.max_wheel_radius_m),
+            first_stage: None,
+        }
+    }
+
+    /// Take one accepted step from (t, y): shrink the trial step until the error estimate passes
+    /// (or the step reaches [`ADAPTIVE_MIN_STEP_S`]), then size the next trial step. Returns the
+    /// accepted step and its end time.
+    #[allow(clippy::too_many_arguments)]
+    fn step(
+        &mut self,
+        inputs: &StageInputs<'_>,
+        y: &State,
+        k1: &State,
+        t: f64,
+        clock: &StepClock<'_>,
+        steering: &RoadWheel<'_>,
+        at: &Extrapolation,
+        report: &mut StageReport,
+    ) -> (TrialStep, f64) {
+        let (accepted, t_next) = loop {
+            let t_next = clock.step_end(t, self.h_trial);
+            let h = t_next - t;
+            let step = bogacki_shampine_step(inputs, y, k1, h, steering, t, at, &self.error_scale, report);
+            if step.error <= 1.0 || self.h_trial <= ADAPTIVE_MIN_STEP_S {
+                break (step, t_next);
+            }
+            self.h_trial = (h * (REJECT_SAFETY * step.error.powf(-1.0 / 3.0)).max(0.2)).max(ADAPTIVE_MIN_STEP_S);
+        };
+        let h = t_next - t;
+        // A step cut short by a breakpoint or t_max says nothing about the step the error allows:
+        // the trial step carries over.
+        if h >= self.h_trial * (1.0 - 1e-9) {
+            let growth = if accepted.error > 0.0 { ACCEPT_SAFETY * accepted.error.powf(-1.0 / 3.0) } else { 5.0 };
+            self.h_trial = (h * growth.clamp(0.2, 5.0)).clamp(ADAPTIVE_MIN_STEP_S, ADAPTIVE_MAX_STEP_S);
+        }
+        (accepted, t_next)
+    }
 }
 
 /// Per-state error scales of the adaptive step: the position tolerance, the heading that moves the
@@ -418,9 +554,9 @@ fn bogacki_shampine_step(
     y: &State,
     k1: &State,
     h: f64,
-    road_wheel: &impl Fn(f64) -> f64,
+    steering: &RoadWheel<'_>,
     t: f64,
-    at: &impl Fn(f64) -> (f64, f64),
+    at: &Extrapolation,
     scale: &[f64; 6],
     report: &mut StageReport,
 ) -> TrialStep {
@@ -431,8 +567,8 @@ fn bogacki_shampine_step(
     let (k2, _) = derivative(
         &staged,
         &axpy(y, 0.5 * h, k1),
-        Steer::new(road_wheel(t + 0.5 * h)),
-        at(0.5 * h),
+        Steer::new(steering.angle_at(t + 0.5 * h)),
+        at.at(0.5 * h),
         LOAD_ITERATIONS,
         Some(&mut stage_report),
     );
@@ -440,8 +576,8 @@ fn bogacki_shampine_step(
     let (k3, _) = derivative(
         &staged,
         &axpy(y, 0.75 * h, &k2),
-        Steer::new(road_wheel(t + 0.75 * h)),
-        at(0.75 * h),
+        Steer::new(steering.angle_at(t + 0.75 * h)),
+        at.at(0.75 * h),
         LOAD_ITERATIONS,
         Some(&mut stage_report),
     );
@@ -450,7 +586,8 @@ fn bogacki_shampine_step(
     for i in 0..N_STATES {
         y_end[i] += h * (2.0 / 9.0 * k1[i] + 1.0 / 3.0 * k2[i] + 4.0 / 9.0 * k3[i]);
     }
-    let (k4, a_end) = derivative(&staged, &y_end, Steer::new(road_wheel(t + h)), at(h), LOAD_ITERATIONS, Some(report));
+    let (k4, a_end) =
+        derivative(&staged, &y_end, Steer::new(steering.angle_at(t + h)), at.at(h), LOAD_ITERATIONS, Some(report));
     // Third- minus second-order weights: (2/9 − 7/24, 1/3 − 1/4, 4/9 − 1/3, −1/8).
     let error = (0..6)
         .map(|i| {

@@ -39,13 +39,11 @@ use std::time::Instant;
 use rayon::prelude::*;
 
 use crate::analysis::json::{parse_json, prefixed};
-use crate::case::{apply_collision, Case};
-use crate::evidence::{EvidenceScratch, SimulatedVehicle};
+use crate::case::Case;
+use crate::evidence::EvidenceScratch;
 use crate::fit::progress::{Progress, Snapshot, Stage};
-use crate::geom::Vec2;
-use crate::motion::model::idx;
-use crate::motion::{simulate_runout, InitialState, RunoutBuffers, RunoutSummary, VehicleModel};
-use crate::units::G;
+use crate::motion::{RunoutSummary, VehicleModel};
+use crate::pipeline::{simulate_trial, TrialBuffers, TrialError};
 use crate::validate::Problems;
 
 pub use params::{Applier, ResolvedParam};
@@ -176,89 +174,13 @@ impl Study {
         let applier = Applier::new(resolved, &pointers, &mut p);
 
         let has_evidence = case.evidence.as_ref().is_some_and(|e| !e.is_empty());
-        let mut outputs = Vec::new();
-        match &spec.outputs {
-            None => outputs.extend(OutputName::PER_VEHICLE),
-            Some(list) if list.is_empty() => {
-                p.push("/outputs", "list at least one output (or leave outputs out for all)")
-            }
-            Some(list) => {
-                for (k, o) in list.iter().enumerate() {
-                    if *o == OutputName::ErrorPercent {
-                        if !has_evidence {
-                            p.push(format!("/outputs/{k}"), "error_percent needs evidence in the case");
-                        }
-                    } else if outputs.contains(o) {
-                        p.push(format!("/outputs/{k}"), format!("{} is listed twice", o.name()));
-                    } else {
-                        outputs.push(*o);
-                    }
-                }
-            }
-        }
+        let outputs = requested_outputs(spec.outputs.as_deref(), has_evidence, &mut p);
         let Some(plan) = plan else { return Err(p) };
         let columns = match &plan {
             Plan::Evidence(e) => e.columns(),
-            _ => {
-                let mut columns: Vec<Column> = applier
-                    .params
-                    .iter()
-                    .map(|r| Column {
-                        name: r.column.clone(),
-                        role: ColumnRole::Parameter,
-                        unit: result::unit_of(&r.column),
-                    })
-                    .collect();
-                for o in &outputs {
-                    for v in &case.spec.vehicles {
-                        let name = format!("{}:{}", o.name(), v.id);
-                        columns.push(Column { unit: result::unit_of(&name), name, role: ColumnRole::Output });
-                    }
-                }
-                if has_evidence {
-                    columns.push(Column { name: "error_percent".into(), role: ColumnRole::ErrorPercent, unit: "%" });
-                }
-                columns
-            }
+            _ => table_columns(&applier, &outputs, &case, has_evidence),
         };
-        let known = |name: &str| columns.iter().any(|c| c.name == name);
-        if let Some(plot) = &spec.plot {
-            for (key, value) in [("x", &plot.x), ("y", &plot.y), ("series", &plot.series)] {
-                if let Some(name) = value {
-                    if !known(name) {
-                        p.push(format!("/plot/{key}"), format!("no column \"{name}\" in this study's table"));
-                    }
-                }
-            }
-            for (key, col, unit) in [
-                ("x_unit", &plot.x, &plot.x_unit),
-                ("y_unit", &plot.y, &plot.y_unit),
-                ("series_unit", &plot.series, &plot.series_unit),
-            ] {
-                if let Some(u) = unit {
-                    let si = col.as_deref().map(result::unit_of);
-                    if plot::display_conversion(si.unwrap_or(""), u).is_none() {
-                        p.push(
-                            format!("/plot/{key}"),
-                            format!(
-                                "cannot show {} in \"{u}\" (known: mph and kmh for m/s, ft for m, ftlb for J)",
-                                si.unwrap_or("this column")
-                            ),
-                        );
-                    }
-                }
-            }
-        }
-        if let Some(t) = &spec.trend {
-            for (key, name) in [("x", &t.x), ("y", &t.y)] {
-                if !known(name) {
-                    p.push(format!("/trend/{key}"), format!("no column \"{name}\" in this study's table"));
-                }
-            }
-            if !(1..=5).contains(&t.degree) {
-                p.push("/trend/degree", "must lie in [1, 5]");
-            }
-        }
+        check_column_references(&spec, &columns, &mut p);
         if !p.is_empty() {
             return Err(p);
         }
@@ -469,7 +391,7 @@ struct RunRecord {
 /// Per-thread working storage reused across runs.
 #[derive(Default)]
 struct Scratch {
-    buffers: Vec<RunoutBuffers>,
+    trial: TrialBuffers,
     evidence: EvidenceScratch,
 }
 
@@ -477,58 +399,26 @@ thread_local! {
     static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
 }
 
-/// Collide, run every vehicle out, and read the outputs (and the evidence error when the case has
-/// evidence) straight off the run-out summaries, without assembling a full `crashfit.result/1`.
+/// Simulate a run through the pipeline and read the outputs (and the evidence error when the
+/// case has evidence) straight off the run-out summaries, without assembling a full
+/// `crashfit.result/1`.
 fn simulate_outputs(
     case: &Case,
     outputs: &[OutputName],
     scratch: &mut Scratch,
 ) -> Result<(Vec<f64>, Option<f64>), String> {
-    let n = case.motions.len();
-    scratch.buffers.resize_with(n, RunoutBuffers::default);
-    let mut starts: Vec<InitialState> = case.motions.iter().map(|m| m.state).collect();
-    let mut outcome = None;
-    if let Some(setup) = &case.collision {
-        let (o, post) = apply_collision(case, setup).map_err(|e| format!("collision: {e}"))?;
-        starts.copy_from_slice(&post);
-        outcome = Some(o);
-    }
-    let settings = case.scoring_settings();
-    let mut summaries = Vec::with_capacity(n);
-    for (((m, start), buf), spec) in
-        case.motions.iter().zip(&starts).zip(scratch.buffers.iter_mut()).zip(&case.spec.vehicles)
-    {
-        let s = simulate_runout(&m.model, case.friction, start, &m.controls, &settings, buf)
-            .map_err(|e| format!("vehicle {}: {e}", spec.id))?;
-        summaries.push(s);
-    }
-    let mut values = Vec::with_capacity(outputs.len() * n);
+    let trial = simulate_trial(case, &case.scoring_settings(), &mut scratch.trial).map_err(|e| match e {
+        TrialError::Collision(e) => format!("collision: {e}"),
+        TrialError::Runout { vehicle, source } => format!("vehicle {}: {source}", case.spec.vehicles[vehicle].id),
+    })?;
+    let mut values = Vec::with_capacity(outputs.len() * case.motions.len());
     for &o in outputs {
-        for (m, s) in case.motions.iter().zip(&summaries) {
+        for (m, s) in case.motions.iter().zip(&trial.runouts) {
             values.push(output_value(o, &m.model, s));
         }
     }
     let error = case.evidence.as_ref().filter(|e| !e.is_empty()).map(|ev| {
-        let sims: Vec<SimulatedVehicle<'_>> = summaries
-            .iter()
-            .zip(&scratch.buffers)
-            .enumerate()
-            .map(|(i, (s, b))| {
-                let (delta_v_mps, delta_v_body_mps) = match &outcome {
-                    Some(o) => (o.vehicles[i].delta_v_mps, o.vehicles[i].delta_velocity_body_mps),
-                    None => (0.0, Vec2::zeros()),
-                };
-                SimulatedVehicle {
-                    trajectory: &b.trajectory,
-                    wheel_paths: &b.wheel_paths,
-                    rest_position_m: Vec2::new(s.final_state[idx::X], s.final_state[idx::Y]),
-                    rest_heading_rad: s.final_state[idx::PSI],
-                    impact_speed_mps: case.motions[i].state.velocity_mps.norm(),
-                    delta_v_mps,
-                    delta_v_body_mps,
-                }
-            })
-            .collect();
+        let sims = trial.simulated_vehicles(case, &scratch.trial);
         ev.error_percent(&sims, &mut scratch.evidence)
     });
     Ok((values, error))
@@ -536,36 +426,105 @@ fn simulate_outputs(
 
 /// One output of one vehicle, with the same definitions as `crashfit.result/1`.
 fn output_value(o: OutputName, model: &VehicleModel, s: &RunoutSummary) -> f64 {
-    let (y0, y) = (&s.initial_state, &s.final_state);
-    let v0_sq = y0[idx::VX].powi(2) + y0[idx::VY].powi(2);
-    let ke_trans = 0.5 * model.mass_kg * v0_sq;
-    let ke_rot = 0.5 * model.yaw_inertia_kgm2 * y0[idx::OMEGA].powi(2);
     match o {
-        OutputName::TravelM => y[idx::S_CG],
-        OutputName::RotationDeg => (y[idx::PSI] - y0[idx::PSI]).to_degrees(),
-        OutputName::DragFactor => {
-            let v_end_sq = y[idx::VX].powi(2) + y[idx::VY].powi(2);
-            if y[idx::S_CG] > 0.0 {
-                (v0_sq - v_end_sq) / (2.0 * G * y[idx::S_CG])
-            } else {
-                0.0
-            }
-        }
-        OutputName::RotationalEnergyShare => {
-            if ke_trans + ke_rot > 0.0 {
-                ke_rot / (ke_trans + ke_rot)
-            } else {
-                0.0
-            }
-        }
+        OutputName::TravelM => s.end.travel_m,
+        OutputName::RotationDeg => s.rotation_rad().to_degrees(),
+        OutputName::DragFactor => s.drag_factor(),
+        OutputName::RotationalEnergyShare => s.energy_balance(model).rotational_share(),
         OutputName::PeakYawRateDps => s.peak_yaw_rate_rps.to_degrees(),
-        OutputName::RestXM => y[idx::X],
-        OutputName::RestYM => y[idx::Y],
-        OutputName::RestHeadingDeg => y[idx::PSI].to_degrees(),
+        OutputName::RestXM => s.end.position_m.x,
+        OutputName::RestYM => s.end.position_m.y,
+        OutputName::RestHeadingDeg => s.end.heading_rad.to_degrees(),
         OutputName::RestTimeS => s.end_time_s,
-        OutputName::TranslationalEnergyJ => ke_trans,
-        OutputName::RotationalEnergyJ => ke_rot,
+        OutputName::TranslationalEnergyJ => s.start.translational_energy_j(model),
+        OutputName::RotationalEnergyJ => s.start.rotational_energy_j(model),
         OutputName::ErrorPercent => f64::NAN,
+    }
+}
+
+/// The outputs a study records: all per-vehicle outputs when `outputs` is left out, else the
+/// listed ones (each once; `error_percent` only with evidence).
+fn requested_outputs(requested: Option<&[OutputName]>, has_evidence: bool, p: &mut Problems) -> Vec<OutputName> {
+    let mut outputs = Vec::new();
+    match requested {
+        None => outputs.extend(OutputName::PER_VEHICLE),
+        Some([]) => p.push("/outputs", "list at least one output (or leave outputs out for all)"),
+        Some(list) => {
+            for (k, o) in list.iter().enumerate() {
+                if *o == OutputName::ErrorPercent {
+                    if !has_evidence {
+                        p.push(format!("/outputs/{k}"), "error_percent needs evidence in the case");
+                    }
+                } else if outputs.contains(o) {
+                    p.push(format!("/outputs/{k}"), format!("{} is listed twice", o.name()));
+                } else {
+                    outputs.push(*o);
+                }
+            }
+        }
+    }
+    outputs
+}
+
+/// The table of a grid or Monte Carlo study: the parameters, each output per vehicle, and the
+/// evidence error when the case has evidence.
+fn table_columns(applier: &Applier, outputs: &[OutputName], case: &Case, has_evidence: bool) -> Vec<Column> {
+    let mut columns: Vec<Column> = applier
+        .params
+        .iter()
+        .map(|r| Column { name: r.column.clone(), role: ColumnRole::Parameter, unit: result::unit_of(&r.column) })
+        .collect();
+    for o in outputs {
+        for v in &case.spec.vehicles {
+            let name = format!("{}:{}", o.name(), v.id);
+            columns.push(Column { unit: result::unit_of(&name), name, role: ColumnRole::Output });
+        }
+    }
+    if has_evidence {
+        columns.push(Column { name: "error_percent".into(), role: ColumnRole::ErrorPercent, unit: "%" });
+    }
+    columns
+}
+
+/// The plot and trend blocks may only name columns of the table, in units the plot can convert to.
+fn check_column_references(spec: &StudySpec, columns: &[Column], p: &mut Problems) {
+    let known = |name: &str| columns.iter().any(|c| c.name == name);
+    if let Some(plot) = &spec.plot {
+        for (key, value) in [("x", &plot.x), ("y", &plot.y), ("series", &plot.series)] {
+            if let Some(name) = value {
+                if !known(name) {
+                    p.push(format!("/plot/{key}"), format!("no column \"{name}\" in this study's table"));
+                }
+            }
+        }
+        for (key, col, unit) in [
+            ("x_unit", &plot.x, &plot.x_unit),
+            ("y_unit", &plot.y, &plot.y_unit),
+            ("series_unit", &plot.series, &plot.series_unit),
+        ] {
+            if let Some(u) = unit {
+                let si = col.as_deref().map(result::unit_of);
+                if plot::display_conversion(si.unwrap_or(""), u).is_none() {
+                    p.push(
+                        format!("/plot/{key}"),
+                        format!(
+                            "cannot show {} in \"{u}\" (known: mph and kmh for m/s, ft for m, ftlb for J)",
+                            si.unwrap_or("this column")
+                        ),
+                    );
+                }
+            }
+        }
+    }
+    if let Some(t) = &spec.trend {
+        for (key, name) in [("x", &t.x), ("y", &t.y)] {
+            if !known(name) {
+                p.push(format!("/trend/{key}"), format!("no column \"{name}\" in this study's table"));
+            }
+        }
+        if !(1..=5).contains(&t.degree) {
+            p.push("/trend/degree", "must lie in [1, 5]");
+        }
     }
 }
 

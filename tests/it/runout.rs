@@ -237,7 +237,7 @@ fn adaptive_rest_poses_agree_with_fine_rk4() {
 /// post-impact state.
 fn post_impact(spec: CaseSpec) -> (crashfit::case::Case, [InitialState; 2]) {
     let case = crashfit::case::Case::try_from(spec).unwrap();
-    let (_, post) = crashfit::case::apply_collision(&case, case.collision.as_ref().unwrap()).unwrap();
+    let (_, post) = crashfit::pipeline::apply_collision(&case, case.collision.as_ref().unwrap()).unwrap();
     (case, post)
 }
 
@@ -350,7 +350,7 @@ proptest! {
         let mut buffers = RunoutBuffers::default();
         let summary = simulate_runout(&model, mu, &start, &controls, &settings, &mut buffers).expect("finite");
         prop_assert!(summary.steps <= 10_002, "{} steps", summary.steps);
-        prop_assert!(summary.final_state.iter().all(|v| v.is_finite()));
+        prop_assert!([summary.end.position_m.x, summary.end.position_m.y, summary.end.heading_rad, summary.end.travel_m, summary.end.friction_work_j].iter().all(|v| v.is_finite()));
         let ke = |s: &crashfit::motion::TrajectorySample| {
             0.5 * model.mass_kg * s.velocity_mps.norm_squared() + 0.5 * model.yaw_inertia_kgm2 * s.yaw_rate_rps.powi(2)
         };
