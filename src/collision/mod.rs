@@ -388,7 +388,7 @@ mod tests {
 
         let mut o = full.clone();
         o.regime = Regime::SlidingClamped;
-        assert_eq!(flags(&o, 0.1), [Invariant::TangentialVelocity].into_iter().collect());
+        assert_eq!(flags(&o, 0.1), Violations::only(Invariant::TangentialVelocity));
 
         // Brach with |µ_B| > |µ0| reverses the slip: a warning for Brach, an invariant for KS.
         let brach = CollisionModel::Brach { restitution: 0.1, ratio: BrachRatio::Signed(-0.6) };

@@ -1,10 +1,10 @@
 //! Collision inputs, outcome, regimes, warnings, errors, the §2.5 invariant checker and the
 //! compliance-matrix math shared by both models (physics.md §2.2, §2.4, §2.5).
 
-use std::fmt;
-
+use enumset::{EnumSet, EnumSetType};
 use nalgebra::Matrix2;
 use serde::{Serialize, Serializer};
+use strum::{Display, IntoStaticStr};
 
 use crate::geom::{cross, perp, world_to_body, wrap_angle, Vec2};
 
@@ -121,155 +121,77 @@ pub enum Regime {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Small fixed-capacity flag sets (no heap)
+// Flag sets (bit sets, no heap)
 // ---------------------------------------------------------------------------------------------
 
-macro_rules! flag_set {
-    (
-        $(#[$emeta:meta])* enum $flag:ident;
-        $(#[$smeta:meta])* struct $set:ident($bits:ty);
-        $( $(#[$vmeta:meta])* $variant:ident = $name:literal ),+ $(,)?
-    ) => {
-        $(#[$emeta])*
-        #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-        pub enum $flag {
-            $( $(#[$vmeta])* $variant ),+
-        }
-
-        impl $flag {
-            /// Every flag, in bit order.
-            pub const ALL: &'static [$flag] = &[$($flag::$variant),+];
-
-            /// Snake-case name (as serialised).
-            pub fn as_str(self) -> &'static str {
-                match self { $($flag::$variant => $name),+ }
-            }
-
-            fn bit(self) -> $bits {
-                1 << (self as u32)
-            }
-        }
-
-        impl fmt::Display for $flag {
-            fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-                f.write_str(self.as_str())
-            }
-        }
-
-        impl Serialize for $flag {
-            fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-                s.serialize_str(self.as_str())
-            }
-        }
-
-        $(#[$smeta])*
-        #[derive(Clone, Copy, Default, PartialEq, Eq, Hash)]
-        pub struct $set($bits);
-
-        impl $set {
-            /// The empty set.
-            pub const fn empty() -> Self {
-                Self(0)
-            }
-            /// Add a flag.
-            pub fn insert(&mut self, flag: $flag) {
-                self.0 |= flag.bit();
-            }
-            /// Whether `flag` is set.
-            pub fn contains(self, flag: $flag) -> bool {
-                self.0 & flag.bit() != 0
-            }
-            /// Whether no flag is set.
-            pub fn is_empty(self) -> bool {
-                self.0 == 0
-            }
-            /// Number of flags set.
-            pub fn len(self) -> usize {
-                self.0.count_ones() as usize
-            }
-            /// The flags set, in bit order.
-            pub fn iter(self) -> impl Iterator<Item = $flag> {
-                $flag::ALL.iter().copied().filter(move |f| self.contains(*f))
-            }
-        }
-
-        impl fmt::Debug for $set {
-            fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-                f.debug_list().entries(self.iter()).finish()
-            }
-        }
-
-        impl fmt::Display for $set {
-            fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-                for (i, flag) in self.iter().enumerate() {
-                    if i > 0 {
-                        f.write_str(", ")?;
-                    }
-                    f.write_str(flag.as_str())?;
-                }
-                Ok(())
-            }
-        }
-
-        impl Serialize for $set {
-            fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-                s.collect_seq(self.iter())
-            }
-        }
-
-        impl FromIterator<$flag> for $set {
-            fn from_iter<I: IntoIterator<Item = $flag>>(iter: I) -> Self {
-                let mut set = Self::empty();
-                for flag in iter {
-                    set.insert(flag);
-                }
-                set
-            }
-        }
-    };
+/// The snake-case names of a flag set's members, in declaration order, joined by ", ".
+pub fn flag_names<T: EnumSetType + Into<&'static str>>(set: EnumSet<T>) -> String {
+    set.iter().map(Into::<&'static str>::into).collect::<Vec<_>>().join(", ")
 }
 
-flag_set! {
-    /// A non-fatal condition raised by a collision (§2.3, §2.4).
-    enum Warning;
-    /// A set of [`Warning`]s (bit set; serialises as a list of snake-case names).
-    struct Warnings(u8);
+/// A non-fatal condition raised by a collision (§2.3, §2.4). Serialises as its snake-case name.
+#[derive(Debug, Hash, EnumSetType, Serialize, serde::Deserialize, IntoStaticStr, Display)]
+#[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
+#[enumset(serialize_repr = "list")]
+pub enum Warning {
     /// KS clamp: the realised ratio |J_t|/J_n = |µ0| exceeds the friction bound µ.
-    ClampExceedsMu = "clamp_exceeds_mu",
+    ClampExceedsMu,
     /// Brach: µ_B ≠ 0 and sgn(µ_B) ≠ sgn(V_t); friction then feeds the slip.
-    MuSignOpposesSlip = "mu_sign_opposes_slip",
+    MuSignOpposesSlip,
     /// Brach: the tangential slip reverses (V_t′·V_t < 0), i.e. |µ_B| exceeds |µ0|.
-    SlipReversal = "slip_reversal",
+    SlipReversal,
     /// e > 0.5: energy safety is only established for e ≤ 0.5 (§2.6).
-    RestitutionAboveHalf = "restitution_above_half",
+    RestitutionAboveHalf,
 }
 
-flag_set! {
-    /// One §2.5 invariant (as named by [`check_invariants`]).
-    enum Invariant;
-    /// A set of violated [`Invariant`]s.
-    struct Violations(u16);
-    /// 1. Σ m_i v_i unchanged.
-    LinearMomentum = "linear_momentum",
-    /// 2. Σ [I_i ω_i + m_i (x_i − O) × v_i] unchanged about a far fixed point O.
-    AngularMomentum = "angular_momentum",
-    /// 2. I_i ω_i + m_i (x_i − C) × v_i unchanged for each vehicle about C.
-    AngularMomentumAboutContact = "angular_momentum_about_contact",
-    /// 3. V_n′ = −e V_n.
-    NormalRestitution = "normal_restitution",
-    /// 4. KS full: V_t′ = −e V_t; clamped or Brach at µ0: V_t′ = 0.
-    TangentialVelocity = "tangential_velocity",
-    /// 4. KS sliding: V_t′·V_t ≥ 0.
-    NoSlipReversal = "no_slip_reversal",
-    /// 4. KS sliding: E_t ≥ 0.
-    SlidingEnergy = "sliding_energy",
-    /// 5. T′ ≤ T·(1 + 1e-9).
-    EnergyGain = "energy_gain",
-    /// Separating: J = 0 and post = pre.
-    SeparatingChanged = "separating_changed",
-    /// Every quantity (momenta, energies, post states) is finite; fails on overflow.
-    FiniteResult = "finite_result",
+impl Warning {
+    /// Snake-case name (as serialised).
+    pub fn as_str(self) -> &'static str {
+        self.into()
+    }
 }
+
+/// A set of [`Warning`]s (serialises as a list of snake-case names, in declaration order).
+pub type Warnings = EnumSet<Warning>;
+
+/// One §2.5 invariant (as named by [`check_invariants`]).
+#[derive(Debug, Hash, EnumSetType, Serialize, serde::Deserialize, IntoStaticStr, Display)]
+#[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
+#[enumset(serialize_repr = "list")]
+pub enum Invariant {
+    /// 1. Σ m_i v_i unchanged.
+    LinearMomentum,
+    /// 2. Σ [I_i ω_i + m_i (x_i − O) × v_i] unchanged about a far fixed point O.
+    AngularMomentum,
+    /// 2. I_i ω_i + m_i (x_i − C) × v_i unchanged for each vehicle about C.
+    AngularMomentumAboutContact,
+    /// 3. V_n′ = −e V_n.
+    NormalRestitution,
+    /// 4. KS full: V_t′ = −e V_t; clamped or Brach at µ0: V_t′ = 0.
+    TangentialVelocity,
+    /// 4. KS sliding: V_t′·V_t ≥ 0.
+    NoSlipReversal,
+    /// 4. KS sliding: E_t ≥ 0.
+    SlidingEnergy,
+    /// 5. T′ ≤ T·(1 + 1e-9).
+    EnergyGain,
+    /// Separating: J = 0 and post = pre.
+    SeparatingChanged,
+    /// Every quantity (momenta, energies, post states) is finite; fails on overflow.
+    FiniteResult,
+}
+
+impl Invariant {
+    /// Snake-case name (as serialised).
+    pub fn as_str(self) -> &'static str {
+        self.into()
+    }
+}
+
+/// A set of violated [`Invariant`]s.
+pub type Violations = EnumSet<Invariant>;
 
 // ---------------------------------------------------------------------------------------------
 // Outcome
@@ -383,7 +305,7 @@ pub enum CollisionError {
         value: f64,
     },
     /// A §2.5 invariant failed after the update.
-    #[error("collision invariant violated: {0}")]
+    #[error("collision invariant violated: {}", flag_names(*.0))]
     Invalid(Violations),
     /// A user-given EES split leaves the other vehicle a negative energy.
     #[error("EES split leaves vehicle {} a negative energy of {energy_j} J", .vehicle + 1)]

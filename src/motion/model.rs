@@ -194,8 +194,8 @@ pub fn derivative(
     let (sin_psi, cos_psi) = y[idx::PSI].sin_cos();
     let (vx_w, vy_w, omega) = (y[idx::VX], y[idx::VY], y[idx::OMEGA]);
     // Body-frame CG velocity.
-    let u = vx_w * cos_psi + vy_w * sin_psi;
-    let w = -vx_w * sin_psi + vy_w * cos_psi;
+    let v_forward = vx_w * cos_psi + vy_w * sin_psi;
+    let v_left = -vx_w * sin_psi + vy_w * cos_psi;
     let Steer { sin: sin_d, cos: cos_d } = steer;
 
     // Contact-point velocities in the body frame and in each wheel's frame.
@@ -203,8 +203,8 @@ pub fn derivative(
     let mut v_wheel = [(0.0, 0.0); 4];
     for k in 0..4 {
         let r = v.wheel_body_m[k];
-        let cx = u - omega * r.y;
-        let cy = w + omega * r.x;
+        let cx = v_forward - omega * r.y;
+        let cy = v_left + omega * r.x;
         c_body[k] = (cx, cy);
         v_wheel[k] = if k < 2 { (cx * cos_d + cy * sin_d, -cx * sin_d + cy * cos_d) } else { (cx, cy) };
     }
@@ -312,7 +312,7 @@ pub fn derivative(
     dy[idx::VX] = (fx * cos_psi - fy * sin_psi) / v.mass_kg;
     dy[idx::VY] = (fx * sin_psi + fy * cos_psi) / v.mass_kg;
     dy[idx::OMEGA] = moment / v.yaw_inertia_kgm2;
-    dy[idx::S_CG] = (u * u + w * w).sqrt();
+    dy[idx::S_CG] = (v_forward * v_forward + v_left * v_left).sqrt();
     for k in 0..4 {
         dy[idx::S_WHEEL + k] = (c_body[k].0 * c_body[k].0 + c_body[k].1 * c_body[k].1).sqrt();
     }

@@ -2,9 +2,9 @@
 //! brake solve, the linear tyre, locked-wheel Coulomb friction and standstill safety.
 
 use crashfit::tire::{
-    characteristic_curve, interpolate_force, interpolate_slip, slip_normalisation, solve_rolling_speed,
-    solve_rolling_speed_warm, trail_ratio, wheel::brake_request_n, CurveParams, TireModel, TmEasyParams,
-    TmEasyProportional, TmEasyTable, WheelForce, WheelInput,
+    characteristic_curve, interpolate_force, interpolate_slip, slip_normalisation, solve_rolling_speed, trail_ratio,
+    wheel::brake_request_n, CurveParams, TireModel, TmEasyParams, TmEasyProportional, TmEasyTable, WheelForce,
+    WheelInput,
 };
 use proptest::prelude::*;
 
@@ -532,91 +532,4 @@ fn tabulated_set_is_not_rescaled() {
     assert!(!model.scales_with_load());
     let f = model.wheel_force(&input(10.0, -1.0, 3000.0, MU, 0.2));
     assert!(model.rescaled_to_load(&f, 3000.0, 4000.0).is_none());
-}
-
-// ---------------------------------------------------------------- cost (run with --ignored)
-
-#[test]
-#[ignore = "timing report, run in release: cargo test --release --test it tire_timing -- --ignored --nocapture"]
-fn tire_timing() {
-    use std::hint::black_box;
-    use std::time::Instant;
-    let n = 1_000_000u32;
-    let cases: [(&str, TireModel, f64, f64); 11] = [
-        ("TM-Easy locked", TireModel::tmeasy_default(), 1.0, 0.2),
-        ("TM-Easy b = 0 (free rolling), 6°", TireModel::tmeasy_default(), 0.0, 0.1),
-        ("TM-Easy b = 0.01, slip angle 6°", TireModel::tmeasy_default(), 0.01, 0.1),
-        ("TM-Easy b = 0.01, spin (α up to 80°)", TireModel::tmeasy_default(), 0.01, 5.0),
-        ("TM-Easy b = 0.05, slip angle 6°", TireModel::tmeasy_default(), 0.05, 0.1),
-        ("TM-Easy b = 0.05, spin (α up to 80°)", TireModel::tmeasy_default(), 0.05, 5.0),
-        ("TM-Easy b = 0.25, slip angle 6°", TireModel::tmeasy_default(), 0.25, 0.1),
-        ("TM-Easy b = 0.25, spin (α up to 80°)", TireModel::tmeasy_default(), 0.25, 5.0),
-        ("TM-Easy b = 0.5, slip angle 6°", TireModel::tmeasy_default(), 0.5, 0.1),
-        ("TM-Easy b = 0.5, spin (α up to 80°)", TireModel::tmeasy_default(), 0.5, 5.0),
-        ("linear b = 0.01", TireModel::Linear, 0.01, 0.1),
-    ];
-    // Loop overhead alone (input construction, accumulation), to read the figures against.
-    let t0 = Instant::now();
-    let mut acc = 0.0;
-    for i in 0..n {
-        let k = f64::from(i % 1000) / 1000.0;
-        let i = black_box(input(12.0 + 3.0 * k, -0.1 * k, 3500.0, MU, 0.01));
-        acc += i.v_x_mps + i.v_y_mps;
-    }
-    let ns = t0.elapsed().as_secs_f64() * 1e9 / f64::from(n);
-    println!("{:46} {ns:7.1} ns/call  (checksum {acc:.3e})", "loop overhead");
-    // Cold: no hint. Warm: each call's hint is the previous call's rolling ratio, as the run-out
-    // passes the last step's solution; consecutive inputs differ by 1/1000 of the sweep.
-    for (name, model, b, lat) in cases {
-        let model = &model;
-        for warm in [false, true] {
-            // Best of 5 runs: the machine is shared, the minimum is the least disturbed figure.
-            let mut ns = f64::INFINITY;
-            let mut acc = 0.0;
-            for _ in 0..5 {
-                let mut hint = f64::NAN;
-                let t0 = Instant::now();
-                for i in 0..n / 5 {
-                    // Vary the input so nothing is hoisted; lateral speed sweeps 0..lat·v_x.
-                    let k = f64::from(i % 1000) / 1000.0;
-                    let v_x = 12.0 + 3.0 * k;
-                    let wheel = WheelInput { rolling_hint: hint, ..input(v_x, -lat * v_x * k, 3500.0, MU, b) };
-                    let f = black_box(model).wheel_force(black_box(&wheel));
-                    if warm {
-                        hint = f.rolling_ratio;
-                    }
-                    acc += f.fx_n + f.fy_n;
-                }
-                ns = ns.min(t0.elapsed().as_secs_f64() * 1e9 / f64::from(n / 5));
-            }
-            // Mean combined-slip evaluations per call of the brake solve over the same inputs.
-            let t = TmEasyParams::default_set().at_load(3500.0, MU);
-            let mut evals = 0u64;
-            let mut locked = 0u32;
-            let mut hint = f64::NAN;
-            for i in 0..1000 {
-                let k = f64::from(i) / 1000.0;
-                let v_x = 12.0 + 3.0 * k;
-                let f_req = brake_request_n(b, MU, 3500.0, v_x);
-                match solve_rolling_speed_warm(&t, v_x, -lat * v_x * k, f_req, hint) {
-                    Some(s) => {
-                        evals += u64::from(s.evaluations);
-                        hint = if warm { s.w_mps / v_x } else { f64::NAN };
-                    }
-                    None => {
-                        locked += 1;
-                        hint = if warm { 0.0 } else { f64::NAN };
-                    }
-                }
-            }
-            let mean = evals as f64 / f64::from(1000 - locked).max(1.0);
-            let name = format!("{name}{}", if warm { " [warm]" } else { "" });
-            println!(
-                "{name:46} {ns:7.1} ns/call  (checksum {acc:.3e}; solve: {mean:.2} evaluations, {locked}/1000 lock)"
-            );
-            if matches!(model, TireModel::Linear) || b >= 0.999 {
-                break; // no rolling solve to warm-start
-            }
-        }
-    }
 }
