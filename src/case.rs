@@ -162,7 +162,7 @@ pub enum IntegratorName {
     Rk4,
     /// Error-controlled Bogacki–Shampine 3(2) steps (10⁻⁴ to 0.05 s) keeping each step's local
     /// position error below `tolerance_m`; first step `time_step_s`. Several times faster; see
-    /// docs/physics-notes.md for its agreement with RK4.
+    /// docs/physics.md §7.2 for its agreement with RK4.
     Adaptive,
 }
 

@@ -44,7 +44,7 @@ impl DeSettings {
     /// 15 generations. (Smaller populations and windows converged faster but, on the paper's fit,
     /// into a 1.5 % basin for some seeds; past about 60 generations DE mostly creeps along the
     /// valley of the best basin, which the simplex polish descends in far fewer evaluations; see
-    /// docs/physics-notes.md.)
+    /// docs/physics.md §9.3.)
     pub fn for_dim(d: usize) -> Self {
         Self {
             weight: 0.6,

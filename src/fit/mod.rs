@@ -40,7 +40,7 @@ pub const SEARCH_TOLERANCE_M: f64 = 1e-4;
 /// [`SEARCH_TOLERANCE_M`] (or at the case's own adaptive tolerance when that is looser), recording
 /// wheel paths only for tyre-mark evidence ([`Case::scoring_settings`]). The best
 /// point is re-simulated with the case's own settings for the report; on the shipped cases the
-/// search's rest positions lie within a few millimetres of RK4's (docs/physics-notes.md).
+/// search's rest positions lie within a few millimetres of RK4's (docs/physics.md §9.3).
 pub fn search_settings(case: &Case) -> RunoutSettings {
     RunoutSettings {
         integrator: Integrator::Adaptive { tolerance_m: search_tolerance_m(case) },

@@ -2,7 +2,7 @@
 //!
 //! Every outcome goes through [`assert_invariants`], an independent re-implementation of the
 //! §2.5 checks from the raw inputs (it does not call the library's checker, whose agreement is
-//! asserted on top). Expected numbers are the spec's, never values produced by this code.
+//! asserted on top). Expected numbers are physics.md §3's, never values produced by this code.
 
 use crashfit::collision::{
     check_invariants, collide, Body, BrachRatio, CollisionError, CollisionModel, Contact, ModelKind, Outcome, Regime,

@@ -118,7 +118,7 @@ fn direction_fix_aligns_force_with_slip() {
     let fixed = c.fy_n.atan2(c.fx_n).to_degrees();
     assert!((fixed - 45.0).abs() < 1e-12, "with the fix: {fixed}°");
     // Textbook direction (cos φ, sin φ) of the normalised slip. physics.md §4.3 quotes 44.4°, but
-    // its own ŝ values give atan(ŝx/ŝy) = 44.30° (offset 0.70°, not 0.6°), so the spec's ŝ
+    // its own ŝ values give atan(ŝx/ŝy) = 44.30° (offset 0.70°, not 0.6°), so physics.md §4.3's ŝ
     // numbers are asserted here, not the rounded angle.
     let textbook = c.sin_phi.atan2(c.cos_phi).to_degrees();
     let from_spec_shat = (0.98772f64 / 1.01228).atan().to_degrees();
