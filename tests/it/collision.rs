@@ -4,6 +4,7 @@
 //! §2.5 checks from the raw inputs (it does not call the library's checker, whose agreement is
 //! asserted on top). Expected numbers are physics.md §3's, never values produced by this code.
 
+use approx::assert_abs_diff_eq;
 use crashfit::collision::{
     check_invariants, collide, Body, BrachRatio, CollisionError, CollisionModel, Contact, ModelKind, Outcome, Regime,
     Warning,
@@ -42,12 +43,6 @@ fn brach(e: f64, ratio: BrachRatio) -> CollisionModel {
 #[track_caller]
 fn rel(a: f64, b: f64, tol: f64) {
     assert!((a - b).abs() <= tol * b.abs(), "{a} vs spec {b} (rel {tol})");
-}
-
-/// Absolute check, for spec values of zero.
-#[track_caller]
-fn abs(a: f64, b: f64, tol: f64) {
-    assert!((a - b).abs() <= tol, "{a} vs spec {b} (abs {tol})");
 }
 
 /// §2.5 tolerance: 1e-9 relative to `scale` or 1e-6 absolute.
@@ -218,17 +213,17 @@ fn collinear_closed_form() {
         assert_eq!(out.regime, Regime::Full, "{model:?}");
         rel(out.vehicles[0].velocity_mps.x, 12.8, 1e-6);
         rel(out.vehicles[1].velocity_mps.x, 15.8, 1e-6);
-        abs(out.vehicles[0].velocity_mps.y, 0.0, 1e-12);
-        abs(out.vehicles[1].velocity_mps.y, 0.0, 1e-12);
-        abs(out.vehicles[0].yaw_rate_rps, 0.0, 1e-12);
-        abs(out.vehicles[1].yaw_rate_rps, 0.0, 1e-12);
+        assert_abs_diff_eq!(out.vehicles[0].velocity_mps.y, 0.0, epsilon = 1e-12);
+        assert_abs_diff_eq!(out.vehicles[1].velocity_mps.y, 0.0, epsilon = 1e-12);
+        assert_abs_diff_eq!(out.vehicles[0].yaw_rate_rps, 0.0, epsilon = 1e-12);
+        assert_abs_diff_eq!(out.vehicles[1].yaw_rate_rps, 0.0, epsilon = 1e-12);
         rel(out.energy_loss_j, 64_800.0, 1e-6);
         rel(out.crush_energy_j, 64_800.0, 1e-6);
-        abs(out.sliding_energy_j, 0.0, 1e-6);
+        assert_abs_diff_eq!(out.sliding_energy_j, 0.0, epsilon = 1e-6);
         // Vehicle 1 is hit in the front (PDOF 0, 12 o'clock), vehicle 2 in the rear (180, 6).
-        abs(out.vehicles[0].pdof_deg.unwrap(), 0.0, 1e-9);
+        assert_abs_diff_eq!(out.vehicles[0].pdof_deg.unwrap(), 0.0, epsilon = 1e-9);
         assert_eq!(out.vehicles[0].clock, Some(12));
-        abs(out.vehicles[1].pdof_deg.unwrap(), 180.0, 1e-9);
+        assert_abs_diff_eq!(out.vehicles[1].pdof_deg.unwrap(), 180.0, epsilon = 1e-9);
         assert_eq!(out.vehicles[1].clock, Some(6));
     }
 }
@@ -322,7 +317,7 @@ fn tbone_table() {
     let (v1, v2, c) = tbone();
     let chk = |a: f64, b: f64| {
         if b == 0.0 {
-            abs(a, b, 1e-6)
+            assert_abs_diff_eq!(a, b, epsilon = 1e-6)
         } else {
             rel(a, b, 1e-3)
         }
@@ -464,8 +459,12 @@ fn ks_full_reverses_relative_velocity() {
             assert_invariants(&v1, &v2, &c, &ks(e, 100.0), &out);
             assert_eq!(out.regime, Regime::Full);
             let s = out.normal_velocity_mps.abs() + out.tangential_velocity_mps.abs();
-            abs(out.post_normal_velocity_mps, -e * out.normal_velocity_mps, 1e-12 * s);
-            abs(out.post_tangential_velocity_mps, -e * out.tangential_velocity_mps, 1e-12 * s);
+            assert_abs_diff_eq!(out.post_normal_velocity_mps, -e * out.normal_velocity_mps, epsilon = 1e-12 * s);
+            assert_abs_diff_eq!(
+                out.post_tangential_velocity_mps,
+                -e * out.tangential_velocity_mps,
+                epsilon = 1e-12 * s
+            );
         }
     }
 }
@@ -479,8 +478,12 @@ fn brach_at_critical_leaves_no_slip() {
             let out = run(&v1, &v2, &c, &model);
             assert_eq!(out.regime, Regime::Full);
             assert_eq!(out.model, ModelKind::Brach);
-            abs(out.post_tangential_velocity_mps, 0.0, 1e-9 * out.tangential_velocity_mps.abs());
-            abs(out.post_normal_velocity_mps, -e * out.normal_velocity_mps, 1e-9);
+            assert_abs_diff_eq!(
+                out.post_tangential_velocity_mps,
+                0.0,
+                epsilon = 1e-9 * out.tangential_velocity_mps.abs()
+            );
+            assert_abs_diff_eq!(out.post_normal_velocity_mps, -e * out.normal_velocity_mps, epsilon = 1e-9);
         }
     }
     // Witness W: (1+e)W_tt V_n − W_tn V_t < 0, so V_t′ = 0 would need a tensile J_n.
@@ -600,7 +603,7 @@ fn not_approaching_is_separating() {
             assert_eq!(out.energy_loss_j, 0.0);
             assert_eq!(out.realised_ratio, None);
             assert_eq!(out.vehicles[0].pdof_deg, None);
-            abs(out.normal_velocity_mps, 20.0 - vx, 1e-12);
+            assert_abs_diff_eq!(out.normal_velocity_mps, 20.0 - vx, epsilon = 1e-12);
         }
     }
     // A flipped normal turns an approaching pair into a separating one.
@@ -788,7 +791,7 @@ fn ks_case(d: &Draw, stats: &mut KsStats) {
             let exceeds = out.warnings.contains(Warning::ClampExceedsMu);
             assert_eq!(exceeds, ratio > d.mu, "clamp_exceeds_mu flag: {d:?}");
             stats.clamp_exceeds_mu += exceeds as u64;
-            abs(out.post_tangential_velocity_mps, 0.0, 1e-6);
+            assert_abs_diff_eq!(out.post_tangential_velocity_mps, 0.0, epsilon = 1e-6);
         }
         Regime::Separating => panic!("approaching case separated: {d:?}"),
     }

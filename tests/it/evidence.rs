@@ -5,6 +5,7 @@
 
 use std::f64::consts::PI;
 
+use approx::assert_abs_diff_eq;
 use crashfit::evidence::{
     EdrQuantity, Evidence, EvidenceScratch, EvidenceSpec, Residual, ResidualComponent, ResidualKind, RestEvidence,
     SimulatedVehicle, TireMarkEvidence,
@@ -15,17 +16,6 @@ use crashfit::validate::Problems;
 use crashfit::vehicle::Wheel;
 
 const TOL: f64 = 1e-9;
-
-fn near(a: f64, b: f64) -> bool {
-    (a - b).abs() < TOL
-}
-
-macro_rules! assert_near {
-    ($a:expr, $b:expr) => {{
-        let (a, b): (f64, f64) = ($a, $b);
-        assert!(near(a, b), "{} = {a}, expected {b}", stringify!($a));
-    }};
-}
 
 /// A hand-built simulated vehicle; `view()` borrows it as the scorer's input.
 struct Sim {
@@ -124,7 +114,7 @@ fn score(ev: &Evidence, sims: &[&Sim]) -> (f64, Vec<Residual>) {
     let error = ev.error_percent(&views, &mut scratch);
     let residuals = ev.residuals(&views, &mut scratch);
     let total: f64 = residuals.iter().map(|r| r.contribution_percent).sum();
-    assert!(near(total, error), "contributions {total} vs error {error}");
+    assert_abs_diff_eq!(total, error, epsilon = TOL);
     (error, residuals)
 }
 
@@ -147,17 +137,17 @@ fn rest_miss_of_0_3_m_on_a_10_m_run_scores_3_percent() {
     // S_v = |(10, 0) − (0, 0)| = 10 m; |Δp| = 0.3 m → e = 0.03 → 100·0.03/1 = 3 %.
     let ev = build(r#"{ "rest": [ { "vehicle": "a", "position_m": [10, 0] } ] }"#, &["a"]);
     assert_eq!(ev.term_count(), 1);
-    assert_near!(ev.position_scale_m(0), 10.0);
+    assert_abs_diff_eq!(ev.position_scale_m(0), 10.0, epsilon = TOL);
     let (error, res) = score(&ev, &[&straight_run()]);
-    assert_near!(error, 3.0);
+    assert_abs_diff_eq!(error, 3.0, epsilon = TOL);
     let r = &res[0];
     assert_eq!((r.kind, r.component, r.index), (ResidualKind::Rest, ResidualComponent::Position, 0));
     assert_eq!(r.vehicle.as_deref(), Some("a"));
-    assert_near!(r.dx_m.unwrap(), -0.3);
-    assert_near!(r.dy_m.unwrap(), 0.0);
-    assert_near!(r.distance_m.unwrap(), 0.3);
-    assert_near!(r.error, 0.03);
-    assert_near!(r.contribution_percent, 3.0);
+    assert_abs_diff_eq!(r.dx_m.unwrap(), -0.3, epsilon = TOL);
+    assert_abs_diff_eq!(r.dy_m.unwrap(), 0.0, epsilon = TOL);
+    assert_abs_diff_eq!(r.distance_m.unwrap(), 0.3, epsilon = TOL);
+    assert_abs_diff_eq!(r.error, 0.03, epsilon = TOL);
+    assert_abs_diff_eq!(r.contribution_percent, 3.0, epsilon = TOL);
 }
 
 #[test]
@@ -171,18 +161,18 @@ fn a_pose_with_heading_is_two_terms_and_weights_count_per_term() {
         &["a"],
     );
     assert_eq!(ev.term_count(), 3);
-    assert_near!(ev.weight_sum(), 5.0);
+    assert_abs_diff_eq!(ev.weight_sum(), 5.0, epsilon = TOL);
     let mut sim = straight_run();
     sim.rest_heading_rad = 5f64.to_radians();
     sim.delta_v_mps = 4.0;
     let (error, res) = score(&ev, &[&sim]);
-    assert_near!(error, 25.2);
+    assert_abs_diff_eq!(error, 25.2, epsilon = TOL);
     assert_eq!(res.len(), 3);
     assert_eq!(res[1].component, ResidualComponent::Heading);
-    assert_near!(res[1].heading_deg.unwrap(), -15.0);
-    assert_near!(res[1].error, 0.5);
-    assert_near!(res[1].weight, 2.0);
-    assert_near!(res[1].contribution_percent, 100.0 * 2.0 * 0.5 / 5.0);
+    assert_abs_diff_eq!(res[1].heading_deg.unwrap(), -15.0, epsilon = TOL);
+    assert_abs_diff_eq!(res[1].error, 0.5, epsilon = TOL);
+    assert_abs_diff_eq!(res[1].weight, 2.0, epsilon = TOL);
+    assert_abs_diff_eq!(res[1].contribution_percent, 100.0 * 2.0 * 0.5 / 5.0, epsilon = TOL);
     assert_eq!(res[2].component, ResidualComponent::DeltaVMps);
 }
 
@@ -194,23 +184,23 @@ fn heading_wrap_compares_modulo_a_turn_only_when_asked() {
         &["a"],
     );
     // Ψ from the impact heading 0: unwrapped 470°, wrapped wrap(470°) = 110°.
-    assert_near!(unwrapped.heading_scale_rad(0), 470f64.to_radians());
-    assert_near!(wrapped.heading_scale_rad(0), 110f64.to_radians());
+    assert_abs_diff_eq!(unwrapped.heading_scale_rad(0), 470f64.to_radians(), epsilon = TOL);
+    assert_abs_diff_eq!(wrapped.heading_scale_rad(0), 110f64.to_radians(), epsilon = TOL);
     let no_turn = Sim::at([3.0, 4.0], 110.0);
     // Unwrapped: Δψ = 110 − 470 = −360°, e_ψ = 360/470; position exact → error = 100·(360/470)/2.
     let (error, res) = score(&unwrapped, &[&no_turn]);
-    assert_near!(error, 100.0 * (360.0 / 470.0) / 2.0);
-    assert_near!(res[1].heading_deg.unwrap(), -360.0);
+    assert_abs_diff_eq!(error, 100.0 * (360.0 / 470.0) / 2.0, epsilon = TOL);
+    assert_abs_diff_eq!(res[1].heading_deg.unwrap(), -360.0, epsilon = TOL);
     // Wrapped: Δψ = 0.
     let (error, res) = score(&wrapped, &[&no_turn]);
-    assert_near!(error, 0.0);
-    assert_near!(res[1].heading_deg.unwrap(), 0.0);
+    assert_abs_diff_eq!(error, 0.0, epsilon = TOL);
+    assert_abs_diff_eq!(res[1].heading_deg.unwrap(), 0.0, epsilon = TOL);
     // Wrapped, sim at 115°: e_ψ = 5/110 → 100·(5/110)/2.
-    assert_near!(score(&wrapped, &[&Sim::at([3.0, 4.0], 115.0)]).0, 100.0 * (5.0 / 110.0) / 2.0);
+    assert_abs_diff_eq!(score(&wrapped, &[&Sim::at([3.0, 4.0], 115.0)]).0, 100.0 * (5.0 / 110.0) / 2.0, epsilon = TOL);
     // The full turn simulated (470°) matches the unwrapped target exactly.
-    assert_near!(score(&unwrapped, &[&Sim::at([3.0, 4.0], 470.0)]).0, 0.0);
+    assert_abs_diff_eq!(score(&unwrapped, &[&Sim::at([3.0, 4.0], 470.0)]).0, 0.0, epsilon = TOL);
     // Wrapped, sim at 470° + 360° = 830°: still 0.
-    assert_near!(score(&wrapped, &[&Sim::at([3.0, 4.0], 830.0)]).0, 0.0);
+    assert_abs_diff_eq!(score(&wrapped, &[&Sim::at([3.0, 4.0], 830.0)]).0, 0.0, epsilon = TOL);
 }
 
 #[test]
@@ -218,9 +208,9 @@ fn normalisation_floors_are_1_m_and_30_degrees() {
     // Target (0.5, 0) @ 10° from impact (0, 0) @ 0°: S = max(0.5, 1) = 1 m, Ψ = max(10°, 30°) = 30°.
     // Sim (0.5, 0.2) @ 13°: e_pos = 0.2/1, e_ψ = 3/30 = 0.1 → 100·(0.2 + 0.1)/2 = 15 %.
     let ev = build(r#"{ "rest": [ { "vehicle": "a", "position_m": [0.5, 0], "heading_deg": 10 } ] }"#, &["a"]);
-    assert_near!(ev.position_scale_m(0), 1.0);
-    assert_near!(ev.heading_scale_rad(0), PI / 6.0);
-    assert_near!(score(&ev, &[&Sim::at([0.5, 0.2], 13.0)]).0, 15.0);
+    assert_abs_diff_eq!(ev.position_scale_m(0), 1.0, epsilon = TOL);
+    assert_abs_diff_eq!(ev.heading_scale_rad(0), PI / 6.0, epsilon = TOL);
+    assert_abs_diff_eq!(score(&ev, &[&Sim::at([0.5, 0.2], 13.0)]).0, 15.0, epsilon = TOL);
 }
 
 #[test]
@@ -237,10 +227,10 @@ fn scales_come_from_evidence_and_the_nominal_impact_pose() {
     let mut problems = Problems::default();
     let poses = [(Vec2::new(1.0, 1.0), PI / 2.0), (Vec2::zeros(), 0.0)];
     let ev = Evidence::new(&spec, &ids(&["a", "b"]), &poses, "/evidence", &mut problems).unwrap();
-    assert_near!(ev.position_scale_m(0), 20.0);
-    assert_near!(ev.heading_scale_rad(0), 150f64.to_radians());
-    assert_near!(ev.position_scale_m(1), 4.0);
-    assert_near!(ev.heading_scale_rad(1), PI / 6.0);
+    assert_abs_diff_eq!(ev.position_scale_m(0), 20.0, epsilon = TOL);
+    assert_abs_diff_eq!(ev.heading_scale_rad(0), 150f64.to_radians(), epsilon = TOL);
+    assert_abs_diff_eq!(ev.position_scale_m(1), 4.0, epsilon = TOL);
+    assert_abs_diff_eq!(ev.heading_scale_rad(1), PI / 6.0, epsilon = TOL);
     // The unknown-vehicle mark (0, 0)→(0, 1) uses the larger S (20 m). a's wheels run along
     // x = 0.1 (y from −20 to 20), b's along x = 5: every resampled point is 0.1 m from a's path
     // → RMS 0.1 m → e = 0.1/20 = 0.005.
@@ -262,8 +252,8 @@ fn scales_come_from_evidence_and_the_nominal_impact_pose() {
     let unknown = res.iter().find(|r| r.kind == ResidualKind::TireMark && r.index == 1).unwrap();
     assert_eq!(unknown.vehicle, None);
     assert_eq!(unknown.matched_vehicle.as_deref(), Some("a"));
-    assert_near!(unknown.rms_m.unwrap(), 0.1);
-    assert_near!(unknown.error, 0.1 / 20.0);
+    assert_abs_diff_eq!(unknown.rms_m.unwrap(), 0.1, epsilon = TOL);
+    assert_abs_diff_eq!(unknown.error, 0.1 / 20.0, epsilon = TOL);
 }
 
 /// Out along y = 0 (x = t, ψ = 0) for 10 s, back along y = 0.2 (x = 20 − t, ψ = π) until t = 20 s.
@@ -285,18 +275,18 @@ fn ordered_matching_takes_the_earlier_visit_that_keeps_the_order() {
     };
     let sim = out_and_back();
     let ordered = build(&json(true), &["a"]);
-    assert_near!(ordered.position_scale_m(0), 8.0);
+    assert_abs_diff_eq!(ordered.position_scale_m(0), 8.0, epsilon = TOL);
     let (error, res) = score(&ordered, &[&sim]);
-    assert_near!(error, 0.9375);
-    assert_near!(res[0].matched_time_s.unwrap(), 3.0);
-    assert_near!(res[0].distance_m.unwrap(), 0.15);
-    assert_near!(res[1].matched_time_s.unwrap(), 8.0);
+    assert_abs_diff_eq!(error, 0.9375, epsilon = TOL);
+    assert_abs_diff_eq!(res[0].matched_time_s.unwrap(), 3.0, epsilon = TOL);
+    assert_abs_diff_eq!(res[0].distance_m.unwrap(), 0.15, epsilon = TOL);
+    assert_abs_diff_eq!(res[1].matched_time_s.unwrap(), 8.0, epsilon = TOL);
     assert_eq!(res[1].kind, ResidualKind::Intermediate);
     // Unordered: independent argmins, t_A = 17 s (0.05 m) → 100·(0.05/8)/2 = 0.3125 %.
     let (error, res) = score(&build(&json(false), &["a"]), &[&sim]);
-    assert_near!(error, 0.3125);
-    assert_near!(res[0].matched_time_s.unwrap(), 17.0);
-    assert_near!(res[1].matched_time_s.unwrap(), 8.0);
+    assert_abs_diff_eq!(error, 0.3125, epsilon = TOL);
+    assert_abs_diff_eq!(res[0].matched_time_s.unwrap(), 17.0, epsilon = TOL);
+    assert_abs_diff_eq!(res[1].matched_time_s.unwrap(), 8.0, epsilon = TOL);
 }
 
 #[test]
@@ -309,9 +299,9 @@ fn ordered_matching_in_the_other_listed_order_takes_the_later_visit() {
         &["a"],
     );
     let (error, res) = score(&ev, &[&out_and_back()]);
-    assert_near!(error, 0.3125);
-    assert_near!(res[0].matched_time_s.unwrap(), 8.0);
-    assert_near!(res[1].matched_time_s.unwrap(), 17.0);
+    assert_abs_diff_eq!(error, 0.3125, epsilon = TOL);
+    assert_abs_diff_eq!(res[0].matched_time_s.unwrap(), 8.0, epsilon = TOL);
+    assert_abs_diff_eq!(res[1].matched_time_s.unwrap(), 17.0, epsilon = TOL);
 }
 
 #[test]
@@ -326,11 +316,11 @@ fn ordering_is_per_vehicle() {
         &["a", "b"],
     );
     let (error, res) = score(&ev, &[&out_and_back(), &Sim::at([0.0, 0.0], 0.0)]);
-    assert_near!(res[0].matched_time_s.unwrap(), 8.0);
-    assert_near!(res[1].matched_time_s.unwrap(), 0.0);
-    assert_near!(res[2].matched_time_s.unwrap(), 17.0);
+    assert_abs_diff_eq!(res[0].matched_time_s.unwrap(), 8.0, epsilon = TOL);
+    assert_abs_diff_eq!(res[1].matched_time_s.unwrap(), 0.0, epsilon = TOL);
+    assert_abs_diff_eq!(res[2].matched_time_s.unwrap(), 17.0, epsilon = TOL);
     // 100·(0 + 0 + 0.05/8)/3.
-    assert_near!(error, 100.0 * (0.05 / 8.0) / 3.0);
+    assert_abs_diff_eq!(error, 100.0 * (0.05 / 8.0) / 3.0, epsilon = TOL);
 }
 
 #[test]
@@ -339,13 +329,13 @@ fn intermediate_heading_picks_the_pass_facing_the_right_way() {
     // S = |(5, 0.1)| = √25.01, Ψ = 180°; e_pos = 0.1/√25.01, e_ψ = 0 → error 100·e_pos/2.
     let ev = build(r#"{ "intermediate": [ { "vehicle": "a", "position_m": [5, 0.1], "heading_deg": 180 } ] }"#, &["a"]);
     let (error, res) = score(&ev, &[&out_and_back()]);
-    assert_near!(res[0].matched_time_s.unwrap(), 15.0);
-    assert_near!(res[1].matched_time_s.unwrap(), 15.0);
-    assert_near!(res[1].heading_deg.unwrap(), 0.0);
-    assert_near!(error, 100.0 * (0.1 / 25.01f64.sqrt()) / 2.0);
+    assert_abs_diff_eq!(res[0].matched_time_s.unwrap(), 15.0, epsilon = TOL);
+    assert_abs_diff_eq!(res[1].matched_time_s.unwrap(), 15.0, epsilon = TOL);
+    assert_abs_diff_eq!(res[1].heading_deg.unwrap(), 0.0, epsilon = TOL);
+    assert_abs_diff_eq!(error, 100.0 * (0.1 / 25.01f64.sqrt()) / 2.0, epsilon = TOL);
     // Facing 0° it takes the outgoing pass at t = 5 s.
     let ev = build(r#"{ "intermediate": [ { "vehicle": "a", "position_m": [5, 0.1], "heading_deg": 0 } ] }"#, &["a"]);
-    assert_near!(score(&ev, &[&out_and_back()]).1[0].matched_time_s.unwrap(), 5.0);
+    assert_abs_diff_eq!(score(&ev, &[&out_and_back()]).1[0].matched_time_s.unwrap(), 5.0, epsilon = TOL);
 }
 
 #[test]
@@ -364,10 +354,10 @@ fn mark_with_0_2_m_parallel_offset_has_rms_0_2_m() {
     let r = &res[0];
     assert_eq!((r.kind, r.component), (ResidualKind::TireMark, ResidualComponent::Rms));
     assert_eq!(r.wheel, Some(Wheel::RearLeft));
-    assert_near!(r.rms_m.unwrap(), 0.2);
-    assert_near!(r.share_within_0_3_m.unwrap(), 1.0);
-    assert_near!(r.error, 0.2 / 36.04f64.sqrt());
-    assert_near!(error, 100.0 * 0.2 / 36.04f64.sqrt());
+    assert_abs_diff_eq!(r.rms_m.unwrap(), 0.2, epsilon = TOL);
+    assert_abs_diff_eq!(r.share_within_0_3_m.unwrap(), 1.0, epsilon = TOL);
+    assert_abs_diff_eq!(r.error, 0.2 / 36.04f64.sqrt(), epsilon = TOL);
+    assert_abs_diff_eq!(error, 100.0 * 0.2 / 36.04f64.sqrt(), epsilon = TOL);
 }
 
 #[test]
@@ -385,19 +375,19 @@ fn unknown_wheel_and_unknown_vehicle_marks_pick_the_nearest_wheel() {
     let (_, res) = score(&ev, &[&a, &b]);
     // y = 0.72: RL 0.02 m vs FL 0.08 m.
     assert_eq!(res[0].wheel, Some(Wheel::RearLeft));
-    assert_near!(res[0].rms_m.unwrap(), 0.02);
+    assert_abs_diff_eq!(res[0].rms_m.unwrap(), 0.02, epsilon = TOL);
     // y = −0.85: FR 0.05 m vs RR 0.15 m.
     assert_eq!(res[1].wheel, Some(Wheel::FrontRight));
-    assert_near!(res[1].rms_m.unwrap(), 0.05);
+    assert_abs_diff_eq!(res[1].rms_m.unwrap(), 0.05, epsilon = TOL);
     // No vehicle, y = 5.69: b's RL 0.01 m.
     assert_eq!(res[2].vehicle, None);
     assert_eq!(res[2].matched_vehicle.as_deref(), Some("b"));
     assert_eq!(res[2].wheel, Some(Wheel::RearLeft));
-    assert_near!(res[2].rms_m.unwrap(), 0.01);
+    assert_abs_diff_eq!(res[2].rms_m.unwrap(), 0.01, epsilon = TOL);
     // Wheel known, vehicle unknown: front_right of a (−0.8, 4.9 m off) or b (4.2, 0.1 m off) → b.
     assert_eq!(res[3].matched_vehicle.as_deref(), Some("b"));
     assert_eq!(res[3].wheel, Some(Wheel::FrontRight));
-    assert_near!(res[3].rms_m.unwrap(), 0.1);
+    assert_abs_diff_eq!(res[3].rms_m.unwrap(), 0.1, epsilon = TOL);
     // The report says the vehicle is unknown as null.
     let json = serde_json::to_value(&res[2]).unwrap();
     assert!(json["vehicle"].is_null());
@@ -413,8 +403,8 @@ fn mark_share_counts_points_within_0_3_m() {
     let ev = build(r#"{ "tire_marks": [ { "vehicle": "a", "points_m": [[5, 0], [5, 1]] } ] }"#, &["a"]);
     let sim = Sim::at([9.0, 0.0], 0.0).with_wheels([0.0, 0.0, 0.0, 0.0]);
     let (_, res) = score(&ev, &[&sim]);
-    assert_near!(res[0].share_within_0_3_m.unwrap(), 0.4);
-    assert_near!(res[0].rms_m.unwrap(), 0.375f64.sqrt());
+    assert_abs_diff_eq!(res[0].share_within_0_3_m.unwrap(), 0.4, epsilon = TOL);
+    assert_abs_diff_eq!(res[0].rms_m.unwrap(), 0.375f64.sqrt(), epsilon = TOL);
     // Ties go to the first wheel in [FL, FR, RL, RR] order.
     assert_eq!(res[0].wheel, Some(Wheel::FrontLeft));
 }
@@ -433,19 +423,19 @@ fn edr_errors_respect_tolerance_and_the_1_mps_floor() {
     sim.delta_v_body_mps = Vec2::new(-9.0, 0.3); // lateral: 0.8/max(0.5, 1) = 0.8; longitudinal weight 0
     sim.delta_v_mps = 6.7; // |0.3| within 0.5 → 0
     let (error, res) = score(&ev, &[&sim]);
-    assert_near!(res[0].error, 0.0);
-    assert_near!(res[1].error, 0.02);
-    assert_near!(res[2].error, 0.8);
-    assert_near!(res[3].error, 0.5); // 3/6, but weight 0
-    assert_near!(res[3].contribution_percent, 0.0);
+    assert_abs_diff_eq!(res[0].error, 0.0, epsilon = TOL);
+    assert_abs_diff_eq!(res[1].error, 0.02, epsilon = TOL);
+    assert_abs_diff_eq!(res[2].error, 0.8, epsilon = TOL);
+    assert_abs_diff_eq!(res[3].error, 0.5, epsilon = TOL); // 3/6, but weight 0
+    assert_abs_diff_eq!(res[3].contribution_percent, 0.0, epsilon = TOL);
     assert_eq!(res[2].component, ResidualComponent::DeltaVLateralMps);
-    assert_near!(res[2].simulated.unwrap(), 0.3);
-    assert_near!(res[2].target.unwrap(), -0.5);
+    assert_abs_diff_eq!(res[2].simulated.unwrap(), 0.3, epsilon = TOL);
+    assert_abs_diff_eq!(res[2].target.unwrap(), -0.5, epsilon = TOL);
     // Σw = 3 → 100·(0 + 0.02 + 0.8)/3.
-    assert_near!(error, 100.0 * 0.82 / 3.0);
+    assert_abs_diff_eq!(error, 100.0 * 0.82 / 3.0, epsilon = TOL);
     // Outside the tolerance: 7.4 vs 6.4 ± 0.5 → (1.0 − 0.5)/6.4 = 0.078125.
     sim.delta_v_mps = 7.4;
-    assert_near!(score(&ev, &[&sim]).1[0].error, 0.078125);
+    assert_abs_diff_eq!(score(&ev, &[&sim]).1[0].error, 0.078125, epsilon = TOL);
     let json = serde_json::to_value(&res[2]).unwrap();
     assert_eq!(json["component"], "delta_v_lateral_mps");
     assert_eq!(json["kind"], "edr");
@@ -569,10 +559,10 @@ fn scratch_reuse_gives_identical_results_across_cases() {
     let mut scratch = EvidenceScratch::default();
     let fresh_big = big.error_percent(&[trip.view()], &mut EvidenceScratch::default());
     for _ in 0..3 {
-        assert_near!(small.error_percent(&[run.view()], &mut scratch), 3.0);
+        assert_abs_diff_eq!(small.error_percent(&[run.view()], &mut scratch), 3.0, epsilon = TOL);
         assert_eq!(big.error_percent(&[trip.view()], &mut scratch), fresh_big);
     }
     // Ordered: 0.15/8 and 0 for the poses. The mark has no vehicle, so its points set no S_v and it
     // uses the larger S_v = 8 m: RMS 0.2 m → 0.025. Error 100·(0.01875 + 0 + 0.025)/3.
-    assert_near!(fresh_big, 100.0 * (0.01875 + 0.025) / 3.0);
+    assert_abs_diff_eq!(fresh_big, 100.0 * (0.01875 + 0.025) / 3.0, epsilon = TOL);
 }

@@ -1,6 +1,7 @@
 //! Tyre laws against physics.md §4–§5: TM-Easy test vectors, load interpolation, trail, the
 //! brake solve, the linear tyre, locked-wheel Coulomb friction and standstill safety.
 
+use approx::assert_abs_diff_eq;
 use crashfit::tire::{
     characteristic_curve, interpolate_force, interpolate_slip, slip_normalisation, solve_rolling_speed, trail_ratio,
     wheel::brake_request_n, CurveParams, TireModel, TmEasyParams, TmEasyProportional, TmEasyTable, WheelForce,
@@ -18,10 +19,6 @@ fn input(v_x: f64, v_y: f64, fz: f64, mu: f64, b: f64) -> WheelInput {
     WheelInput { v_x_mps: v_x, v_y_mps: v_y, fz_n: fz, friction: mu, brake_factor: b, rolling_hint: f64::NAN }
 }
 
-fn close(got: f64, want: f64, tol: f64, what: &str) {
-    assert!((got - want).abs() <= tol, "{what}: got {got}, want {want} ± {tol}");
-}
-
 /// Angle difference wrapped to [0, π].
 fn angle_between(a: (f64, f64), b: (f64, f64)) -> f64 {
     let d = a.1.atan2(a.0) - b.1.atan2(b.0);
@@ -34,13 +31,13 @@ fn angle_between(a: (f64, f64), b: (f64, f64)) -> f64 {
 fn slip_normalisation_of_default_set() {
     let d = TmEasyProportional::DEFAULT;
     let (sx, sy) = slip_normalisation(&d.x, &d.y);
-    close(sx, 0.98772, 1e-5, "ŝx");
-    close(sy, 1.01228, 1e-5, "ŝy");
+    assert_abs_diff_eq!(sx, 0.98772, epsilon = 1e-5);
+    assert_abs_diff_eq!(sy, 1.01228, epsilon = 1e-5);
     // Independent of µ and F_z (§4.3).
     for (fz, mu) in [(1000.0, 0.3), (3340.0, 0.75), (9000.0, 1.4)] {
         let t = tm().at_load(fz, mu);
-        close(t.s_hat_x, 0.98772, 1e-5, "ŝx at load");
-        close(t.s_hat_y, 1.01228, 1e-5, "ŝy at load");
+        assert_abs_diff_eq!(t.s_hat_x, 0.98772, epsilon = 1e-5);
+        assert_abs_diff_eq!(t.s_hat_y, 1.01228, epsilon = 1e-5);
     }
 }
 
@@ -60,11 +57,11 @@ fn pure_longitudinal_vectors() {
     for fz in [3340.0, 6000.0] {
         for (s, want) in cases {
             let (fx, fy, _, _) = tm().combined_force(s, 0.0, fz, MU);
-            close(fx / fz, want, 2e-4, &format!("F_x/F_z at s_x = {s}"));
+            assert_abs_diff_eq!(fx / fz, want, epsilon = 2e-4);
             assert_eq!(fy, 0.0);
             // Odd symmetry.
             let (fxn, _, _, _) = tm().combined_force(-s, 0.0, fz, MU);
-            close(fxn / fz, -want, 2e-4, "odd");
+            assert_abs_diff_eq!(fxn / fz, -want, epsilon = 2e-4);
         }
     }
 }
@@ -84,7 +81,7 @@ fn pure_lateral_vectors() {
     for fz in [3340.0, 6000.0] {
         for (s, want) in cases {
             let (fx, fy, _, _) = tm().combined_force(0.0, s, fz, MU);
-            close(fy / fz, want, 2e-4, &format!("F_y/F_z at s_y = {s}"));
+            assert_abs_diff_eq!(fy / fz, want, epsilon = 2e-4);
             assert_eq!(fx, 0.0);
         }
     }
@@ -93,7 +90,7 @@ fn pure_lateral_vectors() {
 #[test]
 fn combined_vectors() {
     // (s_x, s_y), s_N, |F|/F_z, F_x/F_z, F_y/F_z.
-    let cases = [
+    let cases: [((f64, f64), f64, f64, f64, f64); 5] = [
         ((0.05, 0.05), 0.0707, 0.8137, 0.5754, 0.5754),
         ((0.1, 0.1), 0.1415, 0.9836, 0.6955, 0.6955),
         ((0.2, 0.05), 0.2084, 1.0364, 1.0054, 0.2514),
@@ -104,11 +101,11 @@ fn combined_vectors() {
     for ((sx, sy), s_n, mag, fx_w, fy_w) in cases {
         let c = tm().at_load(fz, MU).combined(sx, sy);
         // s_N is tabulated to 4 significant digits: relative tolerance.
-        close(c.s_n, s_n, 2e-4 * s_n.max(1.0), &format!("s_N at ({sx}, {sy})"));
-        close(c.magnitude_n / fz, mag, 2e-4, "|F|/F_z");
-        close(c.fx_n / fz, fx_w, 2e-4, "F_x/F_z");
-        close(c.fy_n / fz, fy_w, 2e-4, "F_y/F_z");
-        close(c.fx_n.hypot(c.fy_n), c.magnitude_n, 1e-9 * fz, "|F| consistent");
+        assert_abs_diff_eq!(c.s_n, s_n, epsilon = 2e-4 * s_n.max(1.0));
+        assert_abs_diff_eq!(c.magnitude_n / fz, mag, epsilon = 2e-4);
+        assert_abs_diff_eq!(c.fx_n / fz, fx_w, epsilon = 2e-4);
+        assert_abs_diff_eq!(c.fy_n / fz, fy_w, epsilon = 2e-4);
+        assert_abs_diff_eq!(c.fx_n.hypot(c.fy_n), c.magnitude_n, epsilon = 1e-9 * fz);
     }
 }
 
@@ -133,8 +130,8 @@ fn trail_ratio_vectors() {
     let cases =
         [(0.0, 0.178), (0.05, 0.1259), (0.1, 0.0672), (0.163, 0.0), (0.3, -0.0855), (0.6, -0.0821), (0.965, 0.0)];
     for (s_y, want) in cases {
-        close(trail_ratio(s_y, 0.178, 0.163, 0.965), want, 2e-4, &format!("n/L at {s_y}"));
-        close(d.ratio(-s_y), want, 2e-4, "even in s_y");
+        assert_abs_diff_eq!(trail_ratio(s_y, 0.178, 0.163, 0.965), want, epsilon = 2e-4);
+        assert_abs_diff_eq!(d.ratio(-s_y), want, epsilon = 2e-4);
     }
     assert_eq!(trail_ratio(2.0, 0.178, 0.163, 0.965), 0.0);
 }
@@ -149,17 +146,17 @@ fn characteristic_curve_continuity() {
             let CurveParams { df0, s_m, f_m, s_s, f_s } = c;
             let f = |s: f64| characteristic_curve(s, df0, s_m, f_m, s_s, f_s);
             let h = 1e-6;
-            close(f(s_m), f_m, 1e-9 * f_m, "F(s_M) = F_M");
-            close(f(s_s), f_s, 1e-9 * f_m, "F(s_S) = F_S");
+            assert_abs_diff_eq!(f(s_m), f_m, epsilon = 1e-9 * f_m);
+            assert_abs_diff_eq!(f(s_s), f_s, epsilon = 1e-9 * f_m);
             // One-sided slopes at the peak and at s_S vanish (F″ is O(F_M/s_M²), so O(h) error).
             let slope_scale = f_m / s_m;
-            close((f(s_m) - f(s_m - h)) / h, 0.0, 1e-3 * slope_scale, "F′(s_M−)");
-            close((f(s_m + h) - f(s_m)) / h, 0.0, 1e-3 * slope_scale, "F′(s_M+)");
-            close((f(s_s) - f(s_s - h)) / h, 0.0, 1e-3 * slope_scale, "F′(s_S−)");
+            assert_abs_diff_eq!((f(s_m) - f(s_m - h)) / h, 0.0, epsilon = 1e-3 * slope_scale);
+            assert_abs_diff_eq!((f(s_m + h) - f(s_m)) / h, 0.0, epsilon = 1e-3 * slope_scale);
+            assert_abs_diff_eq!((f(s_s) - f(s_s - h)) / h, 0.0, epsilon = 1e-3 * slope_scale);
             // Initial slope: dF0, raised to 2F_M/s_M when the guard acts (µ = 1.2 in both axes).
             let df0_eff = df0.max(2.0 * f_m / s_m);
             let d0 = (f(1e-7) - f(-1e-7)) / 2e-7;
-            close(d0, df0_eff, 1e-5 * df0_eff, "F′(0)");
+            assert_abs_diff_eq!(d0, df0_eff, epsilon = 1e-5 * df0_eff);
             if mu == 0.75 {
                 assert_eq!(df0_eff, df0, "guard inactive at µ = 0.75");
             } else {
@@ -180,13 +177,13 @@ fn characteristic_curve_continuity() {
 
 #[test]
 fn load_interpolation_check_value() {
-    close(interpolate_force(1.5, 18.3741, 38.9338), 28.3807, 5e-5, "§4.2 check value");
+    assert_abs_diff_eq!(interpolate_force(1.5, 18.3741, 38.9338), 28.3807, epsilon = 5e-5);
     assert_eq!(interpolate_force(0.0, 18.3741, 38.9338), 0.0);
-    close(interpolate_force(1.0, 18.3741, 38.9338), 18.3741, 1e-12, "Y(1)");
-    close(interpolate_force(2.0, 18.3741, 38.9338), 38.9338, 1e-12, "Y(2)");
-    close(interpolate_slip(1.0, 0.13, 0.15), 0.13, 1e-15, "slip Y(1)");
-    close(interpolate_slip(2.0, 0.13, 0.15), 0.15, 1e-15, "slip Y(2)");
-    close(interpolate_slip(1.5, 0.13, 0.15), 0.14, 1e-15, "slip linear");
+    assert_abs_diff_eq!(interpolate_force(1.0, 18.3741, 38.9338), 18.3741, epsilon = 1e-12);
+    assert_abs_diff_eq!(interpolate_force(2.0, 18.3741, 38.9338), 38.9338, epsilon = 1e-12);
+    assert_abs_diff_eq!(interpolate_slip(1.0, 0.13, 0.15), 0.13, epsilon = 1e-15);
+    assert_abs_diff_eq!(interpolate_slip(2.0, 0.13, 0.15), 0.15, epsilon = 1e-15);
+    assert_abs_diff_eq!(interpolate_slip(1.5, 0.13, 0.15), 0.14, epsilon = 1e-15);
 }
 
 fn user_table() -> TmEasyTable {
@@ -209,18 +206,18 @@ fn user_table() -> TmEasyTable {
 fn user_table_interpolates_per_section_4_2() {
     let p = TmEasyParams::from_table(user_table()).expect("valid set");
     let t = p.at_load(4500.0, 1.0); // q = 1.5
-    close(t.x.df0, 28380.7, 0.05, "dF0x at q = 1.5 (the §4.2 check value, ×1000)");
-    close(t.x.s_m, 0.1445, 1e-12, "s_xM linear");
-    close(t.trail.n_l0, 0.184, 1e-12, "(n/L)₀ linear");
+    assert_abs_diff_eq!(t.x.df0, 28380.7, epsilon = 0.05);
+    assert_abs_diff_eq!(t.x.s_m, 0.1445, epsilon = 1e-12);
+    assert_abs_diff_eq!(t.trail.n_l0, 0.184, epsilon = 1e-12);
     let at = |fz: f64| p.at_load(fz, 1.0);
-    close(at(3000.0).y.f_m, 3603.0, 1e-9, "Y(1) = Y_N");
-    close(at(6000.0).y.f_m, 6700.0, 1e-9, "Y(2) = Y_2N");
-    close(at(0.0).y.f_m, 0.0, 1e-12, "Y(0) = 0");
+    assert_abs_diff_eq!(at(3000.0).y.f_m, 3603.0, epsilon = 1e-9);
+    assert_abs_diff_eq!(at(6000.0).y.f_m, 6700.0, epsilon = 1e-9);
+    assert_abs_diff_eq!(at(0.0).y.f_m, 0.0, epsilon = 1e-12);
     // Loads above 3.5F_zN are clamped.
     assert_eq!(at(20_000.0).x, at(10_500.0).x);
     // Road µ scales F_M and F_S only.
     let half = p.at_load(4500.0, 0.5);
-    close(half.x.f_m, 0.5 * t.x.f_m, 1e-9, "F_M ∝ µ");
+    assert_abs_diff_eq!(half.x.f_m, 0.5 * t.x.f_m, epsilon = 1e-9);
     assert_eq!((half.x.df0, half.x.s_m), (t.x.df0, t.x.s_m));
     assert_eq!((half.s_hat_x, half.s_hat_y), (t.s_hat_x, t.s_hat_y));
 }
@@ -243,16 +240,16 @@ fn brake_solve_vectors() {
         let f = model.wheel_force(&input(v_x, v_y, fz, MU, b));
         let what = format!("({v_x}, {v_y}), b = {b}");
         assert_eq!(f.locked, locked, "{what}: locked");
-        close(f.fx_n / fz, fx_w, 1e-3, &format!("{what}: F_x/F_z"));
-        close(f.fy_n / fz, fy_w, 1e-3, &format!("{what}: F_y/F_z"));
+        assert_abs_diff_eq!(f.fx_n / fz, fx_w, epsilon = 1e-3);
+        assert_abs_diff_eq!(f.fy_n / fz, fy_w, epsilon = 1e-3);
     }
     // First vector: w ≈ 9.547 m/s.
     let t = tm().at_load(fz, MU);
     let sol = solve_rolling_speed(&t, 10.0, -1.0, brake_request_n(0.5, MU, fz, 10.0)).expect("rolls");
-    close(sol.w_mps, 9.547, 1e-3, "w");
+    assert_abs_diff_eq!(sol.w_mps, 9.547, epsilon = 1e-3);
     // Fourth vector: the wheel rolls at full sliding, |F| = µF_z.
     let f = model.wheel_force(&input(5.0, -5.0, fz, MU, 0.5));
-    close(f.fx_n.hypot(f.fy_n) / fz, MU, 1e-3, "|F| = µ");
+    assert_abs_diff_eq!(f.fx_n.hypot(f.fy_n) / fz, MU, epsilon = 1e-3);
 }
 
 #[test]
@@ -260,8 +257,8 @@ fn brake_solve_mirrors_with_reverse_travel() {
     let model = TireModel::tmeasy_default();
     let a = model.wheel_force(&input(10.0, -1.0, 3340.0, MU, 0.5));
     let b = model.wheel_force(&input(-10.0, 1.0, 3340.0, MU, 0.5));
-    close(a.fx_n, -b.fx_n, 1e-6 * 3340.0, "F_x mirrored");
-    close(a.fy_n, -b.fy_n, 1e-6 * 3340.0, "F_y mirrored");
+    assert_abs_diff_eq!(a.fx_n, -b.fx_n, epsilon = 1e-6 * 3340.0);
+    assert_abs_diff_eq!(a.fy_n, -b.fy_n, epsilon = 1e-6 * 3340.0);
 }
 
 #[test]
@@ -270,12 +267,12 @@ fn straight_braking_delivers_exactly_the_request() {
     for b in [0.01, 0.05, 0.25, 0.5, 0.9, 0.998] {
         let f = model.wheel_force(&input(15.0, 0.0, 4000.0, MU, b));
         assert!(!f.locked);
-        close(-f.fx_n, b * MU * 4000.0, 1e-6 * 4000.0, &format!("b = {b}"));
+        assert_abs_diff_eq!(-f.fx_n, b * MU * 4000.0, epsilon = 1e-6 * 4000.0);
         assert_eq!(f.fy_n, 0.0);
     }
     // Inside the ramp the request scales with v_x/0.05.
     let f = model.wheel_force(&input(0.02, 0.0, 4000.0, MU, 0.5));
-    close(-f.fx_n, 0.5 * MU * 4000.0 * 0.4, 1e-6 * 4000.0, "ramp");
+    assert_abs_diff_eq!(-f.fx_n, 0.5 * MU * 4000.0 * 0.4, epsilon = 1e-6 * 4000.0);
 }
 
 // ---------------------------------------------------------------- §4.5 linear tyre
@@ -290,19 +287,19 @@ fn linear_tyre_section_4_5() {
     };
     let f = model.wheel_force(&at(5.0));
     assert!(!f.locked);
-    close(f.fx_n / fz, -0.375, 1e-9, "F_x/F_z at 5°");
-    close(f.fy_n / fz, -0.5, 1e-9, "F_y/F_z at 5°");
+    assert_abs_diff_eq!(f.fx_n / fz, -0.375, epsilon = 1e-9);
+    assert_abs_diff_eq!(f.fy_n / fz, -0.5, epsilon = 1e-9);
     assert_eq!(f.mz_nm, 0.0);
     assert!(!f.past_peak);
     let f = model.wheel_force(&at(8.0));
     assert!(f.locked && f.past_peak, "8° leaves the friction circle");
     let v = (10.0 * 8f64.to_radians().cos(), 10.0 * 8f64.to_radians().sin());
     assert!(angle_between((f.fx_n, f.fy_n), (-v.0, -v.1)) < 1e-12);
-    close(f.fx_n.hypot(f.fy_n), MU * fz, 1e-9 * fz, "Coulomb magnitude");
+    assert_abs_diff_eq!(f.fx_n.hypot(f.fy_n), MU * fz, epsilon = 1e-9 * fz);
     // Unbraked: saturation at µ·10° without lock.
     let f = model.wheel_force(&input(10.0, 3.0, fz, MU, 0.0));
     assert!(!f.locked && f.past_peak);
-    close(f.fy_n / fz, -MU, 1e-12, "saturated");
+    assert_abs_diff_eq!(f.fy_n / fz, -MU, epsilon = 1e-12);
 }
 
 // ---------------------------------------------------------------- §4.4 locked wheels
@@ -321,7 +318,7 @@ fn locked_tmeasy_wheel_opposes_velocity_exactly() {
                     let d = angle_between((f.fx_n, f.fy_n), (-v_x, -v_y));
                     assert!(d < 1e-12, "angle error {d} at {deg}°");
                     if matches!(model, TireModel::TmEasy(p) if p == TmEasyParams::default_set()) {
-                        close(f.fx_n.hypot(f.fy_n), MU * 3500.0, 1e-9 * 3500.0, "µF_z");
+                        assert_abs_diff_eq!(f.fx_n.hypot(f.fy_n), MU * 3500.0, epsilon = 1e-9 * 3500.0);
                     }
                 }
             }
@@ -333,8 +330,8 @@ fn locked_tmeasy_wheel_opposes_velocity_exactly() {
 fn locked_wheel_regularised_below_eps() {
     let f = TireModel::tmeasy_default().wheel_force(&input(0.004, -0.003, 3000.0, MU, 1.0));
     // |v| = 0.005 < ε = 0.01: force ∝ v with slope µF_z/ε.
-    close(f.fx_n, -MU * 3000.0 * 0.004 / 0.01, 1e-9, "F_x");
-    close(f.fy_n, MU * 3000.0 * 0.003 / 0.01, 1e-9, "F_y");
+    assert_abs_diff_eq!(f.fx_n, -MU * 3000.0 * 0.004 / 0.01, epsilon = 1e-9);
+    assert_abs_diff_eq!(f.fy_n, MU * 3000.0 * 0.003 / 0.01, epsilon = 1e-9);
 }
 
 // ---------------------------------------------------------------- low speed, cap, torque, marks
@@ -381,12 +378,12 @@ fn nan_inputs_propagate() {
 fn stability_cap_binds_at_creep_speed() {
     for model in [TireModel::tmeasy_default(), TireModel::Linear] {
         let f = model.wheel_force(&input(0.0, 1e-3, 3000.0, MU, 0.0));
-        close(f.fy_n, -MU * 3000.0 * 1e-3 / 0.01, 1e-9, "cap µF_z|v_y|/ε");
+        assert_abs_diff_eq!(f.fy_n, -MU * 3000.0 * 1e-3 / 0.01, epsilon = 1e-9);
         assert!(!f.locked);
     }
     // Not binding at speed.
     let f = TireModel::tmeasy_default().wheel_force(&input(10.0, -1.0, 3340.0, MU, 0.0));
-    close(f.fy_n / 3340.0, 0.8490, 2e-3, "uncapped");
+    assert_abs_diff_eq!(f.fy_n / 3340.0, 0.8490, epsilon = 2e-3);
 }
 
 #[test]
@@ -400,7 +397,7 @@ fn aligning_torque_sign_and_fade() {
         let s_y = -v_y / (v_x.abs() + 0.01);
         let want = -length * trail_ratio(s_y, 0.178, 0.163, 0.965) * f.fy_n * fade;
         assert!(f.fy_n > 0.0);
-        close(f.mz_nm, want, 1e-9 * fz, &format!("M_z at v_x = {v_x}"));
+        assert_abs_diff_eq!(f.mz_nm, want, epsilon = 1e-9 * fz);
         if fade > 0.0 {
             assert!(f.mz_nm < 0.0, "restoring (clockwise) for a leftward force behind the axle");
         }
