@@ -1,10 +1,10 @@
 //! The optimizer: recovering known impact parameters, determinism, cancellation, input errors.
 
 use std::ops::ControlFlow;
-use std::time::{Duration, Instant};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use crashfit::case::{Case, CaseSpec};
-use crashfit::fit::{FitProblem, FitReport, Snapshot, Stopped};
+use crashfit::fit::{FitProblem, FitReport, Progress, Snapshot, Stage, Stopped};
 use crashfit::units::MPS_PER_MPH;
 
 use crate::common::{fixture_spec, run};
@@ -83,32 +83,103 @@ fn same_seed_gives_identical_reports_on_one_and_two_threads() {
     assert_eq!(normalised_json(&one), normalised_json(&two));
 }
 
-#[test]
-fn cancellation_returns_the_best_so_far_promptly() {
-    // Latency = the evaluations in flight + the report's simulations of the best case, so the
-    // bound is checked on a case whose run-outs are short (the locked-wheel spin check).
+/// A fit of the locked-wheel spin check that only a cancellation can stop early (no evaluation
+/// limit in reach, no wall-clock limit in reach).
+fn cancellable_problem() -> FitProblem {
     let mut spec = rest_fit("spin_check.json", "car", 20.0);
-    spec.fit.as_mut().unwrap().max_evaluations = 1_000_000;
-    let p = problem(spec);
-    let mut requested: Option<Instant> = None;
-    let mut seen = 0u64;
+    let fit = spec.fit.as_mut().unwrap();
+    fit.max_evaluations = 1_000_000;
+    fit.time_limit_s = 3600.0;
+    problem(spec)
+}
+
+/// Cancelling from a progress snapshot (`ControlFlow::Break` between two generations) stops the
+/// fit before its next evaluation: the report counts exactly the evaluations of that snapshot,
+/// the later stages spent none, and the best so far is reported. Deterministic: it counts
+/// evaluations, not milliseconds (the latency is measured by `cargo bench --bench fit`).
+#[test]
+fn cancelling_from_a_snapshot_stops_before_the_next_evaluation() {
+    let p = cancellable_problem();
+    let mut cancelled_at: Option<u64> = None;
+    let mut after: Vec<(Stage, u64)> = Vec::new();
     let mut progress = |s: &Snapshot| {
-        seen = s.evaluations;
+        if cancelled_at.is_some() {
+            after.push((s.stage, s.evaluations));
+            return ControlFlow::Break(());
+        }
         if s.evaluations >= 200 {
-            requested.get_or_insert_with(Instant::now);
+            cancelled_at = Some(s.evaluations);
             return ControlFlow::Break(());
         }
         ControlFlow::Continue(())
     };
-    // A pool of its own: other tests' work on the global pool must not queue ahead of ours.
     let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
     let report = pool.install(|| p.run(&mut progress).unwrap());
-    let latency = requested.expect("cancel requested").elapsed();
+    let at = cancelled_at.expect("the fit reached 200 evaluations");
     assert_eq!(report.stopped, Stopped::Cancelled);
     assert!(report.error_percent.is_finite());
-    assert!(seen >= 200);
-    // The report itself (one more simulation) is included in this bound.
-    assert!(latency < Duration::from_millis(100), "returned {latency:?} after the request");
+    assert_eq!(report.evaluations, at, "evaluations after the cancel: {:?}", report.stages);
+    assert_eq!(report.stages[0].evaluations, at, "{:?}", report.stages);
+    assert_eq!((report.stages[1].evaluations, report.stages[2].evaluations), (0, 0), "{:?}", report.stages);
+    // After the cancel only the final snapshot came, with no evaluation added.
+    assert_eq!(after, [(Stage::Done, at)]);
+}
+
+/// Cancels through [`Progress::cancel_requested`], which the search polls before every
+/// evaluation: the flag is set by the `cancel_at`-th poll, as a `DELETE` arriving in the middle
+/// of a generation sets the service's flag.
+struct CancelAtPoll {
+    cancel_at: u64,
+    polls: AtomicU64,
+    cancel: AtomicBool,
+    snapshots: Vec<Snapshot>,
+}
+
+impl Progress for CancelAtPoll {
+    fn report(&mut self, snapshot: &Snapshot) -> ControlFlow<()> {
+        self.snapshots.push(snapshot.clone());
+        ControlFlow::Continue(())
+    }
+
+    fn cancel_requested(&self) -> bool {
+        if self.polls.fetch_add(1, Ordering::SeqCst) + 1 >= self.cancel_at {
+            self.cancel.store(true, Ordering::SeqCst);
+        }
+        self.cancel.load(Ordering::SeqCst)
+    }
+}
+
+/// A cancel flag set in the middle of a generation: no evaluation starts after it is seen (every
+/// evaluation counted passed a poll that came before the flag), the generation in flight is
+/// dropped, and the report keeps the best of the generations completed before it.
+#[test]
+fn a_cancel_flag_set_mid_generation_stops_before_the_next_evaluation() {
+    let p = cancellable_problem();
+    let population = p.settings().de.population as u64;
+    // In the middle of the third generation.
+    let cancel_at = 2 * population + population / 2;
+    for threads in [1, 2] {
+        let mut progress =
+            CancelAtPoll { cancel_at, polls: AtomicU64::new(0), cancel: AtomicBool::new(false), snapshots: Vec::new() };
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        let report = pool.install(|| p.run(&mut progress).unwrap());
+        assert_eq!(report.stopped, Stopped::Cancelled, "{threads} thread(s)");
+        assert!(report.error_percent.is_finite());
+        // The polls before the flag each let one evaluation start; none started afterwards.
+        let started = report.stages[0].evaluations;
+        assert_eq!(started, cancel_at - 1, "{threads} thread(s): {:?}", report.stages);
+        assert_eq!((report.stages[1].evaluations, report.stages[2].evaluations), (0, 0));
+        // The report holds the two whole generations scored before the flag; the third, cut
+        // short, is not archived.
+        assert_eq!(report.evaluations, 2 * population, "{threads} thread(s)");
+        let last = progress.snapshots.last().expect("a final snapshot");
+        assert_eq!((last.stage, last.evaluations), (Stage::Done, started));
+        assert!(
+            progress.snapshots.iter().all(|s| s.evaluations <= started),
+            "no evaluation after the flag: {:?}",
+            progress.snapshots.iter().map(|s| s.evaluations).collect::<Vec<_>>()
+        );
+    }
 }
 
 #[test]

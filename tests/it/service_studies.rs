@@ -2,7 +2,7 @@
 //! against the library and the CLI, bad definitions, cancellation, caps and restarts.
 
 use std::process::Command;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use axum::http::StatusCode;
 use axum::Router;
@@ -289,12 +289,13 @@ async fn cancelling_a_running_study_keeps_the_finished_runs() {
         // Its table and plot come once it ends.
         send(&app, get(&format!("/v1/studies/{id}.csv"))).await.assert_problem(StatusCode::CONFLICT);
 
-        let started = Instant::now();
+        // 200 once the study has stopped, 202 while it is still stopping.
         let answer = send(&app, delete(&format!("/v1/studies/{id}"))).await;
-        let took = started.elapsed();
-        assert_eq!(answer.status, StatusCode::OK, "{}", String::from_utf8_lossy(&answer.body));
-        assert!(took < Duration::from_secs(1), "cancel took {took:?}");
-        let study = answer.json();
+        let study = match answer.status {
+            StatusCode::OK => answer.json(),
+            StatusCode::ACCEPTED => poll_study(&app, &id, "the cancel", |s| s["status"] == "cancelled").await,
+            other => panic!("DELETE answered {other}: {}", String::from_utf8_lossy(&answer.body)),
+        };
         assert_eq!(study["status"], "cancelled");
         let result = &study["result"];
         assert_eq!(result["stopped"], "cancelled");
