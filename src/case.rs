@@ -14,13 +14,33 @@ use crate::motion::{
     simulate_runout, BrakeFactors, Controls, InitialState, RunoutBuffers, RunoutError, RunoutResult, RunoutSettings,
     SteeringProgramme, VehicleModel,
 };
-use crate::validate::Problems;
+use crate::validate::{Bounds, Problems};
 use crate::vehicle::VehicleSpec;
 
 /// The case format identifier.
 pub const CASE_FORMAT: &str = "crashfit.case/1";
 /// The result format identifier.
 pub const RESULT_FORMAT: &str = "crashfit.result/1";
+
+/// Valid `motion[].at_impact.speed_mps`, m/s.
+pub const SPEED_MPS: Bounds = Bounds::closed(0.0, 100.0);
+/// Valid `motion[].at_impact.yaw_rate_dps`, deg/s.
+pub const YAW_RATE_DPS: Bounds = Bounds::symmetric(3600.0);
+/// Valid angles, deg: headings and courses at impact, `collision.normal_deg` and `tangent_deg`,
+/// steering-wheel angles (unwrapped, so up to ten turns either way).
+pub const ANGLE_DEG: Bounds = Bounds::symmetric(3600.0);
+/// Valid `collision.restitution`.
+pub const RESTITUTION: Bounds = Bounds::closed(0.0, 1.0);
+/// Valid `collision.impulse_ratio` of the Kudlich–Slibar model (a friction bound).
+pub const IMPULSE_RATIO_KUDLICH_SLIBAR: Bounds = Bounds::closed(0.0, 5.0);
+/// Valid `collision.impulse_ratio` of the Brach model (signed in the contact frame).
+pub const IMPULSE_RATIO_BRACH: Bounds = Bounds::symmetric(5.0);
+/// Valid `collision.impulse_ratio.fraction_of_critical` (Brach).
+pub const FRACTION_OF_CRITICAL: Bounds = Bounds::closed(0.0, 1.0);
+/// Valid brake factors (`motion[].after_impact.brake_factors.*`).
+pub const BRAKE_FACTOR: Bounds = Bounds::closed(0.0, 1.0);
+/// Valid times of steering-programme points, s after impact.
+pub const STEERING_TIME_S: Bounds = Bounds::closed(0.0, 120.0);
 
 /// Road surface.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
@@ -452,7 +472,7 @@ fn validate_collision(spec: &CaseSpec, c: &CollisionSpec, problems: &mut Problem
         problems.push("/collision/normal_deg", "give exactly one of normal_deg, normal and tangent_deg");
     }
     if let Some(d) = c.normal_deg {
-        problems.range("/collision/normal_deg", d, -3600.0, 3600.0, "deg");
+        problems.within("/collision/normal_deg", d, ANGLE_DEG, "deg");
     }
     if let Some(n) = c.normal {
         if !(n[0].is_finite() && n[1].is_finite()) {
@@ -462,7 +482,7 @@ fn validate_collision(spec: &CaseSpec, c: &CollisionSpec, problems: &mut Problem
         }
     }
     if let Some(d) = c.tangent_deg {
-        problems.range("/collision/tangent_deg", d, -3600.0, 3600.0, "deg");
+        problems.within("/collision/tangent_deg", d, ANGLE_DEG, "deg");
         let pos = |id: &str| spec.motion.iter().find(|m| m.vehicle == id).map(|m| Vec2::from(m.at_impact.position_m));
         if let (Some(v1), Some(v2)) = (spec.vehicles.first(), spec.vehicles.get(1)) {
             if let (Some(p1), Some(p2)) = (pos(&v1.id), pos(&v2.id)) {
@@ -477,21 +497,24 @@ fn validate_collision(spec: &CaseSpec, c: &CollisionSpec, problems: &mut Problem
             }
         }
     }
-    problems.range("/collision/restitution", c.restitution, 0.0, 1.0, "");
+    problems.within("/collision/restitution", c.restitution, RESTITUTION, "");
     match (c.model, c.impulse_ratio) {
         (CollisionModelName::KudlichSlibar, ImpulseRatioSpec::Value(mu)) => {
-            problems.range("/collision/impulse_ratio", mu, 0.0, 5.0, "")
+            problems.within("/collision/impulse_ratio", mu, IMPULSE_RATIO_KUDLICH_SLIBAR, "")
         }
         (CollisionModelName::Brach, ImpulseRatioSpec::Value(mu)) => {
-            problems.range("/collision/impulse_ratio", mu, -5.0, 5.0, "")
+            problems.within("/collision/impulse_ratio", mu, IMPULSE_RATIO_BRACH, "")
         }
         (CollisionModelName::KudlichSlibar, ImpulseRatioSpec::FractionOfCritical { .. }) => problems.push(
             "/collision/impulse_ratio",
             "fraction_of_critical applies to the brach model; kudlich_slibar takes a number",
         ),
-        (CollisionModelName::Brach, ImpulseRatioSpec::FractionOfCritical { fraction_of_critical }) => {
-            problems.range("/collision/impulse_ratio/fraction_of_critical", fraction_of_critical, 0.0, 1.0, "")
-        }
+        (CollisionModelName::Brach, ImpulseRatioSpec::FractionOfCritical { fraction_of_critical }) => problems.within(
+            "/collision/impulse_ratio/fraction_of_critical",
+            fraction_of_critical,
+            FRACTION_OF_CRITICAL,
+            "",
+        ),
     }
 }
 
@@ -533,15 +556,15 @@ pub fn validate_spec(spec: &CaseSpec, problems: &mut Problems) {
         let at = &m.at_impact;
         problems.finite(&format!("{base}/at_impact/position_m/0"), at.position_m[0]);
         problems.finite(&format!("{base}/at_impact/position_m/1"), at.position_m[1]);
-        problems.range(&format!("{base}/at_impact/heading_deg"), at.heading_deg, -3600.0, 3600.0, "deg");
-        problems.range(&format!("{base}/at_impact/speed_mps"), at.speed_mps, 0.0, 100.0, "m/s");
+        problems.within(&format!("{base}/at_impact/heading_deg"), at.heading_deg, ANGLE_DEG, "deg");
+        problems.within(&format!("{base}/at_impact/speed_mps"), at.speed_mps, SPEED_MPS, "m/s");
         if let Some(c) = at.course_deg {
-            problems.range(&format!("{base}/at_impact/course_deg"), c, -3600.0, 3600.0, "deg");
+            problems.within(&format!("{base}/at_impact/course_deg"), c, ANGLE_DEG, "deg");
         }
-        problems.range(&format!("{base}/at_impact/yaw_rate_dps"), at.yaw_rate_dps, -3600.0, 3600.0, "deg/s");
+        problems.within(&format!("{base}/at_impact/yaw_rate_dps"), at.yaw_rate_dps, YAW_RATE_DPS, "deg/s");
         let b = &m.after_impact.brake_factors;
         for (name, value) in ["front_left", "front_right", "rear_left", "rear_right"].iter().zip(b.to_array()) {
-            problems.range(&format!("{base}/after_impact/brake_factors/{name}"), value, 0.0, 1.0, "");
+            problems.within(&format!("{base}/after_impact/brake_factors/{name}"), value, BRAKE_FACTOR, "");
         }
         let programme = &m.after_impact.steering_wheel_deg;
         if programme.len() > 1000 {
@@ -549,8 +572,8 @@ pub fn validate_spec(spec: &CaseSpec, problems: &mut Problems) {
         }
         for (j, p) in programme.iter().enumerate() {
             let pointer = format!("{base}/after_impact/steering_wheel_deg/{j}");
-            problems.range(&format!("{pointer}/0"), p[0], 0.0, 120.0, "s");
-            problems.range(&format!("{pointer}/1"), p[1], -3600.0, 3600.0, "deg");
+            problems.within(&format!("{pointer}/0"), p[0], STEERING_TIME_S, "s");
+            problems.within(&format!("{pointer}/1"), p[1], ANGLE_DEG, "deg");
             if j > 0 && p[0].is_finite() && programme[j - 1][0].is_finite() && p[0] <= programme[j - 1][0] {
                 problems.push(format!("{pointer}/0"), "steering times must be strictly increasing");
             }

@@ -18,6 +18,36 @@ impl std::fmt::Display for FieldProblem {
     }
 }
 
+/// The valid range of a number: `[min, max]`, or `(min, max]` when `min_exclusive`. The
+/// validation and `GET /v1/limits` (which the web page sets its sliders from) read the same
+/// constants of this type.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Bounds {
+    /// Smallest valid value (itself invalid when `min_exclusive`).
+    pub min: f64,
+    /// Largest valid value.
+    pub max: f64,
+    /// True when `min` itself is outside the range.
+    pub min_exclusive: bool,
+}
+
+impl Bounds {
+    /// `[min, max]`.
+    pub const fn closed(min: f64, max: f64) -> Self {
+        Self { min, max, min_exclusive: false }
+    }
+
+    /// `(min, max]`.
+    pub const fn above(min: f64, max: f64) -> Self {
+        Self { min, max, min_exclusive: true }
+    }
+
+    /// `[−limit, limit]`.
+    pub const fn symmetric(limit: f64) -> Self {
+        Self::closed(-limit, limit)
+    }
+}
+
 /// Every problem found in one document; an empty list means valid.
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize)]
 #[serde(transparent)]
@@ -49,6 +79,15 @@ impl Problems {
             self.push(pointer, "must be a finite number");
         } else if value <= min || value > max {
             self.push(pointer, format!("{value} {unit} is outside the valid range ({min}, {max}] {unit}"));
+        }
+    }
+
+    /// Require a finite number inside `bounds` ([`Self::range`] or [`Self::above`]).
+    pub fn within(&mut self, pointer: &str, value: f64, bounds: Bounds, unit: &str) {
+        if bounds.min_exclusive {
+            self.above(pointer, value, bounds.min, bounds.max, unit);
+        } else {
+            self.range(pointer, value, bounds.min, bounds.max, unit);
         }
     }
 

@@ -48,7 +48,9 @@ export const listFixtures = () => request("GET", "/v1/fixtures").then((r) => r.b
 export const getFixture = (name) => request("GET", `/v1/fixtures/${encodeURIComponent(name)}`).then((r) => r.body);
 export const simulate = (caseDoc, signal) => request("POST", "/v1/simulate", caseDoc, signal).then((r) => r.body);
 export const createFit = (caseDoc) => request("POST", "/v1/fits", caseDoc).then((r) => r.body);
-export const getFit = (id) => request("GET", `/v1/fits/${encodeURIComponent(id)}`).then((r) => r.body);
+export const getFit = (id, signal) => request("GET", `/v1/fits/${encodeURIComponent(id)}`, undefined, signal).then((r) => r.body);
+/** The valid ranges and defaults of the values the editor offers (`GET /v1/limits`). */
+export const getLimits = () => request("GET", "/v1/limits").then((r) => r.body);
 export const cancelFit = (id) => request("DELETE", `/v1/fits/${encodeURIComponent(id)}`).then((r) => r.body);
 
 /**

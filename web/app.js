@@ -18,7 +18,17 @@ const state = {
   simAbort: null,
   simSeq: 0,
   fit: null, // { id, abort, report }
+  limits: null, // GET /v1/limits: the editor's ranges and the defaults
 };
+
+/** The server's ranges and defaults, fetched once (it needs the token when the server has one). */
+async function ensureLimits() {
+  state.limits ??= await api.getLimits();
+  return state.limits;
+}
+
+/** A case's `fit.max_evaluations`, or the server's default when absent. */
+const maxEvaluations = (caseDoc) => caseDoc?.fit?.max_evaluations ?? state.limits.fit.max_evaluations.default;
 
 const scene = new Scene($("scene"));
 
@@ -84,7 +94,7 @@ function loadCase(caseDoc, source, result = null) {
   name.textContent = caseDoc.name ? `${caseDoc.name}` : "(unnamed case)";
   name.dataset.source = source;
   name.dataset.loads = String(Number(name.dataset.loads ?? 0) + 1);
-  buildEditor($("editor"), $("fit-settings"), state.caseDoc, scheduleSimulate);
+  buildEditor($("editor"), $("fit-settings"), state.caseDoc, scheduleSimulate, state.limits);
   updateFitAvailability();
   renderLegend();
   if (result) {
@@ -192,6 +202,7 @@ function renderSummary() {
 async function loadFixtureList() {
   const select = $("fixture-select");
   try {
+    await ensureLimits();
     const items = await api.listFixtures();
     select.replaceChildren();
     for (const f of items) {
@@ -218,13 +229,20 @@ async function loadFixture(name) {
 
 function loadFile(file) {
   const reader = new FileReader();
-  reader.onload = () => {
+  reader.onload = async () => {
     let doc;
     try {
       doc = JSON.parse(String(reader.result));
     } catch (e) {
       clearErrors();
       showGeneral([`${file.name} is not valid JSON: ${e.message}`]);
+      return;
+    }
+    try {
+      await ensureLimits();
+    } catch (e) {
+      clearErrors();
+      showError(e, `Opening ${file.name}`);
       return;
     }
     // A saved fit report opens as its fitted case and result.
@@ -252,7 +270,7 @@ function showProgress(event) {
   const status = $("fit-status");
   status.textContent = event.status;
   status.dataset.status = event.status;
-  const max = state.caseDoc?.fit?.max_evaluations ?? state.fit?.maxEvaluations ?? 60000;
+  const max = state.fit?.maxEvaluations ?? maxEvaluations(state.caseDoc);
   if (p) {
     const bar = $("fit-progress");
     bar.max = max;
@@ -278,7 +296,7 @@ async function startFit() {
     return;
   }
   const abort = new AbortController();
-  state.fit = { id: fit.id, abort, finished: false, maxEvaluations: submitted.fit?.max_evaluations ?? 60000 };
+  state.fit = { id: fit.id, abort, finished: false, maxEvaluations: maxEvaluations(submitted) };
   $("fit-id").textContent = fit.id;
   $("fit-progress").value = 0;
   showProgress(fit);
@@ -412,7 +430,7 @@ const slug = (s) => (s || "case").toLowerCase().replace(/[^a-z0-9]+/g, "-").repl
 function rerenderForUnits() {
   if (state.caseDoc) {
     const errors = [...document.querySelectorAll(".field.invalid")].length;
-    buildEditor($("editor"), $("fit-settings"), state.caseDoc, scheduleSimulate);
+    buildEditor($("editor"), $("fit-settings"), state.caseDoc, scheduleSimulate, state.limits);
     if (errors) simulateNow();
   }
   scene.unitsChanged();

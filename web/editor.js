@@ -29,8 +29,17 @@ function round(v, step) {
 }
 
 /**
+ * The slider's ends for a server range (`GET /v1/limits`: {min, max, min_exclusive}); an excluded
+ * minimum starts the slider one step above it.
+ */
+function ends(range, step) {
+  return { min: range.min_exclusive ? range.min + step : range.min, max: range.max };
+}
+
+/**
  * One slider + number field. `spec`: pointer, label, quantity (display conversion) or unitLabel,
- * SI min/max for the slider, display step, get(caseDoc) and set(caseDoc, siValue).
+ * SI min/max for the slider (from the server's limits), display step, get(caseDoc) and
+ * set(caseDoc, siValue).
  */
 function numberField(caseDoc, spec, onChange) {
   const id = fieldId(spec.pointer);
@@ -134,7 +143,7 @@ function parsePoints(text) {
   return points.length > 0 ? points : null;
 }
 
-function steeringFields(caseDoc, i, onChange, refresh) {
+function steeringFields(caseDoc, i, onChange, refresh, limits) {
   const base = `/motion/${i}/after_impact/steering_wheel_deg`;
   const m = () => caseDoc.motion[i];
   const id = fieldId(`${base}/points`);
@@ -158,11 +167,11 @@ function steeringFields(caseDoc, i, onChange, refresh) {
     text.value = formatPoints(programme(m()));
   };
   const final = numberField(caseDoc, {
-    pointer: `${base}/final`, label: "Steering-wheel angle, final", unitLabel: "°", min: -720, max: 720, step: 1,
+    pointer: `${base}/final`, label: "Steering-wheel angle, final", unitLabel: "°", ...ends(limits.case.angle_deg, 1), step: 1,
     get: (c) => programme(c.motion[i]).at(-1)[1], set: (c, v) => { setFinalAngle(c.motion[i], v); update(); },
   }, onChange);
   const rise = numberField(caseDoc, {
-    pointer: `${base}/rise`, label: "Steering rise time", unitLabel: "s", min: 0, max: 2, step: 0.01,
+    pointer: `${base}/rise`, label: "Steering rise time", unitLabel: "s", ...ends(limits.case.steering_time_s, 0.01), step: 0.01,
     get: (c) => programme(c.motion[i]).at(-1)[0], set: (c, v) => { setRise(c.motion[i], v); update(); },
   }, onChange);
   return [final, rise, wrap];
@@ -171,32 +180,36 @@ function steeringFields(caseDoc, i, onChange, refresh) {
 /**
  * Build the editor for `caseDoc` into `container` (vehicles and collision) and `fitContainer`
  * (the fit's budget). `onChange()` is called after every edit; the case is edited in place.
+ * `limits` is the server's `GET /v1/limits` document: the sliders' ranges and the defaults.
  */
-export function buildEditor(container, fitContainer, caseDoc, onChange) {
+export function buildEditor(container, fitContainer, caseDoc, onChange, limits) {
   container.replaceChildren();
   fitContainer.replaceChildren();
-  const rebuild = () => buildEditor(container, fitContainer, caseDoc, onChange);
+  const rebuild = () => buildEditor(container, fitContainer, caseDoc, onChange, limits);
+  const L = limits.case;
   const collision = caseDoc.collision;
   if (collision) {
     const fs = h("fieldset", { class: "group" }, h("legend", { text: "Collision" }));
     fs.append(numberField(caseDoc, {
-      pointer: "/collision/restitution", label: "Restitution", min: 0, max: 1, step: 0.01,
+      pointer: "/collision/restitution", label: "Restitution", ...ends(L.restitution, 0.01), step: 0.01,
       get: (c) => c.collision.restitution ?? 0, set: (c, v) => { c.collision.restitution = v; },
     }, onChange));
     if (typeof collision.impulse_ratio === "object" && collision.impulse_ratio !== null) {
       fs.append(numberField(caseDoc, {
-        pointer: "/collision/impulse_ratio/fraction_of_critical", label: "Impulse ratio, fraction of critical", min: 0, max: 1, step: 0.01,
+        pointer: "/collision/impulse_ratio/fraction_of_critical", label: "Impulse ratio, fraction of critical", ...ends(L.fraction_of_critical, 0.01), step: 0.01,
         get: (c) => c.collision.impulse_ratio.fraction_of_critical ?? 0, set: (c, v) => { c.collision.impulse_ratio.fraction_of_critical = v; },
       }, onChange));
     } else {
+      // Kudlich–Slibar's ratio is a friction bound (≥ 0); Brach's is signed.
+      const ratio = collision.model === "brach" ? L.impulse_ratio.brach : L.impulse_ratio.kudlich_slibar;
       fs.append(numberField(caseDoc, {
-        pointer: "/collision/impulse_ratio", label: "Impulse ratio", min: 0, max: 2, step: 0.01,
+        pointer: "/collision/impulse_ratio", label: "Impulse ratio", ...ends(ratio, 0.01), step: 0.01,
         get: (c) => c.collision.impulse_ratio ?? 0, set: (c, v) => { c.collision.impulse_ratio = v; },
       }, onChange));
     }
     if (typeof collision.normal_deg === "number") {
       fs.append(numberField(caseDoc, {
-        pointer: "/collision/normal_deg", label: "Contact normal", unitLabel: "°", min: -180, max: 180, step: 0.5,
+        pointer: "/collision/normal_deg", label: "Contact normal", unitLabel: "°", ...ends(L.angle_deg, 0.5), step: 0.5,
         get: (c) => c.collision.normal_deg, set: (c, v) => { c.collision.normal_deg = v; },
       }, onChange));
     }
@@ -210,18 +223,18 @@ export function buildEditor(container, fitContainer, caseDoc, onChange) {
       h("legend", {}, swatch, `${m.vehicle}${caseDoc.collision ? " at impact" : " just after impact"}`));
     const at = `/motion/${i}/at_impact`;
     fs.append(numberField(caseDoc, {
-      pointer: `${at}/speed_mps`, label: "Speed", quantity: "speed", min: 0, max: 60, step: 0.1,
+      pointer: `${at}/speed_mps`, label: "Speed", quantity: "speed", ...ends(L.speed_mps, 0.1), step: 0.1,
       get: (c) => c.motion[i].at_impact.speed_mps, set: (c, v) => { c.motion[i].at_impact.speed_mps = v; },
     }, onChange));
     fs.append(numberField(caseDoc, {
-      pointer: `${at}/yaw_rate_dps`, label: "Yaw rate", unitLabel: "°/s", min: -720, max: 720, step: 1,
-      get: (c) => c.motion[i].at_impact.yaw_rate_dps ?? 0, set: (c, v) => { c.motion[i].at_impact.yaw_rate_dps = v; },
+      pointer: `${at}/yaw_rate_dps`, label: "Yaw rate", unitLabel: "°/s", ...ends(L.yaw_rate_dps, 1), step: 1,
+      get: (c) => c.motion[i].at_impact.yaw_rate_dps ?? L.yaw_rate_dps.default, set: (c, v) => { c.motion[i].at_impact.yaw_rate_dps = v; },
     }, onChange));
     const brakes = h("fieldset", { class: "subgroup" }, h("legend", { text: "Brake factors (1 = locked)" }));
     for (const wheel of WHEELS) {
       brakes.append(numberField(caseDoc, {
-        pointer: `/motion/${i}/after_impact/brake_factors/${wheel}`, label: wheel.replace("_", " "), min: 0, max: 1, step: 0.01,
-        get: (c) => c.motion[i].after_impact?.brake_factors?.[wheel] ?? 0,
+        pointer: `/motion/${i}/after_impact/brake_factors/${wheel}`, label: wheel.replace("_", " "), ...ends(L.brake_factor, 0.01), step: 0.01,
+        get: (c) => c.motion[i].after_impact?.brake_factors?.[wheel] ?? L.brake_factor.default,
         set: (c, v) => {
           const a = (c.motion[i].after_impact = c.motion[i].after_impact ?? {});
           a.brake_factors = a.brake_factors ?? {};
@@ -231,18 +244,19 @@ export function buildEditor(container, fitContainer, caseDoc, onChange) {
     }
     fs.append(brakes);
     const steering = h("fieldset", { class: "subgroup" }, h("legend", { text: "Steering" }));
-    steering.append(...steeringFields(caseDoc, i, onChange, rebuild));
+    steering.append(...steeringFields(caseDoc, i, onChange, rebuild, limits));
     fs.append(steering);
     container.append(fs);
   });
   if (caseDoc.fit) {
+    const F = limits.fit;
     fitContainer.append(numberField(caseDoc, {
-      pointer: "/fit/max_evaluations", label: "Evaluations at most", min: 10, max: 5000, step: 10,
-      get: (c) => c.fit.max_evaluations ?? 60000, set: (c, v) => { c.fit.max_evaluations = Math.round(v); },
+      pointer: "/fit/max_evaluations", label: "Evaluations at most", ...ends(F.max_evaluations, 10), step: 10,
+      get: (c) => c.fit.max_evaluations ?? F.max_evaluations.default, set: (c, v) => { c.fit.max_evaluations = Math.round(v); },
     }, () => {}));
     fitContainer.append(numberField(caseDoc, {
-      pointer: "/fit/time_limit_s", label: "Time limit", unitLabel: "s", min: 1, max: 120, step: 1,
-      get: (c) => c.fit.time_limit_s ?? 60, set: (c, v) => { c.fit.time_limit_s = v; },
+      pointer: "/fit/time_limit_s", label: "Time limit", unitLabel: "s", ...ends(F.time_limit_s, 1), step: 1,
+      get: (c) => c.fit.time_limit_s ?? F.time_limit_s.default, set: (c, v) => { c.fit.time_limit_s = v; },
     }, () => {}));
   }
 }

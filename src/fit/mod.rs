@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 use crate::case::{simulate_case, Case, CaseResult, CaseSpec};
 use crate::evidence::{Evidence, Residual};
 use crate::motion::{Integrator, RunoutSettings};
-use crate::validate::Problems;
+use crate::validate::{Bounds, Problems};
 
 pub use objective::Objective;
 pub use progress::{ChannelProgress, Progress, Snapshot, Stage};
@@ -32,6 +32,16 @@ pub const FIT_FORMAT: &str = "crashfit.fit/1";
 pub const DEFAULT_SEED: u64 = 1;
 /// Largest `fit.time_limit_s` accepted, s.
 pub const MAX_TIME_LIMIT_S: f64 = 3600.0;
+/// `fit.time_limit_s` when absent, s.
+pub const DEFAULT_TIME_LIMIT_S: f64 = 60.0;
+/// Valid `fit.time_limit_s`, s.
+pub const TIME_LIMIT_S: Bounds = Bounds::above(0.0, MAX_TIME_LIMIT_S);
+/// `fit.max_evaluations` when absent.
+pub const DEFAULT_MAX_EVALUATIONS: u64 = 60_000;
+/// Smallest `fit.max_evaluations` accepted.
+pub const MIN_MAX_EVALUATIONS: u64 = 10;
+/// Largest `fit.max_evaluations` accepted.
+pub const MAX_MAX_EVALUATIONS: u64 = 10_000_000;
 
 /// Local position error bound of the search's adaptive run-outs, m.
 pub const SEARCH_TOLERANCE_M: f64 = 1e-4;
@@ -58,10 +68,10 @@ pub fn search_tolerance_m(case: &Case) -> f64 {
 }
 
 fn default_time_limit() -> f64 {
-    60.0
+    DEFAULT_TIME_LIMIT_S
 }
 fn default_max_evaluations() -> u64 {
-    60_000
+    DEFAULT_MAX_EVALUATIONS
 }
 fn default_within() -> f64 {
     0.5
@@ -94,9 +104,12 @@ pub struct FitSpec {
 impl FitSpec {
     /// Check the block against its case; `base` is its pointer (`/fit`).
     pub fn validate(&self, spec: &CaseSpec, base: &str, problems: &mut Problems) -> Option<ParameterSpace> {
-        problems.above(&format!("{base}/time_limit_s"), self.time_limit_s, 0.0, MAX_TIME_LIMIT_S, "s");
-        if !(10..=10_000_000).contains(&self.max_evaluations) {
-            problems.push(format!("{base}/max_evaluations"), "must lie in [10, 10000000]");
+        problems.within(&format!("{base}/time_limit_s"), self.time_limit_s, TIME_LIMIT_S, "s");
+        if !(MIN_MAX_EVALUATIONS..=MAX_MAX_EVALUATIONS).contains(&self.max_evaluations) {
+            problems.push(
+                format!("{base}/max_evaluations"),
+                format!("must lie in [{MIN_MAX_EVALUATIONS}, {MAX_MAX_EVALUATIONS}]"),
+            );
         }
         problems.above(
             &format!("{base}/near_optimal_within_percent"),

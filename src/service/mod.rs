@@ -17,6 +17,7 @@ pub mod body;
 pub mod error;
 pub mod handlers;
 pub mod jobs;
+pub mod limits;
 pub mod model;
 pub mod sse;
 pub mod studies;
@@ -230,6 +231,7 @@ drag-factor and segment-speed equations. JSON uses SI units with the unit in eve
         (name = "studies", description = "Sensitivity studies as persisted jobs: create, follow, cancel, list, CSV, plot"),
         (name = "analysis", description = "The paper's drag-factor and segment-speed equations (synchronous)"),
         (name = "fixtures", description = "Example cases shipped with the server (the web page offers them)"),
+        (name = "limits", description = "Valid ranges and defaults of a case's values (the web page's sliders)"),
         (name = "operations", description = "Health and metrics (never need the token)")
     ),
     modifiers(&BearerScheme),
@@ -271,7 +273,8 @@ fn routes(token: Option<Arc<str>>) -> (Router<AppState>, utoipa::openapi::OpenAp
         .routes(routes!(analysis::drag_factor))
         .routes(routes!(analysis::segment_speeds))
         .routes(routes!(web::list_fixtures))
-        .routes(routes!(web::get_fixture));
+        .routes(routes!(web::get_fixture))
+        .routes(routes!(limits::get_limits));
     if let Some(token) = token {
         v1 = v1.route_layer(axum::middleware::from_fn(move |req: Request, next: Next| {
             let token = token.clone();

@@ -315,6 +315,67 @@ async fn with_a_token_the_page_stays_open_and_the_fixtures_need_it() {
     assert_eq!(fetch(&app, &format!("/v1/fixtures/{FIXTURE}"), Some("s3cret")).await.0, StatusCode::OK);
 }
 
+/// The problems the validation finds in `doc`, as pointers.
+fn problem_pointers(doc: &Value) -> Vec<String> {
+    let spec = crashfit::case::parse_case(&doc.to_string()).unwrap_or_else(|e| panic!("{e}"));
+    match crashfit::case::Case::try_from(spec) {
+        Ok(_) => Vec::new(),
+        Err(problems) => problems.0.into_iter().map(|p| p.pointer).collect(),
+    }
+}
+
+#[tokio::test]
+async fn the_limits_the_page_reads_are_the_ones_the_validation_applies() {
+    let data = TempDir::new("limits");
+    let mut config = Config::new(&data.0);
+    config.limits.max_fit_evaluations = 5_000;
+    config.token = Some("s3cret".into());
+    let app = service::app(AppState::open(config).expect("state opens"));
+    assert_eq!(fetch(&app, "/v1/limits", None).await.0, StatusCode::UNAUTHORIZED);
+    let (status, ct, body) = fetch(&app, "/v1/limits", Some("s3cret")).await;
+    assert_eq!((status, ct.as_str()), (StatusCode::OK, "application/json"), "{body}");
+    let limits: Value = serde_json::from_str(&body).unwrap();
+    // The fit budget: the library's range and default, capped by the server's option.
+    assert_eq!(limits["fit"]["max_evaluations"], json!({ "min": 10.0, "max": 5000.0, "default": 60000.0 }));
+    assert_eq!(
+        limits["fit"]["time_limit_s"],
+        json!({ "min": 0.0, "max": 120.0, "min_exclusive": true, "default": 60.0 })
+    );
+
+    // Every case range: its ends pass the validation, a step beyond fails at that field.
+    let mut base: Value = serde_json::from_str(&fixture_text(&format!("{FIXTURE}.json"))).unwrap();
+    base["motion"][0]["after_impact"]["steering_wheel_deg"] = json!([[0.0, 0.0]]);
+    let mut brach = base.clone();
+    brach["collision"]["model"] = json!("brach");
+    let mut fraction = brach.clone();
+    fraction["collision"]["impulse_ratio"] = json!({ "fraction_of_critical": 0.5 });
+    let case = &limits["case"];
+    let checks = [
+        ("/motion/0/at_impact/speed_mps", &case["speed_mps"], &base),
+        ("/motion/1/at_impact/yaw_rate_dps", &case["yaw_rate_dps"], &base),
+        ("/motion/0/at_impact/heading_deg", &case["angle_deg"], &base),
+        ("/collision/normal_deg", &case["angle_deg"], &base),
+        ("/motion/0/after_impact/steering_wheel_deg/0/1", &case["angle_deg"], &base),
+        ("/motion/0/after_impact/steering_wheel_deg/0/0", &case["steering_time_s"], &base),
+        ("/collision/restitution", &case["restitution"], &base),
+        ("/collision/impulse_ratio", &case["impulse_ratio"]["kudlich_slibar"], &base),
+        ("/collision/impulse_ratio", &case["impulse_ratio"]["brach"], &brach),
+        ("/collision/impulse_ratio/fraction_of_critical", &case["fraction_of_critical"], &fraction),
+        ("/motion/1/after_impact/brake_factors/rear_left", &case["brake_factor"], &base),
+    ];
+    for (pointer, range, doc) in checks {
+        let (min, max) = (range["min"].as_f64().unwrap(), range["max"].as_f64().unwrap());
+        assert!(min < max && range.get("min_exclusive").is_none(), "{pointer}: {range}");
+        let step = (max - min) * 1e-3;
+        for (value, valid) in [(min, true), (max, true), (min - step, false), (max + step, false)] {
+            let mut doc = doc.clone();
+            *doc.pointer_mut(pointer).unwrap_or_else(|| panic!("{pointer} not in the case")) = json!(value);
+            let problems = problem_pointers(&doc);
+            assert_eq!(!problems.iter().any(|p| p == pointer), valid, "{pointer} = {value}: {problems:?}");
+        }
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // The page in a browser
 // ---------------------------------------------------------------------------------------------
