@@ -88,18 +88,32 @@ export async function followFit(id, onEvent, signal) {
   }
   // The stream ended without `done` (or could not be read): poll until the fit has finished.
   for (;;) {
-    const fit = await getFit(id);
+    const fit = await getFit(id, signal);
     const terminal = !["queued", "running"].includes(fit.status);
     onEvent(terminal ? "done" : "progress", { id: fit.id, status: fit.status, progress: fit.progress, detail: fit.detail });
     if (terminal) return;
-    await new Promise((resolve, reject) => {
-      const t = setTimeout(resolve, 500);
-      signal?.addEventListener("abort", () => {
-        clearTimeout(t);
-        reject(new DOMException("aborted", "AbortError"));
-      });
-    });
+    await sleep(500, signal);
   }
+}
+
+/** Wait `ms`, or reject with an AbortError once `signal` aborts; leaves no listener behind. */
+function sleep(ms, signal) {
+  return new Promise((resolve, reject) => {
+    const aborted = () => new DOMException("aborted", "AbortError");
+    if (signal?.aborted) {
+      reject(aborted());
+      return;
+    }
+    const onAbort = () => {
+      clearTimeout(timer);
+      reject(aborted());
+    };
+    const timer = setTimeout(() => {
+      signal?.removeEventListener("abort", onAbort);
+      resolve();
+    }, ms);
+    signal?.addEventListener("abort", onAbort, { once: true });
+  });
 }
 
 function parseEvent(block) {
