@@ -548,6 +548,37 @@ async fn drive(driver: &Path) {
     assert_close(shown_rest(&c, "expedition").await, fitted_rest, "the fitted scene");
     c.screenshot().await.map(|png| std::fs::write(out.join("screenshot.png"), png)).expect("screenshot").unwrap();
 
+    // At 1400 × 900 the report has the width of the scene and fit columns, and no word in its
+    // tables is broken across lines (a table too wide for its panel scrolls sideways instead).
+    c.set_window_size(1400, 900).await.expect("resize");
+    let layout = wait_js(
+        &c,
+        "the 1400 px layout",
+        r"if (window.innerWidth < 1300) return null;
+          const broken = [];
+          for (const cell of document.querySelectorAll('#fit-result th, #fit-result td')) {
+            const walker = document.createTreeWalker(cell, NodeFilter.SHOW_TEXT);
+            for (let t = walker.nextNode(); t; t = walker.nextNode()) {
+              for (const m of t.data.matchAll(/\S+/g)) {
+                const r = document.createRange();
+                r.setStart(t, m.index);
+                r.setEnd(t, m.index + m[0].length);
+                const lines = new Set([...r.getClientRects()].map((q) => Math.round(q.top)));
+                if (lines.size > 1) broken.push(m[0]);
+              }
+            }
+          }
+          return { broken, width: document.getElementById('fit-residuals').getBoundingClientRect().width };",
+        STEP_TIMEOUT,
+    )
+    .await;
+    assert_eq!(layout["broken"], json!([]), "words broken across lines in the fit report at 1400 px");
+    assert!(layout["width"].as_f64().unwrap() >= 700.0, "the residual table's room at 1400 px: {layout}");
+    c.execute("document.getElementById('fit-result').scrollIntoView(); return null", vec![]).await.unwrap();
+    c.screenshot().await.map(|png| std::fs::write(out.join("fit-1400.png"), png)).expect("screenshot").unwrap();
+    c.execute("window.scrollTo(0, 0); return null", vec![]).await.unwrap();
+    c.set_window_size(1280, 800).await.expect("resize");
+
     // Every input is labelled, and nothing came from another origin.
     let unlabelled = c
         .execute(
