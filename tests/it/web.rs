@@ -3,8 +3,11 @@
 //! and see the simulated rest pose move, run a small fit and compare the fitted speeds on the
 //! page with the API's report, and check that the page fetched nothing from another origin.
 //!
-//! Needs Debian's `chromium` and `chromium-driver` (`/usr/bin/chromium`, `/usr/bin/chromedriver`).
-//! Without them the test fails and says how to install them, unless `CRASHFIT_SKIP_BROWSER=1`.
+//! The browser test needs Debian's `chromium` and `chromium-driver` (`/usr/bin/chromium`,
+//! `/usr/bin/chromedriver`; `CRASHFIT_CHROMEDRIVER` names another driver), so it is `#[ignore]`d:
+//! a plain `cargo test` counts it as ignored (and says `SKIPPED` on stderr when the browser is
+//! missing). Run it with `cargo test --release --test it web -- --include-ignored`; with
+//! `CRASHFIT_REQUIRE_BROWSER=1` (as `.ci/run` sets) a missing browser fails the run instead.
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -382,22 +385,43 @@ async fn the_limits_the_page_reads_are_the_ones_the_validation_applies() {
 
 fn chromedriver() -> Option<PathBuf> {
     let path = std::env::var_os("CRASHFIT_CHROMEDRIVER").map_or_else(|| PathBuf::from(CHROMEDRIVER), PathBuf::from);
-    path.exists().then_some(path)
+    (path.exists() && Path::new(CHROMIUM).exists()).then_some(path)
+}
+
+/// `CRASHFIT_REQUIRE_BROWSER=1`: a missing browser is a failure, not a skip (CI).
+fn browser_required() -> bool {
+    std::env::var("CRASHFIT_REQUIRE_BROWSER").as_deref() == Ok("1")
+}
+
+const BROWSER_MISSING: &str =
+    "web page test: chromium/chromedriver not found (apt-get install chromium chromium-driver)";
+
+/// Says on stderr, past the test harness's capture, that the browser test cannot run here; with
+/// `CRASHFIT_REQUIRE_BROWSER=1` fails instead.
+fn report_missing_browser() {
+    if browser_required() {
+        panic!("{BROWSER_MISSING}, and CRASHFIT_REQUIRE_BROWSER=1 requires it");
+    }
+    use std::io::Write;
+    // Written to the stream itself: `eprintln!` output of a passing test is captured and never shown.
+    let _ = writeln!(std::io::stderr(), "SKIPPED: {BROWSER_MISSING}");
+}
+
+/// The browser test is ignored by default; when this machine could not run it anyway, say so.
+#[test]
+fn browser_test_availability() {
+    if chromedriver().is_none() {
+        report_missing_browser();
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs Chromium and chromedriver: run with -- --include-ignored (CRASHFIT_REQUIRE_BROWSER=1: a missing browser fails)"]
 async fn the_page_shows_the_scene_resimulates_edits_and_fits() {
-    if std::env::var("CRASHFIT_SKIP_BROWSER").as_deref() == Ok("1") {
-        eprintln!("NOTICE: CRASHFIT_SKIP_BROWSER=1: the web page's browser test is skipped");
-        return;
-    }
     let Some(driver) = chromedriver() else {
-        panic!(
-            "the web page test needs Chromium and ChromeDriver ({CHROMIUM}, {CHROMEDRIVER}); install them with \
-             `apt-get install -y chromium chromium-driver`, or set CRASHFIT_SKIP_BROWSER=1 to skip this test"
-        );
+        report_missing_browser();
+        return;
     };
-    assert!(Path::new(CHROMIUM).exists(), "{CHROMIUM} is missing: `apt-get install -y chromium`");
     tokio::time::timeout(TEST_TIMEOUT, drive(&driver)).await.expect("the browser test finishes in time");
 }
 
