@@ -84,7 +84,8 @@ pub struct ServeArgs {
     /// when absent.
     #[arg(long)]
     pub cors_origin: Option<String>,
-    /// Require `Authorization: Bearer <TOKEN>` on every /v1 route (/healthz and /metrics stay open).
+    /// Require `Authorization: Bearer <TOKEN>` on every /v1 route; /healthz, /metrics,
+    /// /openapi.json, /docs and the web page (/, /web/*) stay open.
     #[arg(long, env = "CRASHFIT_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
     /// Jobs (fits and studies) running at once [default: the number of cores].
