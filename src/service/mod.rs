@@ -454,7 +454,12 @@ pub fn run(addr: SocketAddr, config: Config) -> Result<(), ServiceError> {
         let listener =
             tokio::net::TcpListener::bind(addr).await.map_err(|source| ServiceError::Bind { addr, source })?;
         let local = listener.local_addr()?;
-        tracing::info!(addr = %local, data_dir = %state.store().path().display(), "listening");
+        tracing::info!(
+            addr = %local,
+            data_dir = %state.inner.config.data_dir.display(),
+            store = %state.store().path().display(),
+            "listening"
+        );
         let upkeep = state.shutdown_token();
         tokio::spawn(async move {
             // Histograms and counters are aggregated lazily; keep them bounded between scrapes.
