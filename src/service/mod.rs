@@ -334,16 +334,51 @@ const DOCS_HTML: &str = r#"<!doctype html>
 </html>
 "#;
 
-async fn scalar_js() -> Response {
-    (
-        [
-            (header::CONTENT_TYPE, HeaderValue::from_static("text/javascript; charset=utf-8")),
-            (header::CONTENT_ENCODING, HeaderValue::from_static("gzip")),
-            (header::CACHE_CONTROL, HeaderValue::from_static("public, max-age=86400")),
-        ],
-        SCALAR_JS_GZ,
-    )
-        .into_response()
+/// The Scalar script inflated, for clients that do not accept gzip (done once, on first need).
+fn scalar_js_identity() -> Result<&'static [u8], ApiError> {
+    static INFLATED: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
+    if let Some(js) = INFLATED.get() {
+        return Ok(js);
+    }
+    let mut js = Vec::with_capacity(4 * SCALAR_JS_GZ.len());
+    std::io::Read::read_to_end(&mut flate2::read::GzDecoder::new(SCALAR_JS_GZ), &mut js).map_err(ApiError::internal)?;
+    Ok(INFLATED.get_or_init(|| js))
+}
+
+/// True when `Accept-Encoding` allows gzip: listed as `gzip` (or `x-gzip`), or covered by `*`,
+/// with a non-zero quality (RFC 9110 §12.5.3).
+fn accepts_gzip(headers: &axum::http::HeaderMap) -> bool {
+    let mut gzip = None;
+    let mut any = None;
+    for value in headers.get_all(header::ACCEPT_ENCODING) {
+        for item in value.to_str().unwrap_or("").split(',') {
+            let mut parts = item.split(';').map(str::trim);
+            let coding = parts.next().unwrap_or("");
+            let q = parts
+                .filter_map(|p| p.strip_prefix("q=").or_else(|| p.strip_prefix("Q=")))
+                .find_map(|q| q.parse::<f64>().ok())
+                .unwrap_or(1.0);
+            if coding.eq_ignore_ascii_case("gzip") || coding.eq_ignore_ascii_case("x-gzip") {
+                gzip = Some(q > 0.0);
+            } else if coding == "*" {
+                any = Some(q > 0.0);
+            }
+        }
+    }
+    gzip.or(any).unwrap_or(false)
+}
+
+async fn scalar_js(headers: axum::http::HeaderMap) -> Result<Response, ApiError> {
+    let common = [
+        (header::CONTENT_TYPE, HeaderValue::from_static("text/javascript; charset=utf-8")),
+        (header::CACHE_CONTROL, HeaderValue::from_static("public, max-age=86400")),
+        (header::VARY, HeaderValue::from_static("accept-encoding")),
+    ];
+    Ok(if accepts_gzip(&headers) {
+        (common, [(header::CONTENT_ENCODING, HeaderValue::from_static("gzip"))], SCALAR_JS_GZ).into_response()
+    } else {
+        (common, scalar_js_identity()?).into_response()
+    })
 }
 
 async fn not_found() -> ApiError {

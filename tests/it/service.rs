@@ -874,8 +874,44 @@ async fn metrics_openapi_and_docs_are_served() {
     let html = String::from_utf8(docs.body).unwrap();
     assert!(html.contains("/docs/scalar.js") && !html.contains("https://"), "the page loads nothing remote");
     let js = send(&app, get("/docs/scalar.js")).await;
-    assert_eq!((js.status, js.header("content-encoding")), (StatusCode::OK, Some("gzip")));
+    assert_eq!(js.status, StatusCode::OK);
     assert!(js.body.len() > 100_000);
+}
+
+/// The bundled Scalar script is stored gzipped: sent so to clients that accept gzip, inflated to
+/// the others, and marked `Vary: Accept-Encoding` either way so caches keep the two apart.
+#[tokio::test]
+async fn scalar_js_is_gzip_encoded_only_for_clients_that_accept_it() {
+    let dir = TempDir::new("scalar");
+    let app = app(state(config(&dir)));
+    let with = |accept: Option<&str>| {
+        let mut req = Request::get("/docs/scalar.js");
+        if let Some(a) = accept {
+            req = req.header(header::ACCEPT_ENCODING, a);
+        }
+        send(&app, req.body(Body::empty()).unwrap())
+    };
+    let gzipped = with(Some("gzip, deflate, br")).await;
+    assert_eq!(gzipped.status, StatusCode::OK);
+    assert_eq!(gzipped.header("content-encoding"), Some("gzip"));
+    assert_eq!(gzipped.header("vary"), Some("accept-encoding"));
+    assert_eq!(gzipped.body[..2], [0x1f, 0x8b], "a gzip stream");
+    let mut inflated = Vec::new();
+    std::io::Read::read_to_end(&mut flate2::read::GzDecoder::new(&gzipped.body[..]), &mut inflated).unwrap();
+
+    for accept in [None, Some("identity"), Some("br, deflate"), Some("gzip;q=0, br"), Some("*;q=0")] {
+        let plain = with(accept).await;
+        assert_eq!(plain.status, StatusCode::OK, "{accept:?}");
+        assert_eq!(plain.header("content-encoding"), None, "{accept:?}: not encoded");
+        assert_eq!(plain.header("vary"), Some("accept-encoding"), "{accept:?}");
+        assert_eq!(plain.header("content-type"), Some("text/javascript; charset=utf-8"));
+        assert!(plain.body == inflated, "{accept:?}: the same script, inflated");
+    }
+    for accept in ["*", "GZIP;q=0.5", "br;q=1, gzip;q=0.1"] {
+        assert_eq!(with(Some(accept)).await.header("content-encoding"), Some("gzip"), "{accept}");
+    }
+    let script = String::from_utf8(inflated).expect("the script is UTF-8");
+    assert!(script.contains("createApiReference"), "the Scalar bundle");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
