@@ -48,7 +48,9 @@ export const listFixtures = () => request("GET", "/v1/fixtures").then((r) => r.b
 export const getFixture = (name) => request("GET", `/v1/fixtures/${encodeURIComponent(name)}`).then((r) => r.body);
 export const simulate = (caseDoc, signal) => request("POST", "/v1/simulate", caseDoc, signal).then((r) => r.body);
 export const createFit = (caseDoc) => request("POST", "/v1/fits", caseDoc).then((r) => r.body);
-export const getFit = (id) => request("GET", `/v1/fits/${encodeURIComponent(id)}`).then((r) => r.body);
+export const getFit = (id, signal) => request("GET", `/v1/fits/${encodeURIComponent(id)}`, undefined, signal).then((r) => r.body);
+/** The valid ranges and defaults of the values the editor offers (`GET /v1/limits`). */
+export const getLimits = () => request("GET", "/v1/limits").then((r) => r.body);
 export const cancelFit = (id) => request("DELETE", `/v1/fits/${encodeURIComponent(id)}`).then((r) => r.body);
 
 /**
@@ -86,18 +88,32 @@ export async function followFit(id, onEvent, signal) {
   }
   // The stream ended without `done` (or could not be read): poll until the fit has finished.
   for (;;) {
-    const fit = await getFit(id);
+    const fit = await getFit(id, signal);
     const terminal = !["queued", "running"].includes(fit.status);
     onEvent(terminal ? "done" : "progress", { id: fit.id, status: fit.status, progress: fit.progress, detail: fit.detail });
     if (terminal) return;
-    await new Promise((resolve, reject) => {
-      const t = setTimeout(resolve, 500);
-      signal?.addEventListener("abort", () => {
-        clearTimeout(t);
-        reject(new DOMException("aborted", "AbortError"));
-      });
-    });
+    await sleep(500, signal);
   }
+}
+
+/** Wait `ms`, or reject with an AbortError once `signal` aborts; leaves no listener behind. */
+function sleep(ms, signal) {
+  return new Promise((resolve, reject) => {
+    const aborted = () => new DOMException("aborted", "AbortError");
+    if (signal?.aborted) {
+      reject(aborted());
+      return;
+    }
+    const onAbort = () => {
+      clearTimeout(timer);
+      reject(aborted());
+    };
+    const timer = setTimeout(() => {
+      signal?.removeEventListener("abort", onAbort);
+      resolve();
+    }, ms);
+    signal?.addEventListener("abort", onAbort, { once: true });
+  });
 }
 
 function parseEvent(block) {

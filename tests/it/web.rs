@@ -3,8 +3,11 @@
 //! and see the simulated rest pose move, run a small fit and compare the fitted speeds on the
 //! page with the API's report, and check that the page fetched nothing from another origin.
 //!
-//! Needs Debian's `chromium` and `chromium-driver` (`/usr/bin/chromium`, `/usr/bin/chromedriver`).
-//! Without them the test fails and says how to install them, unless `CRASHFIT_SKIP_BROWSER=1`.
+//! The browser test needs Debian's `chromium` and `chromium-driver` (`/usr/bin/chromium`,
+//! `/usr/bin/chromedriver`; `CRASHFIT_CHROMEDRIVER` names another driver), so it is `#[ignore]`d:
+//! a plain `cargo test` counts it as ignored (and says `SKIPPED` on stderr when the browser is
+//! missing). Run it with `cargo test --release --test it web -- --include-ignored`; with
+//! `CRASHFIT_REQUIRE_BROWSER=1` (as `.ci/run` sets) a missing browser fails the run instead.
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -315,28 +318,110 @@ async fn with_a_token_the_page_stays_open_and_the_fixtures_need_it() {
     assert_eq!(fetch(&app, &format!("/v1/fixtures/{FIXTURE}"), Some("s3cret")).await.0, StatusCode::OK);
 }
 
+/// The problems the validation finds in `doc`, as pointers.
+fn problem_pointers(doc: &Value) -> Vec<String> {
+    let spec = crashfit::case::parse_case(&doc.to_string()).unwrap_or_else(|e| panic!("{e}"));
+    match crashfit::case::Case::try_from(spec) {
+        Ok(_) => Vec::new(),
+        Err(problems) => problems.0.into_iter().map(|p| p.pointer).collect(),
+    }
+}
+
+#[tokio::test]
+async fn the_limits_the_page_reads_are_the_ones_the_validation_applies() {
+    let data = TempDir::new("limits");
+    let mut config = Config::new(&data.0);
+    config.limits.max_fit_evaluations = 5_000;
+    config.token = Some("s3cret".into());
+    let app = service::app(AppState::open(config).expect("state opens"));
+    assert_eq!(fetch(&app, "/v1/limits", None).await.0, StatusCode::UNAUTHORIZED);
+    let (status, ct, body) = fetch(&app, "/v1/limits", Some("s3cret")).await;
+    assert_eq!((status, ct.as_str()), (StatusCode::OK, "application/json"), "{body}");
+    let limits: Value = serde_json::from_str(&body).unwrap();
+    // The fit budget: the library's range and default, capped by the server's option.
+    assert_eq!(limits["fit"]["max_evaluations"], json!({ "min": 10.0, "max": 5000.0, "default": 60000.0 }));
+    assert_eq!(
+        limits["fit"]["time_limit_s"],
+        json!({ "min": 0.0, "max": 120.0, "min_exclusive": true, "default": 60.0 })
+    );
+
+    // Every case range: its ends pass the validation, a step beyond fails at that field.
+    let mut base: Value = serde_json::from_str(&fixture_text(&format!("{FIXTURE}.json"))).unwrap();
+    base["motion"][0]["after_impact"]["steering_wheel_deg"] = json!([[0.0, 0.0]]);
+    let mut brach = base.clone();
+    brach["collision"]["model"] = json!("brach");
+    let mut fraction = brach.clone();
+    fraction["collision"]["impulse_ratio"] = json!({ "fraction_of_critical": 0.5 });
+    let case = &limits["case"];
+    let checks = [
+        ("/motion/0/at_impact/speed_mps", &case["speed_mps"], &base),
+        ("/motion/1/at_impact/yaw_rate_dps", &case["yaw_rate_dps"], &base),
+        ("/motion/0/at_impact/heading_deg", &case["angle_deg"], &base),
+        ("/collision/normal_deg", &case["angle_deg"], &base),
+        ("/motion/0/after_impact/steering_wheel_deg/0/1", &case["angle_deg"], &base),
+        ("/motion/0/after_impact/steering_wheel_deg/0/0", &case["steering_time_s"], &base),
+        ("/collision/restitution", &case["restitution"], &base),
+        ("/collision/impulse_ratio", &case["impulse_ratio"]["kudlich_slibar"], &base),
+        ("/collision/impulse_ratio", &case["impulse_ratio"]["brach"], &brach),
+        ("/collision/impulse_ratio/fraction_of_critical", &case["fraction_of_critical"], &fraction),
+        ("/motion/1/after_impact/brake_factors/rear_left", &case["brake_factor"], &base),
+    ];
+    for (pointer, range, doc) in checks {
+        let (min, max) = (range["min"].as_f64().unwrap(), range["max"].as_f64().unwrap());
+        assert!(min < max && range.get("min_exclusive").is_none(), "{pointer}: {range}");
+        let step = (max - min) * 1e-3;
+        for (value, valid) in [(min, true), (max, true), (min - step, false), (max + step, false)] {
+            let mut doc = doc.clone();
+            *doc.pointer_mut(pointer).unwrap_or_else(|| panic!("{pointer} not in the case")) = json!(value);
+            let problems = problem_pointers(&doc);
+            assert_eq!(!problems.iter().any(|p| p == pointer), valid, "{pointer} = {value}: {problems:?}");
+        }
+    }
+}
+
 // ---------------------------------------------------------------------------------------------
 // The page in a browser
 // ---------------------------------------------------------------------------------------------
 
 fn chromedriver() -> Option<PathBuf> {
     let path = std::env::var_os("CRASHFIT_CHROMEDRIVER").map_or_else(|| PathBuf::from(CHROMEDRIVER), PathBuf::from);
-    path.exists().then_some(path)
+    (path.exists() && Path::new(CHROMIUM).exists()).then_some(path)
+}
+
+/// `CRASHFIT_REQUIRE_BROWSER=1`: a missing browser is a failure, not a skip (CI).
+fn browser_required() -> bool {
+    std::env::var("CRASHFIT_REQUIRE_BROWSER").as_deref() == Ok("1")
+}
+
+const BROWSER_MISSING: &str =
+    "web page test: chromium/chromedriver not found (apt-get install chromium chromium-driver)";
+
+/// Says on stderr, past the test harness's capture, that the browser test cannot run here; with
+/// `CRASHFIT_REQUIRE_BROWSER=1` fails instead.
+fn report_missing_browser() {
+    if browser_required() {
+        panic!("{BROWSER_MISSING}, and CRASHFIT_REQUIRE_BROWSER=1 requires it");
+    }
+    use std::io::Write;
+    // Written to the stream itself: `eprintln!` output of a passing test is captured and never shown.
+    let _ = writeln!(std::io::stderr(), "SKIPPED: {BROWSER_MISSING}");
+}
+
+/// The browser test is ignored by default; when this machine could not run it anyway, say so.
+#[test]
+fn browser_test_availability() {
+    if chromedriver().is_none() {
+        report_missing_browser();
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs Chromium and chromedriver: run with -- --include-ignored (CRASHFIT_REQUIRE_BROWSER=1: a missing browser fails)"]
 async fn the_page_shows_the_scene_resimulates_edits_and_fits() {
-    if std::env::var("CRASHFIT_SKIP_BROWSER").as_deref() == Ok("1") {
-        eprintln!("NOTICE: CRASHFIT_SKIP_BROWSER=1: the web page's browser test is skipped");
-        return;
-    }
     let Some(driver) = chromedriver() else {
-        panic!(
-            "the web page test needs Chromium and ChromeDriver ({CHROMIUM}, {CHROMEDRIVER}); install them with \
-             `apt-get install -y chromium chromium-driver`, or set CRASHFIT_SKIP_BROWSER=1 to skip this test"
-        );
+        report_missing_browser();
+        return;
     };
-    assert!(Path::new(CHROMIUM).exists(), "{CHROMIUM} is missing: `apt-get install -y chromium`");
     tokio::time::timeout(TEST_TIMEOUT, drive(&driver)).await.expect("the browser test finishes in time");
 }
 
@@ -486,6 +571,37 @@ async fn drive(driver: &Path) {
     let fitted_rest = [fitted_rest[0].as_f64().unwrap(), fitted_rest[1].as_f64().unwrap()];
     assert_close(shown_rest(&c, "expedition").await, fitted_rest, "the fitted scene");
     c.screenshot().await.map(|png| std::fs::write(out.join("screenshot.png"), png)).expect("screenshot").unwrap();
+
+    // At 1400 × 900 the report has the width of the scene and fit columns, and no word in its
+    // tables is broken across lines (a table too wide for its panel scrolls sideways instead).
+    c.set_window_size(1400, 900).await.expect("resize");
+    let layout = wait_js(
+        &c,
+        "the 1400 px layout",
+        r"if (window.innerWidth < 1300) return null;
+          const broken = [];
+          for (const cell of document.querySelectorAll('#fit-result th, #fit-result td')) {
+            const walker = document.createTreeWalker(cell, NodeFilter.SHOW_TEXT);
+            for (let t = walker.nextNode(); t; t = walker.nextNode()) {
+              for (const m of t.data.matchAll(/\S+/g)) {
+                const r = document.createRange();
+                r.setStart(t, m.index);
+                r.setEnd(t, m.index + m[0].length);
+                const lines = new Set([...r.getClientRects()].map((q) => Math.round(q.top)));
+                if (lines.size > 1) broken.push(m[0]);
+              }
+            }
+          }
+          return { broken, width: document.getElementById('fit-residuals').getBoundingClientRect().width };",
+        STEP_TIMEOUT,
+    )
+    .await;
+    assert_eq!(layout["broken"], json!([]), "words broken across lines in the fit report at 1400 px");
+    assert!(layout["width"].as_f64().unwrap() >= 700.0, "the residual table's room at 1400 px: {layout}");
+    c.execute("document.getElementById('fit-result').scrollIntoView(); return null", vec![]).await.unwrap();
+    c.screenshot().await.map(|png| std::fs::write(out.join("fit-1400.png"), png)).expect("screenshot").unwrap();
+    c.execute("window.scrollTo(0, 0); return null", vec![]).await.unwrap();
+    c.set_window_size(1280, 800).await.expect("resize");
 
     // Every input is labelled, and nothing came from another origin.
     let unlabelled = c
