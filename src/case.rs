@@ -23,7 +23,8 @@ pub const CASE_FORMAT: &str = "crashfit.case/1";
 pub const RESULT_FORMAT: &str = "crashfit.result/1";
 
 /// Road surface.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct RoadSpec {
     /// Tyre–road friction coefficient µ, dimensionless. Required; valid (0, 2].
@@ -31,7 +32,8 @@ pub struct RoadSpec {
 }
 
 /// A vehicle's state at the instant of impact (for a run-out case: just after it).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct AtImpactSpec {
     /// CG position [x, y], m, world frame.
@@ -51,7 +53,8 @@ pub struct AtImpactSpec {
 /// Brake factor per wheel, fraction of µ·F_z requested as braking force; 1 = locked.
 /// Each defaults to 0 (the rolling-resistance floor `simulation.min_brake_factor` still applies);
 /// valid [0, 1].
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct BrakeFactorsSpec {
     /// Front left.
@@ -75,7 +78,8 @@ impl BrakeFactorsSpec {
 }
 
 /// What acts on a vehicle after impact.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct AfterImpactSpec {
     /// Brake factors per wheel.
@@ -89,7 +93,8 @@ pub struct AfterImpactSpec {
 }
 
 /// One vehicle's motion inputs.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct MotionSpec {
     /// Id of the vehicle in `vehicles`.
@@ -102,7 +107,8 @@ pub struct MotionSpec {
 }
 
 /// Which collision model (`collision.model`).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum CollisionModelName {
     /// Kudlich–Slibar (default): the impulse ratio is a friction bound.
@@ -113,7 +119,8 @@ pub enum CollisionModelName {
 }
 
 /// The impulse ratio: a number, or (Brach only) a fraction of the critical ratio µ0.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(untagged)]
 pub enum ImpulseRatioSpec {
     /// Kudlich–Slibar: the friction bound µ ≥ 0 on |J_t|/J_n (valid [0, 5]). Brach: µ_B, signed
@@ -128,7 +135,8 @@ pub enum ImpulseRatioSpec {
 
 /// The collision configuration (`collision`). Positions and headings come from
 /// `motion[].at_impact`; vehicle 1 is `vehicles[0]`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct CollisionSpec {
     /// The model. Default `kudlich_slibar`.
@@ -154,7 +162,8 @@ pub struct CollisionSpec {
 }
 
 /// How run-outs are integrated (`simulation.integrator`).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum IntegratorName {
     /// Classical RK4 at the fixed step `time_step_s` (default; physics.md §7, the reference).
@@ -167,7 +176,8 @@ pub enum IntegratorName {
 }
 
 /// Numerical settings (`simulation`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields, default)]
 pub struct SimulationSpec {
     /// Simulated-time limit per run-out, s. Default 30; valid (0, 120].
@@ -225,7 +235,8 @@ impl SimulationSpec {
 }
 
 /// A whole case as submitted (`crashfit.case/1`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct CaseSpec {
     /// Must be `crashfit.case/1`.
@@ -587,7 +598,8 @@ pub fn validate_spec(spec: &CaseSpec, problems: &mut Problems) {
 }
 
 /// One vehicle's side of the collision, as reported.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct CollisionVehicleOut {
     /// Vehicle id.
     pub vehicle: String,
@@ -622,7 +634,8 @@ pub struct CollisionVehicleOut {
 }
 
 /// The collision block of `crashfit.result/1`.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct CollisionOut {
     /// `kudlich_slibar` or `brach`.
     pub model: &'static str,
@@ -661,7 +674,8 @@ pub struct CollisionOut {
 }
 
 /// The result of simulating a case (`crashfit.result/1`).
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct CaseResult {
     /// Always `crashfit.result/1`.
     pub format: &'static str,

@@ -92,7 +92,8 @@ fn is_false(b: &bool) -> bool {
 }
 
 /// The case's `evidence` block. Every list defaults to empty.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct EvidenceSpec {
     /// Rest poses, at most one per vehicle.
@@ -119,7 +120,8 @@ impl Default for EvidenceSpec {
 }
 
 /// A vehicle's rest pose.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct RestEvidence {
     /// Vehicle id.
@@ -139,7 +141,8 @@ pub struct RestEvidence {
 }
 
 /// A pose the vehicle passed through, without a time.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct IntermediateEvidence {
     /// Vehicle id.
@@ -156,7 +159,8 @@ pub struct IntermediateEvidence {
 }
 
 /// A tyre-mark polyline, with its vehicle and wheel if known.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct TireMarkEvidence {
     /// Vehicle id; absent when unknown (then every vehicle's wheels are candidates).
@@ -174,7 +178,8 @@ pub struct TireMarkEvidence {
 }
 
 /// Which recorded quantity an EDR target constrains.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum EdrQuantity {
     /// Pre-impact CG speed, m/s.
@@ -204,7 +209,8 @@ impl EdrQuantity {
 }
 
 /// An event-data-recorder target.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct EdrEvidence {
     /// Vehicle id.
@@ -311,7 +317,8 @@ struct Chunk {
 }
 
 /// What a residual row describes.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum ResidualKind {
     /// A rest pose.
@@ -325,7 +332,8 @@ pub enum ResidualKind {
 }
 
 /// Which part of an evidence item a residual row scores.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum ResidualComponent {
     /// Position of a pose.
@@ -356,7 +364,8 @@ impl From<EdrQuantity> for ResidualComponent {
 }
 
 /// One term of the fit error, as reported in `crashfit.fit/1` `residuals`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Residual {
     /// Evidence kind.
     pub kind: ResidualKind,

@@ -16,6 +16,17 @@
 //! - **Collision.** The contact normal points from vehicle 1 into vehicle 2 and the impulse J acts
 //!   on vehicle 2 (vehicle 1 receives −J).
 //!
+//! ## Cargo features
+//!
+//! The physics, case, evidence, fit, study and analysis modules are the pure core and build with
+//! `--no-default-features` (no async runtime, HTTP, database, terminal or OpenAPI crates).
+//!
+//! - `openapi`: OpenAPI schemas (`utoipa::ToSchema`) of the documents and results.
+//! - `cli`: the `cli` module and the `crashfit` binary (argument parsing, progress bars).
+//! - `service`: the HTTP service (`service`) and its job store (`store`); implies `openapi`.
+//!
+//! `default = ["cli", "service"]`.
+//!
 //! ## Example: a straight locked-wheel skid
 //!
 //! ```
@@ -39,13 +50,16 @@
 
 pub mod analysis;
 pub mod case;
+#[cfg(feature = "cli")]
 pub mod cli;
 pub mod collision;
 pub mod evidence;
 pub mod fit;
 pub mod geom;
 pub mod motion;
+#[cfg(feature = "service")]
 pub mod service;
+#[cfg(feature = "service")]
 pub mod store;
 pub mod study;
 pub mod tire;

@@ -3,7 +3,8 @@
 use serde::Serialize;
 
 /// One invalid field: where it is and what is wrong with it.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct FieldProblem {
     /// JSON pointer of the field in the submitted document, e.g. `/vehicles/0/mass_kg`.
     pub pointer: String,

@@ -12,7 +12,8 @@ use crate::units::G;
 use crate::validate::Problems;
 
 /// The four wheels, in the order every per-wheel array uses.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum Wheel {
     /// Front axle, left side (+y).
@@ -51,7 +52,8 @@ impl Wheel {
 }
 
 /// Which tyre law the vehicle's wheels follow (JSON `{"model": "tmeasy"}` or `{"model": "linear"}`).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "model", rename_all = "snake_case", deny_unknown_fields)]
 pub enum TireChoice {
     /// TM-Easy with crashfit's default set (physics.md §4.3): sliding force = road friction × F_z.
@@ -79,7 +81,8 @@ fn default_max_road_wheel_deg() -> f64 {
 }
 
 /// A vehicle's data, as given in a case (`vehicles[i]`). SI units; the unit is in every key.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct VehicleSpec {
     /// Identifier used by `motion[].vehicle` and evidence; unique within a case, non-empty.

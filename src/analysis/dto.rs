@@ -32,7 +32,8 @@ pub const MAX_DISTANCE_M: f64 = 10_000.0;
 pub const MAX_YAW_RATE_DPS: f64 = 3600.0;
 
 /// One tyre of a segment.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct TireInput {
     /// Which wheel (reported back only).
@@ -70,7 +71,8 @@ struct FrictionInputs {
 }
 
 /// One segment's start and end conditions for Eq. (3)–(5) (`POST /v1/analysis/drag-factor`).
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct DragFactorRequest {
     /// Vehicle mass, kg (or `weight_lb`). Required; > 0.
@@ -129,7 +131,8 @@ pub struct DragFactorRequest {
 }
 
 /// One segment of a chained speed calculation.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct SegmentInput {
     /// CG travel Δd over the segment, m (or `distance_ft`). Required; ≥ 0.
@@ -164,7 +167,8 @@ pub struct SegmentInput {
 
 /// Consecutive segments, in the order the vehicle travelled them, chained backwards from the speed
 /// at the end of the last one (`POST /v1/analysis/segment-speeds`).
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct SegmentSpeedsRequest {
     /// Speed at the end of the last segment, m/s (or `end_speed_mph`). Default 0 (rest).
@@ -191,7 +195,8 @@ pub struct SegmentSpeedsRequest {
 }
 
 /// A `crashfit.analysis/1` document: exactly one of the two requests.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct AnalysisRequest {
     /// Must be `crashfit.analysis/1`.
@@ -205,7 +210,8 @@ pub struct AnalysisRequest {
 }
 
 /// How the friction of a segment was obtained.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum FrictionMethod {
     /// µ given directly.
@@ -217,7 +223,8 @@ pub enum FrictionMethod {
 }
 
 /// The friction used, Eq. (1).
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct FrictionOut {
     /// Vehicle value µ (load-weighted mean of the tyres' values).
     pub vehicle: f64,
@@ -229,7 +236,8 @@ pub struct FrictionOut {
 }
 
 /// One tyre's part of the tyre work.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct TireWorkOut {
     /// Wheel name, when given.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -251,7 +259,8 @@ pub struct TireWorkOut {
 }
 
 /// Kinetic energy lost over the segment, the left side of Eq. (3).
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct KineticEnergyChangeOut {
     /// ½m(v_i² − v_{i−1}²), J.
     pub translational_j: f64,
@@ -270,7 +279,8 @@ pub struct KineticEnergyChangeOut {
 }
 
 /// Eq. (5)'s two terms.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct DragFactorTermsOut {
     /// Σ W_k Δd_k / (W Δd_cg).
     pub tire_distance_ratio: f64,
@@ -283,7 +293,8 @@ pub struct DragFactorTermsOut {
 }
 
 /// Where a start speed came from.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum SpeedSource {
     /// Given in the request.
@@ -293,7 +304,8 @@ pub enum SpeedSource {
 }
 
 /// The answer to a [`DragFactorRequest`].
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct DragFactorResponse {
     /// The friction used (Eq. 1).
     pub friction: FrictionOut,
@@ -334,7 +346,8 @@ pub struct DragFactorResponse {
 }
 
 /// One segment of a [`SegmentSpeedsResponse`].
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct SegmentOut {
     /// CG distance, m.
     pub distance_m: f64,
@@ -361,7 +374,8 @@ pub struct SegmentOut {
 }
 
 /// The answer to a [`SegmentSpeedsRequest`].
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct SegmentSpeedsResponse {
     /// Per segment, in travel order.
     pub segments: Vec<SegmentOut>,
@@ -384,7 +398,8 @@ pub struct SegmentSpeedsResponse {
 }
 
 /// A `crashfit.analysis_result/1` document.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct AnalysisResponse {
     /// Always `crashfit.analysis_result/1`.
     pub format: &'static str,

@@ -29,7 +29,6 @@
 //! assert!(answer.drag_factor < 0.5);
 //! ```
 
-pub mod command;
 pub mod dto;
 pub mod equations;
 pub mod json;

@@ -107,7 +107,8 @@ impl ModelKind {
 }
 
 /// Impact regime (§2.4). Serialises as `"full"`, `"sliding"`, `"sliding_clamped"`, `"separating"`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, serde::Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum Regime {
     /// KS: sticking accepted, V′ = −eV. Brach: µ_B = 1.0·µ0, V_t′ = 0.

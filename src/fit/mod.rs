@@ -68,7 +68,8 @@ fn default_within() -> f64 {
 }
 
 /// The `fit` block of a case.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct FitSpec {
     /// The parameters to vary, with bounds in their own units. At least one.
@@ -121,7 +122,8 @@ impl FitSpec {
 }
 
 /// One fitted parameter.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ParamValue {
     /// Parameter name.
     pub param: &'static str,
@@ -142,7 +144,8 @@ pub struct ParamValue {
 }
 
 /// A parameter's range over the near-optimal set.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ParamRange {
     /// Parameter name.
     pub param: &'static str,
@@ -159,7 +162,8 @@ pub struct ParamRange {
 }
 
 /// A distinct basin of near-optimal solutions.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Basin {
     /// Best error in the basin, percent.
     pub error_percent: f64,
@@ -170,7 +174,8 @@ pub struct Basin {
 }
 
 /// Everything within `within_percent` of the best error: what the evidence does not pin down.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct NearOptimal {
     /// The margin above the best error, percentage points.
     pub within_percent: f64,
@@ -188,7 +193,8 @@ pub const BASIN_RADIUS: f64 = 0.1;
 pub const MAX_BASINS: usize = 5;
 
 /// The fit report (`crashfit.fit/1`).
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct FitReport {
     /// Always `crashfit.fit/1`.
     pub format: &'static str,

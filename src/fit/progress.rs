@@ -10,6 +10,7 @@ use serde::Serialize;
 
 /// Which stage of the search is running.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum Stage {
     /// Differential evolution over the whole box.
@@ -22,16 +23,20 @@ pub enum Stage {
     Done,
 }
 
-/// A progress report: sent between generations and between simplex steps.
+/// A progress report of a running job: a fit's between generations and simplex steps, a study's
+/// after every batch of runs.
 #[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Snapshot {
-    /// The running stage.
+    /// The running stage (a study: `global` while running, `done` after its last run).
     pub stage: Stage,
-    /// Simulations evaluated so far.
+    /// Fit: simulations evaluated so far. Study: runs (or refits) finished so far.
     pub evaluations: u64,
-    /// Best error so far, percent (penalties included).
+    /// Best error so far, percent (penalties included); for a study the lowest evidence error
+    /// of its runs, null when the case has no evidence.
     pub best_error_percent: f64,
-    /// The best parameters so far, in physical units, in `fit.vary` order.
+    /// The best parameters so far, in physical units (each in its parameter's unit), in
+    /// `fit.vary` order; for a study the parameter values of the run with the lowest error.
     pub best_params: Vec<f64>,
     /// Wall time since the fit started, s.
     pub elapsed_s: f64,

@@ -24,6 +24,7 @@ use crate::fit::progress::{Progress, Snapshot, Stage};
 
 /// Why the search stopped.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum Stopped {
     /// Restarts stopped improving.
@@ -95,8 +96,9 @@ pub struct Evaluated {
     pub error_percent: f64,
 }
 
-/// Per-stage summary.
+/// Per-stage summary of a fit.
 #[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct StageSummary {
     /// The stage.
     pub stage: Stage,

@@ -11,7 +11,8 @@ use crate::validate::Problems;
 use crate::vehicle::Wheel;
 
 /// Which quantity a `fit.vary` entry varies.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum ParamKind {
     /// Pre-impact CG speed of a vehicle, m/s (run-out case: post-impact speed).
@@ -183,7 +184,8 @@ pub fn resolve_entry(
 }
 
 /// One `fit.vary` entry.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct VarySpec {
     /// The parameter.

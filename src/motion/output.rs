@@ -9,7 +9,8 @@ use crate::units::{mps_to_kmh, mps_to_mph, G};
 use crate::vehicle::Wheel;
 
 /// A pose: position, heading and time.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct PoseOut {
     /// CG position [x, y], m, world frame.
     pub position_m: [f64; 2],
@@ -20,7 +21,8 @@ pub struct PoseOut {
 }
 
 /// Kinetic energy just after impact, J.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct KineticEnergyOut {
     /// ½·m·|v|², J.
     pub translational: f64,
@@ -31,7 +33,8 @@ pub struct KineticEnergyOut {
 }
 
 /// A value per wheel, keyed by wheel name.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct PerWheel {
     /// Front left.
     pub front_left: f64,
@@ -50,7 +53,8 @@ impl From<[f64; 4]> for PerWheel {
 }
 
 /// The paper's Eq. (3) energy balance over the whole run-out.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct EnergyBalanceOut {
     /// µ·Σ_k F_z,k,static·s_k, J: the work four sliding wheels at static load would do.
     pub tire_work_static_loads_j: f64,
@@ -61,7 +65,8 @@ pub struct EnergyBalanceOut {
 }
 
 /// One tyre-mark polyline.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct TireMarkOut {
     /// Which wheel left it.
     pub wheel: Wheel,
@@ -74,7 +79,8 @@ pub struct TireMarkOut {
 }
 
 /// One trajectory sample.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct TrajectoryOut {
     /// Time after impact, s.
     pub t_s: f64,
@@ -91,7 +97,8 @@ pub struct TrajectoryOut {
 }
 
 /// A vehicle's run-out, as `crashfit.result/1` reports it.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct RunoutResult {
     /// Vehicle id.
     pub vehicle: String,

@@ -1,14 +1,10 @@
-//! Response bodies of the job resources (fits and studies), and the OpenAPI schemas of the core types the core does
-//! not derive them for (the fit's progress and search summaries).
-
-use std::borrow::Cow;
+//! Response bodies of the job resources (fits and studies).
 
 use serde::{Deserialize, Serialize};
 use serde_json::value::RawValue;
-use utoipa::openapi::{RefOr, Schema};
-use utoipa::{IntoParams, PartialSchema, ToSchema};
+use utoipa::{IntoParams, ToSchema};
 
-use crate::fit::{Snapshot, Stage, StageSummary, Stopped};
+use crate::fit::Snapshot;
 use crate::store::{JobRecord, JobStatus, JobSummaryRecord};
 
 use super::jobs::LiveState;
@@ -311,129 +307,4 @@ pub struct Health {
     pub status: String,
     /// crashfit version.
     pub version: String,
-}
-
-// ---------------------------------------------------------------------------------------------
-// Schemas for core types that are not derived in the core (fit/progress.rs, fit/search.rs): each
-// is a documented mirror, registered under the core type's name.
-// ---------------------------------------------------------------------------------------------
-
-macro_rules! schema_as {
-    ($core:ty, $mirror:ty, $name:literal) => {
-        impl PartialSchema for $core {
-            fn schema() -> RefOr<Schema> {
-                <$mirror as PartialSchema>::schema()
-            }
-        }
-        impl ToSchema for $core {
-            fn name() -> Cow<'static, str> {
-                Cow::Borrowed($name)
-            }
-            fn schemas(schemas: &mut Vec<(String, RefOr<Schema>)>) {
-                <$mirror as ToSchema>::schemas(schemas)
-            }
-        }
-    };
-}
-
-/// Which stage of the search is running.
-#[allow(dead_code)]
-#[derive(ToSchema)]
-#[schema(rename_all = "snake_case")]
-enum StageDoc {
-    /// Differential evolution over the whole box.
-    Global,
-    /// Nelder–Mead from the best distinct candidates.
-    Polish,
-    /// Nelder–Mead restarts at the incumbent.
-    Restart,
-    /// Finished.
-    Done,
-}
-schema_as!(Stage, StageDoc, "Stage");
-
-/// Why the search stopped.
-#[allow(dead_code)]
-#[derive(ToSchema)]
-#[schema(rename_all = "snake_case")]
-enum StoppedDoc {
-    /// Restarts stopped improving.
-    Converged,
-    /// `fit.time_limit_s` ran out.
-    TimeLimit,
-    /// `fit.max_evaluations` was reached.
-    EvaluationLimit,
-    /// Cancelled (`DELETE`, or a server shutdown).
-    Cancelled,
-}
-schema_as!(Stopped, StoppedDoc, "Stopped");
-
-/// A progress report of a running job: a fit's between generations and simplex steps, a study's
-/// after every batch of runs.
-#[allow(dead_code)]
-#[derive(ToSchema)]
-struct SnapshotDoc {
-    /// The running stage (a study: `global` while running, `done` after its last run).
-    stage: Stage,
-    /// Fit: simulations evaluated so far. Study: runs (or refits) finished so far.
-    evaluations: u64,
-    /// Best error so far, percent (penalties included); for a study the lowest evidence error
-    /// of its runs, null when the case has no evidence.
-    best_error_percent: f64,
-    /// The best parameters so far, in physical units (each in its parameter's unit), in
-    /// `fit.vary` order; for a study the parameter values of the run with the lowest error.
-    best_params: Vec<f64>,
-    /// Wall time since the fit started, s.
-    elapsed_s: f64,
-}
-schema_as!(Snapshot, SnapshotDoc, "Snapshot");
-
-/// Per-stage summary of a fit.
-#[allow(dead_code)]
-#[derive(ToSchema)]
-struct StageSummaryDoc {
-    /// The stage.
-    stage: Stage,
-    /// Evaluations it spent.
-    evaluations: u64,
-    /// Best error after it, percent.
-    best_error_percent: f64,
-}
-schema_as!(StageSummary, StageSummaryDoc, "StageSummary");
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn properties<T: PartialSchema>() -> Vec<String> {
-        let json = serde_json::to_value(T::schema()).unwrap();
-        let mut keys: Vec<String> = json["properties"].as_object().unwrap().keys().cloned().collect();
-        keys.sort();
-        keys
-    }
-
-    fn keys(v: impl Serialize) -> Vec<String> {
-        let mut keys: Vec<String> = serde_json::to_value(v).unwrap().as_object().unwrap().keys().cloned().collect();
-        keys.sort();
-        keys
-    }
-
-    #[test]
-    fn mirrors_match_the_core_types() {
-        let snapshot = Snapshot {
-            stage: Stage::Global,
-            evaluations: 1,
-            best_error_percent: 1.0,
-            best_params: vec![1.0],
-            elapsed_s: 0.1,
-        };
-        assert_eq!(properties::<Snapshot>(), keys(&snapshot));
-        let summary = StageSummary { stage: Stage::Polish, evaluations: 2, best_error_percent: 0.5 };
-        assert_eq!(properties::<StageSummary>(), keys(&summary));
-        for (stage, name) in [(Stage::Global, "global"), (Stage::Done, "done")] {
-            assert_eq!(serde_json::to_value(stage).unwrap(), name);
-        }
-        let stopped = serde_json::to_value(Stopped::EvaluationLimit).unwrap();
-        assert!(serde_json::to_string(&Stopped::schema()).unwrap().contains(stopped.as_str().unwrap()));
-    }
 }

@@ -25,7 +25,6 @@
 //! assert_eq!(result.rows.len(), 2);
 //! ```
 
-pub mod command;
 pub mod evidence;
 pub mod params;
 pub mod plot;

@@ -116,6 +116,7 @@ impl<'de> Deserialize<'de> for StudyParam {
     }
 }
 
+#[cfg(feature = "openapi")]
 impl utoipa::PartialSchema for StudyParam {
     fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
         utoipa::openapi::ObjectBuilder::new()
@@ -131,6 +132,7 @@ impl utoipa::PartialSchema for StudyParam {
     }
 }
 
+#[cfg(feature = "openapi")]
 impl utoipa::ToSchema for StudyParam {}
 
 /// A resolved study parameter.

@@ -8,7 +8,8 @@ use crate::study::spec::PlotSpec;
 pub const STUDY_RESULT_FORMAT: &str = "crashfit.study_result/1";
 
 /// Which kind of study ran.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum StudyKind {
     /// A cartesian grid.
@@ -20,7 +21,8 @@ pub enum StudyKind {
 }
 
 /// What a column holds.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum ColumnRole {
     /// A parameter the study set (or, in an evidence-uncertainty study, a fitted parameter).
@@ -32,7 +34,8 @@ pub enum ColumnRole {
 }
 
 /// One column of the result table.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Column {
     /// The CSV header: `param`, `param:vehicle`, `brake_factor:vehicle:wheel`, `output:vehicle`
     /// or `error_percent`.
@@ -44,7 +47,8 @@ pub struct Column {
 }
 
 /// Why the study stopped.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum StudyStopped {
     /// Every run finished.
@@ -57,7 +61,8 @@ pub enum StudyStopped {
 }
 
 /// A run that could not be simulated (its output cells are empty).
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct RunFailure {
     /// Run index (row).
     pub run: usize,
@@ -67,7 +72,8 @@ pub struct RunFailure {
 
 /// Statistics of one column over the completed runs that have a value in it. Percentiles
 /// interpolate linearly between order statistics (Hyndman–Fan type 7).
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ColumnSummary {
     /// Column name.
     pub column: String,
@@ -90,7 +96,8 @@ pub struct ColumnSummary {
 }
 
 /// How many draws of a normal distribution were clamped into the parameter's valid range.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ClampCount {
     /// Column of the parameter.
     pub column: String,
@@ -99,7 +106,8 @@ pub struct ClampCount {
 }
 
 /// A least-squares polynomial y = Σ c_k x^k over the completed runs.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct TrendResult {
     /// x column.
     pub x: String,
@@ -116,7 +124,8 @@ pub struct TrendResult {
 }
 
 /// One fitted parameter of the unperturbed fit (evidence-uncertainty studies).
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct NominalValue {
     /// Column of the parameter.
     pub column: String,
@@ -125,7 +134,8 @@ pub struct NominalValue {
 }
 
 /// The fit against the unperturbed evidence, with the refits' budget.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct NominalFit {
     /// Its error, percent.
     pub error_percent: f64,
@@ -134,7 +144,8 @@ pub struct NominalFit {
 }
 
 /// The result of a study (`crashfit.study_result/1`).
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct StudyResult {
     /// Always `crashfit.study_result/1`.
     pub format: &'static str,

@@ -28,7 +28,8 @@ pub enum StudyParam {
 }
 
 /// One grid axis: a parameter and the values it takes.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct GridAxisSpec {
     /// The parameter.
@@ -44,7 +45,8 @@ pub struct GridAxisSpec {
 }
 
 /// The distribution of a Monte Carlo draw.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum DistributionKind {
     /// Uniform on [`min`, `max`].
@@ -58,7 +60,8 @@ pub enum DistributionKind {
 
 /// One Monte Carlo draw: `{"param", "vehicle"?, "wheel"?, "distribution", "min"/"max" or
 /// "mean"/"sd" (truncated_normal: all four)}`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct DrawSpec {
     /// The parameter.
@@ -90,7 +93,8 @@ fn default_seed() -> u64 {
 }
 
 /// Monte Carlo: `runs` independent draws, run i's random stream derived from (`seed`, i).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct MonteCarloSpec {
     /// Number of runs, at least 1 and at most the configured maximum.
@@ -103,7 +107,8 @@ pub struct MonteCarloSpec {
 }
 
 /// How evidence is perturbed in an evidence-uncertainty study.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum PerturbationKind {
     /// Each coordinate (and heading) uniform within ± its tolerance.
@@ -115,7 +120,8 @@ pub enum PerturbationKind {
 }
 
 /// Refit the case N times against evidence perturbed within stated tolerances.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct EvidenceUncertaintySpec {
     /// Number of refits, at least 1 and at most the configured maximum.
@@ -148,7 +154,8 @@ pub struct EvidenceUncertaintySpec {
 }
 
 /// A per-run output of a study.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum OutputName {
     /// CG path length from impact to rest, m.
@@ -213,7 +220,8 @@ impl OutputName {
 }
 
 /// How a plot draws its data.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum PlotMode {
     /// Lines through the points of each series, in x order.
@@ -223,7 +231,8 @@ pub enum PlotMode {
 }
 
 /// Where a plot's legend sits.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum LegendPosition {
     /// Top left corner.
@@ -240,7 +249,8 @@ pub enum LegendPosition {
 /// What `crashfit study --plot` and `GET /v1/studies/{id}/plot.svg` draw. Every field is optional;
 /// the defaults are the first output against the first parameter, one series per value of the
 /// second grid parameter (grid: lines; otherwise a scatter).
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct PlotSpec {
     /// Title. Default: the study's name.
@@ -279,7 +289,8 @@ pub struct PlotSpec {
 }
 
 /// A least-squares polynomial trend y(x) over the completed runs.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct TrendSpec {
     /// Column of the independent variable.
@@ -292,7 +303,8 @@ pub struct TrendSpec {
 
 /// A whole study as submitted (`crashfit.study/1`): a base case and exactly one of `grid`,
 /// `monte_carlo` and `evidence_uncertainty`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct StudySpec {
     /// Must be `crashfit.study/1`.

@@ -3,8 +3,7 @@
 use std::path::Path;
 use std::process::ExitCode;
 
-use crate::analysis::command::{fail, read_input};
-use crate::cli::{EXIT_INTERNAL, EXIT_INVALID};
+use super::{fail, read_input, EXIT_INTERNAL, EXIT_INVALID};
 use crate::fit::Snapshot;
 use crate::study::{parse_study, render_svg, Study, StudyLimits};
 

@@ -1,6 +1,10 @@
-//! The `crashfit` command line: a thin shell over the library.
+//! The `crashfit` command line (feature `cli`): a thin shell over the library. Everything that
+//! only a terminal needs lives here: reading files, exit codes and progress bars.
 
-use std::path::PathBuf;
+mod analysis;
+mod study;
+
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
@@ -56,11 +60,14 @@ pub enum Command {
         plot: Option<PathBuf>,
     },
     /// Run the HTTP service (`/v1/simulate`, `/v1/fits`, `/docs`, ...) until SIGTERM or SIGINT.
+    #[cfg(feature = "service")]
     Serve(ServeArgs),
     /// Print the HTTP service's OpenAPI document on stdout (`api/openapi.json`).
+    #[cfg(feature = "service")]
     Openapi,
     /// Exit 0 when a `crashfit serve` at `--addr` answers `GET /healthz` with 200 (for container
     /// health checks, where no HTTP client is installed).
+    #[cfg(feature = "service")]
     Healthcheck {
         /// Address of the server.
         #[arg(long, default_value = "127.0.0.1:8080")]
@@ -69,6 +76,7 @@ pub enum Command {
 }
 
 /// Options of `crashfit serve`; the limits' defaults are [`crate::service::Limits::default`].
+#[cfg(feature = "service")]
 #[derive(Debug, clap::Args)]
 pub struct ServeArgs {
     /// Address to listen on. Loopback by default; `0.0.0.0:8080` exposes the service.
@@ -119,6 +127,7 @@ pub struct ServeArgs {
     pub max_study_time_s: f64,
 }
 
+#[cfg(feature = "service")]
 impl ServeArgs {
     /// The service configuration these options describe.
     pub fn config(&self) -> Result<crate::service::Config, String> {
@@ -155,7 +164,8 @@ pub const EXIT_INVALID: u8 = 1;
 /// Exit code for an internal failure.
 pub const EXIT_INTERNAL: u8 = 2;
 
-fn read_input(path: &PathBuf) -> Result<String, String> {
+/// The text of `path` (`-`: stdin), or why it cannot be read.
+fn read_input(path: &Path) -> Result<String, String> {
     if path.as_os_str() == "-" {
         let mut s = String::new();
         std::io::Read::read_to_string(&mut std::io::stdin(), &mut s).map_err(|e| format!("cannot read stdin: {e}"))?;
@@ -229,6 +239,7 @@ pub fn run(cli: Cli) -> ExitCode {
                 Err(e) => fail(EXIT_INTERNAL, &e.to_string()),
             }
         }
+        #[cfg(feature = "service")]
         Command::Serve(args) => {
             crate::service::init_tracing(args.log_format);
             let config = match args.config() {
@@ -240,16 +251,18 @@ pub fn run(cli: Cli) -> ExitCode {
                 Err(e) => fail(EXIT_INTERNAL, &crate::service::error::cause_chain(&e)),
             }
         }
+        #[cfg(feature = "service")]
         Command::Openapi => {
             print!("{}", crate::service::openapi_json());
             ExitCode::SUCCESS
         }
+        #[cfg(feature = "service")]
         Command::Healthcheck { addr } => match crate::service::healthcheck(addr, std::time::Duration::from_secs(3)) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => fail(EXIT_INVALID, &e),
         },
-        Command::Analyze { file } => crate::analysis::command::run(&file),
-        Command::Study { file, csv, plot } => crate::study::command::run(&file, csv, plot.as_deref()),
+        Command::Analyze { file } => analysis::run(&file),
+        Command::Study { file, csv, plot } => study::run(&file, csv, plot.as_deref()),
         Command::Check { case } => {
             let text = match read_input(&case) {
                 Ok(t) => t,
@@ -275,6 +288,7 @@ pub fn run(cli: Cli) -> ExitCode {
     }
 }
 
+/// Print `error: message` on stderr and return `code`.
 fn fail(code: u8, message: &str) -> ExitCode {
     eprintln!("error: {message}");
     ExitCode::from(code)
