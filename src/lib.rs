@@ -53,6 +53,7 @@ pub mod case;
 #[cfg(feature = "cli")]
 pub mod cli;
 pub mod collision;
+pub mod document;
 pub mod evidence;
 pub mod fit;
 pub mod geom;

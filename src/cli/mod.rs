@@ -9,8 +9,8 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-use crate::case::{parse_case, simulate_case, validate_spec, Case, CaseError};
-use crate::fit::FitProblem;
+use crate::case::{parse_case, simulate_case, Case, CaseError};
+use crate::fit::{validate_document, FitProblem};
 use crate::validate::Problems;
 
 /// crashfit: traffic-collision reconstruction.
@@ -273,7 +273,7 @@ pub fn run(cli: Cli) -> ExitCode {
                 Err(e) => return fail(EXIT_INVALID, &e.to_string()),
             };
             let mut problems = Problems::default();
-            validate_spec(&spec, &mut problems);
+            validate_document(&spec, &mut problems);
             if problems.is_empty() {
                 println!("ok: {} vehicle(s), no problems found", spec.vehicles.len());
                 ExitCode::SUCCESS

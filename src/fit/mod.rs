@@ -14,17 +14,19 @@ pub mod progress;
 pub mod search;
 pub mod space;
 
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
-use crate::case::{simulate_case, Case, CaseResult, CaseSpec};
+use crate::case::{simulate_case, validate_spec_with, Case, CaseResult};
+use crate::document::CaseSpec;
 use crate::evidence::{Evidence, Residual};
 use crate::motion::{Integrator, RunoutSettings};
 use crate::validate::Problems;
 
+pub use crate::document::{FitSpec, ParamKind, VarySpec};
 pub use objective::Objective;
 pub use progress::{ChannelProgress, Progress, Snapshot, Stage};
 pub use search::{search, Evaluated, SearchOutcome, SearchSettings, StageSummary, Stopped};
-pub use space::{ParamKind, ParameterSpace, VarySpec};
+pub use space::ParameterSpace;
 
 /// The fit report format identifier.
 pub const FIT_FORMAT: &str = "crashfit.fit/1";
@@ -57,70 +59,50 @@ pub fn search_tolerance_m(case: &Case) -> f64 {
     }
 }
 
-fn default_time_limit() -> f64 {
-    60.0
-}
-fn default_max_evaluations() -> u64 {
-    60_000
-}
-fn default_within() -> f64 {
-    0.5
+/// Check a case document's `fit` block against the rest of the document; `base` is its pointer
+/// (`/fit`).
+pub fn validate_fit(fit: &FitSpec, spec: &CaseSpec, base: &str, problems: &mut Problems) -> Option<ParameterSpace> {
+    problems.above(&format!("{base}/time_limit_s"), fit.time_limit_s, 0.0, MAX_TIME_LIMIT_S, "s");
+    if !(10..=10_000_000).contains(&fit.max_evaluations) {
+        problems.push(format!("{base}/max_evaluations"), "must lie in [10, 10000000]");
+    }
+    problems.above(&format!("{base}/near_optimal_within_percent"), fit.near_optimal_within_percent, 0.0, 100.0, "%");
+    let space = ParameterSpace::new(&fit.vary, spec, &format!("{base}/vary"), problems)?;
+    for (i, start) in fit.starts.iter().enumerate() {
+        if start.len() != space.dim() {
+            problems.push(format!("{base}/starts/{i}"), format!("needs {} values, one per vary entry", space.dim()));
+            continue;
+        }
+        for (j, (v, p)) in start.iter().zip(&space.params).enumerate() {
+            problems.range(&format!("{base}/starts/{i}/{j}"), *v, p.min, p.max, "");
+        }
+    }
+    Some(space)
 }
 
-/// The `fit` block of a case.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
-#[serde(deny_unknown_fields)]
-pub struct FitSpec {
-    /// The parameters to vary, with bounds in their own units. At least one.
-    pub vary: Vec<VarySpec>,
-    /// Seed of the search's random streams. Default 1.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub seed: Option<u64>,
-    /// Wall-clock limit, s. Default 60; valid (0, 3600].
-    #[serde(default = "default_time_limit")]
-    pub time_limit_s: f64,
-    /// Evaluation limit over all stages. Default 60,000; valid [10, 10⁷].
-    #[serde(default = "default_max_evaluations")]
-    pub max_evaluations: u64,
-    /// Margin of the near-optimal set above the best error, percentage points. Default 0.5;
-    /// valid (0, 100].
-    #[serde(default = "default_within")]
-    pub near_optimal_within_percent: f64,
-    /// Extra Nelder–Mead-only starting points, each a list of physical values in `vary` order.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub starts: Vec<Vec<f64>>,
-}
-
-impl FitSpec {
-    /// Check the block against its case; `base` is its pointer (`/fit`).
-    pub fn validate(&self, spec: &CaseSpec, base: &str, problems: &mut Problems) -> Option<ParameterSpace> {
-        problems.above(&format!("{base}/time_limit_s"), self.time_limit_s, 0.0, MAX_TIME_LIMIT_S, "s");
-        if !(10..=10_000_000).contains(&self.max_evaluations) {
-            problems.push(format!("{base}/max_evaluations"), "must lie in [10, 10000000]");
-        }
-        problems.above(
-            &format!("{base}/near_optimal_within_percent"),
-            self.near_optimal_within_percent,
-            0.0,
-            100.0,
-            "%",
-        );
-        let space = ParameterSpace::new(&self.vary, spec, &format!("{base}/vary"), problems)?;
-        for (i, start) in self.starts.iter().enumerate() {
-            if start.len() != space.dim() {
-                problems
-                    .push(format!("{base}/starts/{i}"), format!("needs {} values, one per vary entry", space.dim()));
-                continue;
-            }
-            for (j, (v, p)) in start.iter().zip(&space.params).enumerate() {
-                problems.range(&format!("{base}/starts/{i}/{j}"), *v, p.min, p.max, "");
-            }
-        }
-        Some(space)
+/// The `fit` block's checks, where [`crate::case::validate_spec_with`] places them.
+fn check_fit_block(spec: &CaseSpec, problems: &mut Problems) {
+    if let Some(fit) = &spec.fit {
+        validate_fit(fit, spec, "/fit", problems);
     }
 }
 
+/// Every value check of a whole case document, its `fit` block included (`crashfit check`);
+/// problems are appended with their JSON pointers.
+pub fn validate_document(spec: &CaseSpec, problems: &mut Problems) {
+    validate_spec_with(spec, problems, check_fit_block);
+}
+
+/// A case from its whole document: every block is checked, the `fit` block included (the fit is
+/// the layer that knows what that block means, so the conversion lives here rather than in
+/// [`crate::case`]).
+impl TryFrom<CaseSpec> for Case {
+    type Error = Problems;
+
+    fn try_from(spec: CaseSpec) -> Result<Self, Problems> {
+        Case::new(spec, check_fit_block)
+    }
+}
 /// One fitted parameter.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
@@ -259,7 +241,7 @@ impl FitProblem {
             problems.push("/fit", "a fit needs a fit block with vary entries");
             return Err(problems);
         };
-        let space = fit.validate(&case.spec, "/fit", &mut problems);
+        let space = validate_fit(&fit, &case.spec, "/fit", &mut problems);
         let evidence = case.evidence.clone();
         match (&evidence, space) {
             (Some(e), Some(space)) if !e.is_empty() && problems.is_empty() => {

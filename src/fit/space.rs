@@ -1,116 +1,14 @@
 //! The fit's parameter space: `fit.vary` entries, each mapped from x ∈ [0, 1] to
 //! p = min + x·(max − min); everything not varied keeps the case's value.
 
-use serde::{Deserialize, Serialize};
-
-use crate::case::{Case, CaseSpec, ImpulseRatioSpec};
+use crate::case::Case;
 use crate::collision::{BrachRatio, CollisionModel};
+use crate::document::{CaseSpec, ImpulseRatioSpec};
+use crate::document::{ParamKind, VarySpec};
 use crate::geom::{perp, unit};
 use crate::motion::SteeringProgramme;
 use crate::validate::Problems;
 use crate::vehicle::Wheel;
-
-/// Which quantity a `fit.vary` entry varies.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
-#[serde(rename_all = "snake_case")]
-pub enum ParamKind {
-    /// Pre-impact CG speed of a vehicle, m/s (run-out case: post-impact speed).
-    SpeedMps,
-    /// Direction of a vehicle's CG velocity, degrees CCW from +X (absolute bounds).
-    CourseDeg,
-    /// A vehicle's yaw rate at impact, deg/s (absolute bounds).
-    YawRateDps,
-    /// Restitution e.
-    Restitution,
-    /// Impulse ratio: the Kudlich–Slibar bound µ, Brach's signed µ_B, or Brach's fraction of
-    /// critical, whichever the case uses.
-    ImpulseRatio,
-    /// Shift of the impulse point along the nominal contact tangent (n̂ rotated 90° CCW), m.
-    CollisionPointOffsetM,
-    /// Direction of the contact normal, degrees CCW from +X (absolute bounds).
-    NormalDeg,
-    /// Final angle of a vehicle's steering-wheel programme, degrees (shape kept; a case without a
-    /// programme gets the ramp [(0, 0), (0.25 s, A)]).
-    SteeringWheelDeg,
-    /// Time of the programme's last point, s (shape scaled in time).
-    SteeringRiseS,
-    /// Brake factor of one wheel of a vehicle.
-    BrakeFactor,
-}
-
-impl ParamKind {
-    /// Every kind, in declaration order.
-    pub const ALL: [ParamKind; 10] = [
-        ParamKind::SpeedMps,
-        ParamKind::CourseDeg,
-        ParamKind::YawRateDps,
-        ParamKind::Restitution,
-        ParamKind::ImpulseRatio,
-        ParamKind::CollisionPointOffsetM,
-        ParamKind::NormalDeg,
-        ParamKind::SteeringWheelDeg,
-        ParamKind::SteeringRiseS,
-        ParamKind::BrakeFactor,
-    ];
-
-    /// The kind with this JSON name.
-    pub fn from_name(name: &str) -> Option<Self> {
-        Self::ALL.into_iter().find(|k| k.name() == name)
-    }
-
-    /// The JSON name.
-    pub fn name(self) -> &'static str {
-        match self {
-            ParamKind::SpeedMps => "speed_mps",
-            ParamKind::CourseDeg => "course_deg",
-            ParamKind::YawRateDps => "yaw_rate_dps",
-            ParamKind::Restitution => "restitution",
-            ParamKind::ImpulseRatio => "impulse_ratio",
-            ParamKind::CollisionPointOffsetM => "collision_point_offset_m",
-            ParamKind::NormalDeg => "normal_deg",
-            ParamKind::SteeringWheelDeg => "steering_wheel_deg",
-            ParamKind::SteeringRiseS => "steering_rise_s",
-            ParamKind::BrakeFactor => "brake_factor",
-        }
-    }
-
-    /// True when an entry names a `vehicle`.
-    pub fn per_vehicle(self) -> bool {
-        matches!(
-            self,
-            ParamKind::SpeedMps
-                | ParamKind::CourseDeg
-                | ParamKind::YawRateDps
-                | ParamKind::SteeringWheelDeg
-                | ParamKind::SteeringRiseS
-                | ParamKind::BrakeFactor
-        )
-    }
-
-    /// True when the parameter belongs to the collision, so the case needs a `collision` block.
-    pub fn needs_collision(self) -> bool {
-        matches!(
-            self,
-            ParamKind::Restitution | ParamKind::ImpulseRatio | ParamKind::CollisionPointOffsetM | ParamKind::NormalDeg
-        )
-    }
-
-    /// The widest bounds accepted, in the parameter's unit.
-    pub fn limits(self) -> (f64, f64) {
-        match self {
-            ParamKind::SpeedMps => (0.0, 100.0),
-            ParamKind::CourseDeg | ParamKind::NormalDeg => (-3600.0, 3600.0),
-            ParamKind::YawRateDps => (-3600.0, 3600.0),
-            ParamKind::Restitution => (0.0, 1.0),
-            ParamKind::ImpulseRatio => (-5.0, 5.0),
-            ParamKind::CollisionPointOffsetM => (-5.0, 5.0),
-            ParamKind::SteeringWheelDeg => (-1080.0, 1080.0),
-            ParamKind::SteeringRiseS => (0.01, 5.0),
-            ParamKind::BrakeFactor => (0.0, 1.0),
-        }
-    }
-}
 
 /// What resolving a parameter entry (`param`, `vehicle`, `wheel`) against a case needs to know
 /// about its kind; shared by `fit.vary` and the study parameters built on [`ParamKind`].
@@ -181,25 +79,6 @@ pub fn resolve_entry(
         problems.push(format!("{base}/param"), format!("{} needs a collision block", kind.name()));
     }
     (problems.0.len() == before).then_some(index)
-}
-
-/// One `fit.vary` entry.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
-#[serde(deny_unknown_fields)]
-pub struct VarySpec {
-    /// The parameter.
-    pub param: ParamKind,
-    /// Vehicle id, for per-vehicle parameters.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub vehicle: Option<String>,
-    /// Wheel, for `brake_factor`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub wheel: Option<Wheel>,
-    /// Lower bound, in the parameter's unit.
-    pub min: f64,
-    /// Upper bound, in the parameter's unit; must exceed `min`.
-    pub max: f64,
 }
 
 /// One resolved, validated parameter.

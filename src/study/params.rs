@@ -9,8 +9,9 @@ use std::sync::OnceLock;
 
 use serde::{Deserialize, Serialize};
 
-use crate::case::{Case, CaseSpec, ImpulseRatioSpec};
-use crate::fit::space::{resolve_entry, Param, ParamKind, ParamTarget, ParameterSpace};
+use crate::case::Case;
+use crate::document::{CaseSpec, ImpulseRatioSpec, ParamKind};
+use crate::fit::space::{resolve_entry, Param, ParamTarget, ParameterSpace};
 use crate::motion::VehicleModel;
 use crate::study::spec::StudyParam;
 use crate::validate::Problems;

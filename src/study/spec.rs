@@ -2,8 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::case::CaseSpec;
-use crate::fit::space::ParamKind;
+use crate::document::{CaseSpec, ParamKind};
 use crate::vehicle::Wheel;
 
 /// The study document format identifier.

@@ -1,0 +1,162 @@
+//! The `fit` block of a case document (`crashfit fit`, `POST /v1/fits`): which parameters to vary
+//! and the search's limits. [`crate::fit::validate_fit`] checks it against its case.
+
+use serde::{Deserialize, Serialize};
+
+use crate::vehicle::Wheel;
+
+fn default_time_limit() -> f64 {
+    60.0
+}
+fn default_max_evaluations() -> u64 {
+    60_000
+}
+fn default_within() -> f64 {
+    0.5
+}
+
+/// The `fit` block of a case.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct FitSpec {
+    /// The parameters to vary, with bounds in their own units. At least one.
+    pub vary: Vec<VarySpec>,
+    /// Seed of the search's random streams. Default 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seed: Option<u64>,
+    /// Wall-clock limit, s. Default 60; valid (0, 3600].
+    #[serde(default = "default_time_limit")]
+    pub time_limit_s: f64,
+    /// Evaluation limit over all stages. Default 60,000; valid [10, 10⁷].
+    #[serde(default = "default_max_evaluations")]
+    pub max_evaluations: u64,
+    /// Margin of the near-optimal set above the best error, percentage points. Default 0.5;
+    /// valid (0, 100].
+    #[serde(default = "default_within")]
+    pub near_optimal_within_percent: f64,
+    /// Extra Nelder–Mead-only starting points, each a list of physical values in `vary` order.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub starts: Vec<Vec<f64>>,
+}
+
+/// Which quantity a `fit.vary` entry varies.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum ParamKind {
+    /// Pre-impact CG speed of a vehicle, m/s (run-out case: post-impact speed).
+    SpeedMps,
+    /// Direction of a vehicle's CG velocity, degrees CCW from +X (absolute bounds).
+    CourseDeg,
+    /// A vehicle's yaw rate at impact, deg/s (absolute bounds).
+    YawRateDps,
+    /// Restitution e.
+    Restitution,
+    /// Impulse ratio: the Kudlich–Slibar bound µ, Brach's signed µ_B, or Brach's fraction of
+    /// critical, whichever the case uses.
+    ImpulseRatio,
+    /// Shift of the impulse point along the nominal contact tangent (n̂ rotated 90° CCW), m.
+    CollisionPointOffsetM,
+    /// Direction of the contact normal, degrees CCW from +X (absolute bounds).
+    NormalDeg,
+    /// Final angle of a vehicle's steering-wheel programme, degrees (shape kept; a case without a
+    /// programme gets the ramp [(0, 0), (0.25 s, A)]).
+    SteeringWheelDeg,
+    /// Time of the programme's last point, s (shape scaled in time).
+    SteeringRiseS,
+    /// Brake factor of one wheel of a vehicle.
+    BrakeFactor,
+}
+
+impl ParamKind {
+    /// Every kind, in declaration order.
+    pub const ALL: [ParamKind; 10] = [
+        ParamKind::SpeedMps,
+        ParamKind::CourseDeg,
+        ParamKind::YawRateDps,
+        ParamKind::Restitution,
+        ParamKind::ImpulseRatio,
+        ParamKind::CollisionPointOffsetM,
+        ParamKind::NormalDeg,
+        ParamKind::SteeringWheelDeg,
+        ParamKind::SteeringRiseS,
+        ParamKind::BrakeFactor,
+    ];
+
+    /// The kind with this JSON name.
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.name() == name)
+    }
+
+    /// The JSON name.
+    pub fn name(self) -> &'static str {
+        match self {
+            ParamKind::SpeedMps => "speed_mps",
+            ParamKind::CourseDeg => "course_deg",
+            ParamKind::YawRateDps => "yaw_rate_dps",
+            ParamKind::Restitution => "restitution",
+            ParamKind::ImpulseRatio => "impulse_ratio",
+            ParamKind::CollisionPointOffsetM => "collision_point_offset_m",
+            ParamKind::NormalDeg => "normal_deg",
+            ParamKind::SteeringWheelDeg => "steering_wheel_deg",
+            ParamKind::SteeringRiseS => "steering_rise_s",
+            ParamKind::BrakeFactor => "brake_factor",
+        }
+    }
+
+    /// True when an entry names a `vehicle`.
+    pub fn per_vehicle(self) -> bool {
+        matches!(
+            self,
+            ParamKind::SpeedMps
+                | ParamKind::CourseDeg
+                | ParamKind::YawRateDps
+                | ParamKind::SteeringWheelDeg
+                | ParamKind::SteeringRiseS
+                | ParamKind::BrakeFactor
+        )
+    }
+
+    /// True when the parameter belongs to the collision, so the case needs a `collision` block.
+    pub fn needs_collision(self) -> bool {
+        matches!(
+            self,
+            ParamKind::Restitution | ParamKind::ImpulseRatio | ParamKind::CollisionPointOffsetM | ParamKind::NormalDeg
+        )
+    }
+
+    /// The widest bounds accepted, in the parameter's unit.
+    pub fn limits(self) -> (f64, f64) {
+        match self {
+            ParamKind::SpeedMps => (0.0, 100.0),
+            ParamKind::CourseDeg | ParamKind::NormalDeg => (-3600.0, 3600.0),
+            ParamKind::YawRateDps => (-3600.0, 3600.0),
+            ParamKind::Restitution => (0.0, 1.0),
+            ParamKind::ImpulseRatio => (-5.0, 5.0),
+            ParamKind::CollisionPointOffsetM => (-5.0, 5.0),
+            ParamKind::SteeringWheelDeg => (-1080.0, 1080.0),
+            ParamKind::SteeringRiseS => (0.01, 5.0),
+            ParamKind::BrakeFactor => (0.0, 1.0),
+        }
+    }
+}
+
+/// One `fit.vary` entry.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct VarySpec {
+    /// The parameter.
+    pub param: ParamKind,
+    /// Vehicle id, for per-vehicle parameters.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub vehicle: Option<String>,
+    /// Wheel, for `brake_factor`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wheel: Option<Wheel>,
+    /// Lower bound, in the parameter's unit.
+    pub min: f64,
+    /// Upper bound, in the parameter's unit; must exceed `min`.
+    pub max: f64,
+}
