@@ -9,8 +9,9 @@ use std::sync::OnceLock;
 
 use serde::{Deserialize, Serialize};
 
-use crate::case::{Case, CaseSpec, ImpulseRatioSpec};
-use crate::fit::space::{resolve_entry, Param, ParamKind, ParamTarget, ParameterSpace};
+use crate::case::Case;
+use crate::document::{CaseSpec, ImpulseRatioSpec, ParamKind};
+use crate::fit::space::{resolve_entry, Param, ParamTarget, ParameterSpace};
 use crate::motion::VehicleModel;
 use crate::study::spec::StudyParam;
 use crate::validate::Problems;
@@ -116,6 +117,7 @@ impl<'de> Deserialize<'de> for StudyParam {
     }
 }
 
+#[cfg(feature = "openapi")]
 impl utoipa::PartialSchema for StudyParam {
     fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
         utoipa::openapi::ObjectBuilder::new()
@@ -131,6 +133,7 @@ impl utoipa::PartialSchema for StudyParam {
     }
 }
 
+#[cfg(feature = "openapi")]
 impl utoipa::ToSchema for StudyParam {}
 
 /// A resolved study parameter.
