@@ -145,9 +145,7 @@ mod tests {
 
     #[test]
     fn the_server_caps_narrow_the_fit_budget() {
-        let mut limits = Limits::default();
-        limits.max_fit_evaluations = 5_000;
-        limits.max_fit_time_s = 30.0;
+        let mut limits = Limits { max_fit_evaluations: 5_000, max_fit_time_s: 30.0, ..Limits::default() };
         let doc = limits_doc(&limits);
         assert_eq!((doc.fit.max_evaluations.min, doc.fit.max_evaluations.max), (10.0, 5_000.0));
         assert_eq!(doc.fit.max_evaluations.default, Some(60_000.0));
