@@ -90,7 +90,7 @@ fn pure_lateral_vectors() {
 #[test]
 fn combined_vectors() {
     // (s_x, s_y), s_N, |F|/F_z, F_x/F_z, F_y/F_z.
-    let cases: [((f64, f64), f64, f64, f64, f64); 5] = [
+    let cases = [
         ((0.05, 0.05), 0.0707, 0.8137, 0.5754, 0.5754),
         ((0.1, 0.1), 0.1415, 0.9836, 0.6955, 0.6955),
         ((0.2, 0.05), 0.2084, 1.0364, 1.0054, 0.2514),
@@ -101,7 +101,7 @@ fn combined_vectors() {
     for ((sx, sy), s_n, mag, fx_w, fy_w) in cases {
         let c = tm().at_load(fz, MU).combined(sx, sy);
         // s_N is tabulated to 4 significant digits: relative tolerance.
-        assert_abs_diff_eq!(c.s_n, s_n, epsilon = 2e-4 * s_n.max(1.0));
+        assert_abs_diff_eq!(c.s_n, s_n, epsilon = 2e-4 * f64::max(s_n, 1.0));
         assert_abs_diff_eq!(c.magnitude_n / fz, mag, epsilon = 2e-4);
         assert_abs_diff_eq!(c.fx_n / fz, fx_w, epsilon = 2e-4);
         assert_abs_diff_eq!(c.fy_n / fz, fy_w, epsilon = 2e-4);
