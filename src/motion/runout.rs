@@ -164,9 +164,9 @@ pub enum RunoutError {
 /// Simulate one vehicle from its post-impact state to rest or t_max.
 ///
 /// Pure function of its arguments; `buffers` only receives the trajectory and wheel paths. Each
-/// accepted step is taken by the integrator's stepper ([`rk4_step`] or [`AdaptiveStepper`]);
-/// sampling ([`TrajectorySampler`], [`PathRecorder`]) and the rest rule ([`RestDetector`]) are
-/// the same for both.
+/// accepted step is taken by the integrator's stepper (`rk4_step` or `AdaptiveStepper`);
+/// sampling (`TrajectorySampler`, `PathRecorder`) and the rest rule (`RestDetector`) are the
+/// same for both.
 pub fn simulate_runout(
     vehicle: &VehicleModel,
     friction: f64,
