@@ -54,8 +54,7 @@ impl Objective<'_> {
     /// the error, is returned instead. The global stage passes a threshold above which a trial
     /// can neither be selected nor enter the near-optimal set, so only the work is saved.
     pub fn error_percent_above(&self, x: &[f64], threshold: f64) -> f64 {
-        let mut case = self.space.apply(self.base, &self.space.values(x));
-        case.settings = self.search;
+        let case = self.space.apply(self.base, &self.space.values(x));
         SCRATCH.with(|cell| {
             let Scratch { trial: buffers, evidence: scratch } = &mut *cell.borrow_mut();
             let n = case.motions.len();
