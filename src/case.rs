@@ -47,36 +47,7 @@ pub enum CaseError {
 
 /// Parse a case from JSON text. Schema errors name the JSON pointer of the bad field.
 pub fn parse_case(text: &str) -> Result<CaseSpec, CaseError> {
-    let de = &mut serde_json::Deserializer::from_str(text);
-    serde_path_to_error::deserialize(de).map_err(|e| {
-        let pointer = json_pointer(e.path(), &e.inner().to_string());
-        CaseError::Malformed(format!("{pointer}: {}", e.inner()))
-    })
-}
-
-/// JSON pointer for a serde path; an unknown key is appended so the pointer names it.
-fn json_pointer(path: &serde_path_to_error::Path, message: &str) -> String {
-    use serde_path_to_error::Segment;
-    let mut out = String::new();
-    for seg in path.iter() {
-        match seg {
-            Segment::Seq { index } => out.push_str(&format!("/{index}")),
-            Segment::Map { key } => out.push_str(&format!("/{}", key.replace('~', "~0").replace('/', "~1"))),
-            Segment::Enum { .. } | Segment::Unknown => {}
-        }
-    }
-    if let Some(rest) = message.strip_prefix("unknown field `") {
-        if let Some(key) = rest.split('`').next() {
-            if !out.ends_with(&format!("/{key}")) {
-                out.push('/');
-                out.push_str(key);
-            }
-        }
-    }
-    if out.is_empty() {
-        out.push('/');
-    }
-    out
+    crate::validate::parse_json(text).map_err(|problems| CaseError::Malformed(problems.to_string()))
 }
 
 /// A vehicle's motion inputs, validated and in SI.

@@ -1,6 +1,10 @@
-//! Input problems, each naming the JSON pointer (RFC 6901) of the offending field.
+//! Input problems, each naming the JSON pointer (RFC 6901) of the offending field, and the strict
+//! JSON parsing every document goes through ([`parse_json`], [`from_value_collecting`]): a schema
+//! error names the pointer of the bad field.
 
+use serde::de::DeserializeOwned;
 use serde::Serialize;
+use serde_json::Value;
 
 /// One invalid field: where it is and what is wrong with it.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize)]
@@ -83,3 +87,126 @@ impl std::fmt::Display for Problems {
 }
 
 impl std::error::Error for Problems {}
+
+/// Parse `text` as `T`; a syntax or schema error becomes one problem at the pointer of the bad
+/// field (an unknown key is appended so that the pointer names it). The CLI's and the core's entry
+/// point for every document.
+pub fn parse_json<T: DeserializeOwned>(text: &str) -> Result<T, Problems> {
+    let de = &mut serde_json::Deserializer::from_str(text);
+    serde_path_to_error::deserialize(de).map_err(|e| one_problem(e.path(), e.inner().to_string()))
+}
+
+fn one_problem(path: &serde_path_to_error::Path, message: String) -> Problems {
+    let mut problems = Problems::default();
+    problems.push(pointer_of(path, &message).0, message);
+    problems
+}
+
+/// Deserialize an already-decoded JSON document as `T` (the service's entry point), naming
+/// pointers as [`parse_json`] does. Unknown keys are dropped and reported together with whatever
+/// else is wrong, so that one answer names them all: `Ok` holds the document and the unknown-key
+/// problems (empty when there were none); any other schema error, or more than `max_problems`
+/// problems, ends the walk with `Err` of every problem found.
+pub fn from_value_collecting<T: DeserializeOwned>(
+    mut value: Value,
+    max_problems: usize,
+) -> Result<(T, Problems), Problems> {
+    let mut problems = Problems::default();
+    loop {
+        match serde_path_to_error::deserialize::<_, T>(&value) {
+            Ok(doc) => return Ok((doc, problems)),
+            Err(e) => {
+                let (pointer, unknown_key) = pointer_of(e.path(), &e.inner().to_string());
+                problems.push(pointer.clone(), e.inner().to_string());
+                // An unknown key can be dropped and the rest checked, so one answer names them all
+                // (and the value problems behind them); any other schema error ends the walk.
+                let removed = unknown_key.is_some_and(|key| remove_key(&mut value, &pointer, &key));
+                if !removed || problems.0.len() >= max_problems {
+                    return Err(problems);
+                }
+            }
+        }
+    }
+}
+
+/// JSON pointer (RFC 6901) of a serde path, and the unknown key the message names, if any. The
+/// pointer names the unknown key itself (appended when the path stops at its object).
+pub fn pointer_of(path: &serde_path_to_error::Path, message: &str) -> (String, Option<String>) {
+    use serde_path_to_error::Segment;
+    let mut out = String::new();
+    for seg in path.iter() {
+        match seg {
+            Segment::Seq { index } => out.push_str(&format!("/{index}")),
+            Segment::Map { key } => {
+                out.push('/');
+                out.push_str(&escape(key));
+            }
+            Segment::Enum { .. } | Segment::Unknown => {}
+        }
+    }
+    let unknown = message.strip_prefix("unknown field `").and_then(|rest| rest.split('`').next()).map(String::from);
+    if let Some(key) = &unknown {
+        let tail = format!("/{}", escape(key));
+        if !out.ends_with(&tail) {
+            out.push_str(&tail);
+        }
+    }
+    if out.is_empty() {
+        out.push('/');
+    }
+    (out, unknown)
+}
+
+/// RFC 6901 escaping of one reference token.
+fn escape(key: &str) -> String {
+    key.replace('~', "~0").replace('/', "~1")
+}
+
+/// Remove `key` from the object at `pointer` (which names the key) or at its parent.
+fn remove_key(value: &mut Value, pointer: &str, key: &str) -> bool {
+    let parent = pointer.rsplit_once('/').map(|(p, _)| p).unwrap_or("");
+    for at in [parent, pointer] {
+        if let Some(obj) = value.pointer_mut(at).and_then(Value::as_object_mut) {
+            if obj.remove(key).is_some() {
+                return true;
+            }
+        }
+    }
+    false
+}
+
+/// Prefix every pointer in `problems` with `base` (e.g. `/drag_factor`).
+pub fn prefixed(problems: Problems, base: &str) -> Problems {
+    Problems(
+        problems
+            .0
+            .into_iter()
+            .map(|mut p| {
+                p.pointer = if p.pointer == "/" { base.to_string() } else { format!("{base}{}", p.pointer) };
+                p
+            })
+            .collect(),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::document::CaseSpec;
+
+    #[test]
+    fn pointer_names_unknown_key_once() {
+        let v: Value = serde_json::json!({"format": "crashfit.case/1", "bogus": 1});
+        let e = serde_path_to_error::deserialize::<_, CaseSpec>(&v).unwrap_err();
+        let (pointer, key) = pointer_of(e.path(), &e.inner().to_string());
+        assert_eq!(pointer, "/bogus");
+        assert_eq!(key.as_deref(), Some("bogus"));
+    }
+
+    #[test]
+    fn pointer_escapes_an_unknown_key_once() {
+        let v: Value = serde_json::json!({"format": "crashfit.case/1", "a/b~c": 1});
+        let e = serde_path_to_error::deserialize::<_, CaseSpec>(&v).unwrap_err();
+        assert_eq!(pointer_of(e.path(), &e.inner().to_string()).0, "/a~1b~0c");
+    }
+}

@@ -11,11 +11,10 @@ use crate::analysis::equations::{
     chain_start_speeds, crash_tire_friction, drag_factor_from_speeds, drag_factor_terms, energy_balance,
     energy_balance_start_speed, load_weighted_friction, segment_start_speed, SegmentMotion, TireTravel,
 };
-use crate::analysis::json::prefixed;
 use crate::units::{
     mps_to_kmh, mps_to_mph, G, J_PER_FTLBF, KGM2_PER_LBFFTS2, KG_PER_LB, MPS_PER_MPH, M_PER_FT, N_PER_LBF,
 };
-use crate::validate::Problems;
+use crate::validate::{prefixed, Problems};
 use crate::vehicle::Wheel;
 
 /// The analysis document format identifier.

@@ -31,7 +31,6 @@
 
 pub mod dto;
 pub mod equations;
-pub mod json;
 
 pub use dto::{
     analyze, drag_factor, segment_speeds, AnalysisRequest, AnalysisResponse, DragFactorRequest, DragFactorResponse,
@@ -44,6 +43,6 @@ use crate::validate::Problems;
 
 /// Parse and answer a `crashfit.analysis/1` document given as JSON text.
 pub fn analyze_json(text: &str) -> Result<AnalysisResponse, Problems> {
-    let req: AnalysisRequest = json::parse_json(text)?;
+    let req: AnalysisRequest = crate::validate::parse_json(text)?;
     analyze(&req)
 }

@@ -10,7 +10,7 @@ use serde::de::DeserializeOwned;
 use serde_json::Value;
 
 use crate::case::{Case, CaseSpec};
-use crate::validate::Problems;
+use crate::validate::{from_value_collecting, pointer_of, Problems};
 
 use super::error::ApiError;
 use super::AppState;
@@ -54,23 +54,9 @@ pub fn parse_document<T: DeserializeOwned>(bytes: &[u8]) -> Result<(T, Problems,
         let (line, column) = line_column(bytes, e.valid_up_to());
         ApiError::MalformedJson { detail: "the body is not UTF-8".into(), line, column }
     })?;
-    let mut value: Value = serde_json::from_str(text).map_err(|e| syntax_error::<T>(text, e))?;
-    let mut problems = Problems::default();
-    loop {
-        match serde_path_to_error::deserialize::<_, T>(&value) {
-            Ok(doc) => return Ok((doc, problems, text.to_string())),
-            Err(e) => {
-                let (pointer, unknown_key) = pointer_of(e.path(), &e.inner().to_string());
-                problems.push(pointer.clone(), e.inner().to_string());
-                // An unknown key can be dropped and the rest checked, so one answer names them all
-                // (and the value problems behind them); any other schema error ends the walk.
-                let removed = unknown_key.is_some_and(|key| remove_key(&mut value, &pointer, &key));
-                if !removed || problems.0.len() >= MAX_SCHEMA_PROBLEMS {
-                    return Err(ApiError::Invalid(problems));
-                }
-            }
-        }
-    }
+    let value: Value = serde_json::from_str(text).map_err(|e| syntax_error::<T>(text, e))?;
+    let (doc, problems) = from_value_collecting::<T>(value, MAX_SCHEMA_PROBLEMS).map_err(ApiError::Invalid)?;
+    Ok((doc, problems, text.to_string()))
 }
 
 /// Parse a document and validate it with `check` (which adds its problems to the schema's);
@@ -125,63 +111,9 @@ fn line_column(bytes: &[u8], offset: usize) -> (usize, usize) {
     (line, column)
 }
 
-/// JSON pointer (RFC 6901) of a serde path, and the unknown key the message names, if any. The
-/// pointer names the unknown key itself, like `crashfit check` does.
-fn pointer_of(path: &serde_path_to_error::Path, message: &str) -> (String, Option<String>) {
-    use serde_path_to_error::Segment;
-    let mut out = String::new();
-    for seg in path.iter() {
-        match seg {
-            Segment::Seq { index } => out.push_str(&format!("/{index}")),
-            Segment::Map { key } => {
-                out.push('/');
-                out.push_str(&escape(key));
-            }
-            Segment::Enum { .. } | Segment::Unknown => {}
-        }
-    }
-    let unknown = message.strip_prefix("unknown field `").and_then(|rest| rest.split('`').next()).map(String::from);
-    if let Some(key) = &unknown {
-        let tail = format!("/{}", escape(key));
-        if !out.ends_with(&tail) {
-            out.push_str(&tail);
-        }
-    }
-    if out.is_empty() {
-        out.push('/');
-    }
-    (out, unknown)
-}
-
-fn escape(key: &str) -> String {
-    key.replace('~', "~0").replace('/', "~1")
-}
-
-/// Remove `key` from the object at `pointer` (which names the key) or at its parent.
-fn remove_key(value: &mut Value, pointer: &str, key: &str) -> bool {
-    let parent = pointer.rsplit_once('/').map(|(p, _)| p).unwrap_or("");
-    for at in [parent, pointer] {
-        if let Some(obj) = value.pointer_mut(at).and_then(Value::as_object_mut) {
-            if obj.remove(key).is_some() {
-                return true;
-            }
-        }
-    }
-    false
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn pointer_names_unknown_key_once() {
-        let v: Value = serde_json::json!({"format": "crashfit.case/1", "bogus": 1});
-        let e = serde_path_to_error::deserialize::<_, CaseSpec>(&v).unwrap_err();
-        let (pointer, key) = pointer_of(e.path(), &e.inner().to_string());
-        assert_eq!(pointer, "/bogus");
-        assert_eq!(key.as_deref(), Some("bogus"));
-    }
 
     #[test]
     fn line_column_counts_from_one() {

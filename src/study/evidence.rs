@@ -15,16 +15,15 @@ use std::time::{Duration, Instant};
 
 use rayon::prelude::*;
 
-use crate::analysis::json::prefixed;
 use crate::case::Case;
-use crate::evidence::EvidenceSpec;
+use crate::document::EvidenceSpec;
 use crate::fit::search::stream_rng;
 use crate::fit::{FitProblem, FitReport, Progress, SearchSettings, Snapshot, Stage, Stopped, MAX_TIME_LIMIT_S};
 use crate::study::result::{self, Column, ColumnRole, NominalFit, NominalValue, RunFailure, StudyKind, StudyResult};
 use crate::study::result::{StudyStopped, STUDY_RESULT_FORMAT};
 use crate::study::spec::{EvidenceUncertaintySpec, PerturbationKind};
 use crate::study::{sample, StudyLimits, REPORT_INTERVAL_S};
-use crate::validate::Problems;
+use crate::validate::{prefixed, Problems};
 
 /// Random-stream tag of evidence perturbations and refit seeds.
 pub const EVIDENCE_STREAM: u64 = 0x4555;

@@ -37,7 +37,6 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
-use crate::analysis::json::{parse_json, prefixed};
 use crate::case::{apply_collision, Case};
 use crate::evidence::{EvidenceScratch, SimulatedVehicle};
 use crate::fit::progress::{Progress, Snapshot, Stage};
@@ -45,7 +44,7 @@ use crate::geom::Vec2;
 use crate::motion::model::idx;
 use crate::motion::{simulate_runout, InitialState, RunoutBuffers, RunoutSummary, VehicleModel};
 use crate::units::G;
-use crate::validate::Problems;
+use crate::validate::{parse_json, prefixed, Problems};
 
 pub use params::{Applier, ResolvedParam};
 pub use plot::{render_svg, PlotError};
