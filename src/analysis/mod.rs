@@ -2,8 +2,9 @@
 //! friction, Eq. (2) segment speeds chained backwards, Eq. (3) the energy balance with per-tyre
 //! distances, loads and yaw rates, and Eq. (4)/(5) the drag factor and its two terms.
 //!
-//! [`equations`] holds the pure SI functions; [`drag_factor`], [`segment_speeds`] and [`analyze`]
-//! validate the JSON requests (`crashfit analyze FILE.json`, `POST /v1/analysis/drag-factor`,
+//! [`equations`] holds the pure SI functions and [`dto`] the request and response documents;
+//! [`drag_factor`], [`segment_speeds`] and [`analyze`] (in [`answer`]) validate the JSON requests
+//! (`crashfit analyze FILE.json`, `POST /v1/analysis/drag-factor`,
 //! `POST /v1/analysis/segment-speeds`) and answer them.
 //!
 //! ## Example: the paper's spin check
@@ -29,14 +30,15 @@
 //! assert!(answer.drag_factor < 0.5);
 //! ```
 
+pub mod answer;
 pub mod dto;
 pub mod equations;
 
+pub use answer::{analyze, drag_factor, segment_speeds};
 pub use dto::{
-    analyze, drag_factor, segment_speeds, AnalysisRequest, AnalysisResponse, DragFactorRequest, DragFactorResponse,
-    DragFactorTermsOut, FrictionMethod, FrictionOut, KineticEnergyChangeOut, SegmentInput, SegmentOut,
-    SegmentSpeedsRequest, SegmentSpeedsResponse, SpeedSource, TireInput, TireWorkOut, ANALYSIS_FORMAT,
-    ANALYSIS_RESULT_FORMAT,
+    AnalysisRequest, AnalysisResponse, DragFactorRequest, DragFactorResponse, DragFactorTermsOut, FrictionMethod,
+    FrictionOut, KineticEnergyChangeOut, SegmentInput, SegmentOut, SegmentSpeedsRequest, SegmentSpeedsResponse,
+    SpeedSource, TireInput, TireWorkOut, ANALYSIS_FORMAT, ANALYSIS_RESULT_FORMAT,
 };
 
 use crate::validate::Problems;
