@@ -103,6 +103,7 @@ impl TryFrom<CaseSpec> for Case {
         Case::new(spec, check_fit_block)
     }
 }
+
 /// One fitted parameter.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
