@@ -37,13 +37,12 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
-use crate::analysis::json::{parse_json, prefixed};
 use crate::case::Case;
 use crate::evidence::EvidenceScratch;
 use crate::fit::progress::{Progress, Snapshot, Stage};
 use crate::motion::{RunoutSummary, VehicleModel};
 use crate::pipeline::{simulate_trial, TrialBuffers, TrialError};
-use crate::validate::Problems;
+use crate::validate::{parse_json, prefixed, Problems};
 
 pub use params::{Applier, ResolvedParam};
 pub use plot::{render_svg, PlotError};
