@@ -6,11 +6,12 @@
 //! advanced, so a change to how they move after impact (secondary contacts between the vehicles,
 //! say) is made once.
 
+use std::cell::RefCell;
 use std::ops::ControlFlow;
 
 use crate::case::{Case, CollisionSetup, VehicleMotion};
 use crate::collision::{collide, Body, CollisionError, Outcome};
-use crate::evidence::SimulatedVehicle;
+use crate::evidence::{EvidenceScratch, SimulatedVehicle};
 use crate::geom::{world_to_body, Vec2};
 use crate::motion::{simulate_runout, InitialState, RunoutBuffers, RunoutError, RunoutSettings, RunoutSummary};
 
@@ -20,6 +21,30 @@ use crate::motion::{simulate_runout, InitialState, RunoutBuffers, RunoutError, R
 pub struct TrialBuffers {
     /// Trajectory and wheel paths of each vehicle, in the case's vehicle order.
     pub runouts: Vec<RunoutBuffers>,
+}
+
+/// Working storage for simulating a trial and scoring its evidence, reused across evaluations so
+/// that they do not allocate.
+#[derive(Default)]
+pub struct TrialScratch {
+    /// The trial's run-out buffers.
+    pub trial: TrialBuffers,
+    /// The evidence scorer's buffers.
+    pub evidence: EvidenceScratch,
+}
+
+thread_local! {
+    static THREAD_SCRATCH: RefCell<TrialScratch> = RefCell::new(TrialScratch::default());
+}
+
+/// Run `f` with this thread's [`TrialScratch`], so that the trials a rayon worker runs one after
+/// another reuse their buffers. A nested call (a study run that fits, say) gets fresh storage
+/// instead of a second borrow of the same buffers.
+pub fn with_thread_scratch<R>(f: impl FnOnce(&mut TrialScratch) -> R) -> R {
+    THREAD_SCRATCH.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut scratch) => f(&mut scratch),
+        Err(_) => f(&mut TrialScratch::default()),
+    })
 }
 
 /// What one simulation of a case produced (the trajectories and wheel paths are in the

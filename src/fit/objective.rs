@@ -1,8 +1,6 @@
 //! The fit objective: normalised parameters → simulated case → evidence error % plus the graded
 //! penalties of physics.md §9.2 for unphysical evaluations.
 
-use std::cell::RefCell;
-
 use std::ops::ControlFlow;
 
 use crate::case::Case;
@@ -14,19 +12,9 @@ use crate::evidence::{
 use crate::fit::space::ParameterSpace;
 use crate::motion::RunoutSettings;
 use crate::pipeline::{
-    poi_outside_outlines_m, simulate_trial, simulate_trial_observed, Trial, TrialBuffers, TrialError,
+    poi_outside_outlines_m, simulate_trial, simulate_trial_observed, with_thread_scratch, Trial, TrialBuffers,
+    TrialError, TrialScratch,
 };
-
-/// Per-thread working storage, reused across evaluations so that they do not allocate.
-#[derive(Default)]
-struct Scratch {
-    trial: TrialBuffers,
-    evidence: EvidenceScratch,
-}
-
-thread_local! {
-    static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
-}
 
 /// The case, the parameter space and the evidence of one fit.
 #[derive(Clone, Copy, Debug)]
@@ -55,8 +43,7 @@ impl Objective<'_> {
     /// can neither be selected nor enter the near-optimal set, so only the work is saved.
     pub fn error_percent_above(&self, x: &[f64], threshold: f64) -> f64 {
         let case = self.space.apply(self.base, &self.space.values(x));
-        SCRATCH.with(|cell| {
-            let Scratch { trial: buffers, evidence: scratch } = &mut *cell.borrow_mut();
+        with_thread_scratch(|TrialScratch { trial: buffers, evidence: scratch }| {
             let n = case.motions.len();
             let mut partial = None;
             let observed = simulate_trial_observed(&case, &self.search, buffers, |trial, buffers| {

@@ -32,16 +32,14 @@ pub mod result;
 pub mod sample;
 pub mod spec;
 
-use std::cell::RefCell;
 use std::time::Instant;
 
 use rayon::prelude::*;
 
 use crate::case::Case;
-use crate::evidence::EvidenceScratch;
 use crate::fit::progress::{Progress, Snapshot, Stage};
 use crate::motion::{RunoutSummary, VehicleModel};
-use crate::pipeline::{simulate_trial, TrialBuffers, TrialError};
+use crate::pipeline::{simulate_trial, with_thread_scratch, TrialError, TrialScratch};
 use crate::validate::{parse_json, prefixed, Problems};
 
 pub use params::{Applier, ResolvedParam};
@@ -366,13 +364,11 @@ impl Study {
     fn run_one(&self, index: usize) -> RunRecord {
         let (values, clamped) = self.run_values(index);
         let case = self.applier.apply(&self.case, &values);
-        let (outcome, error_percent) = SCRATCH.with(|cell| {
-            let scratch = &mut *cell.borrow_mut();
-            match simulate_outputs(&case, &self.outputs, scratch) {
+        let (outcome, error_percent) =
+            with_thread_scratch(|scratch| match simulate_outputs(&case, &self.outputs, scratch) {
                 Ok((v, e)) => (Ok(v), e),
                 Err(m) => (Err(m), None),
-            }
-        });
+            });
         RunRecord { values, clamped, outcome, error_percent }
     }
 }
@@ -386,24 +382,13 @@ struct RunRecord {
     error_percent: Option<f64>,
 }
 
-/// Per-thread working storage reused across runs.
-#[derive(Default)]
-struct Scratch {
-    trial: TrialBuffers,
-    evidence: EvidenceScratch,
-}
-
-thread_local! {
-    static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
-}
-
 /// Simulate a run through the pipeline and read the outputs (and the evidence error when the
 /// case has evidence) straight off the run-out summaries, without assembling a full
 /// `crashfit.result/1`.
 fn simulate_outputs(
     case: &Case,
     outputs: &[OutputName],
-    scratch: &mut Scratch,
+    scratch: &mut TrialScratch,
 ) -> Result<(Vec<f64>, Option<f64>), String> {
     let trial = simulate_trial(case, &case.scoring_settings(), &mut scratch.trial).map_err(|e| match e {
         TrialError::Collision(e) => format!("collision: {e}"),
