@@ -766,26 +766,46 @@ mod tests {
         None
     }
 
-    #[test]
-    fn fast_solver_matches_plain_scan_and_bisection() {
-        let p = TmEasyParams::default_set();
-        // Deterministic pseudo-random sweep (xorshift), including spins and near-lock requests.
-        let mut s = 0x9E37_79B9_7F4A_7C15u64;
-        let mut rnd = || {
+    /// Deterministic pseudo-random numbers in [0, 1) (xorshift64) for the solver sweeps.
+    fn xorshift_uniform(seed: u64) -> impl FnMut() -> f64 {
+        let mut s = seed;
+        move || {
             s ^= s << 13;
             s ^= s >> 7;
             s ^= s << 17;
             (s >> 11) as f64 / (1u64 << 53) as f64
-        };
+        }
+    }
+
+    /// A travel speed, m/s: creep (< 0.1) one time in five, otherwise up to 40.
+    fn random_speed(rnd: &mut impl FnMut() -> f64) -> f64 {
+        if rnd() < 0.2 {
+            0.1 * rnd()
+        } else {
+            40.0 * rnd()
+        }
+    }
+
+    /// Road friction, wheel load (N) and brake level, near-lock requests included.
+    fn random_road_load_brake(rnd: &mut impl FnMut() -> f64) -> (f64, f64, f64) {
+        let mu = 0.1 + 1.4 * rnd();
+        let fz = 100.0 + 9000.0 * rnd();
+        let b = [0.01, 0.05, 0.25, 0.5, 0.9, 0.998, 0.999 * rnd()][(rnd() * 7.0) as usize];
+        (mu, fz, b)
+    }
+
+    #[test]
+    fn fast_solver_matches_plain_scan_and_bisection() {
+        let p = TmEasyParams::default_set();
+        // Deterministic pseudo-random sweep (xorshift), including spins and near-lock requests.
+        let mut rnd = xorshift_uniform(0x9E37_79B9_7F4A_7C15);
         let (mut rolled, mut locked) = (0, 0);
         for _ in 0..100_000 {
             // All travel directions (spins included), speeds from creep to 40 m/s.
             let ang = std::f64::consts::TAU * rnd();
-            let speed = if rnd() < 0.2 { 0.1 * rnd() } else { 40.0 * rnd() };
+            let speed = random_speed(&mut rnd);
             let (v_x, v_y) = (speed * ang.cos(), speed * ang.sin());
-            let mu = 0.1 + 1.4 * rnd();
-            let fz = 100.0 + 9000.0 * rnd();
-            let b = [0.01, 0.05, 0.25, 0.5, 0.9, 0.998, 0.999 * rnd()][(rnd() * 7.0) as usize];
+            let (mu, fz, b) = random_road_load_brake(&mut rnd);
             let tm = p.at_load(fz, mu);
             let f_req = brake_request_n(b, mu, fz, v_x);
             let fast = solve_rolling_speed(&tm, v_x, v_y, f_req);
@@ -837,25 +857,17 @@ mod tests {
             TmEasyParams::from_proportional(aniso).unwrap(),
             TmEasyParams::from_table(table).unwrap(),
         ];
-        let mut s = 0x2545_F491_4F6C_DD1Du64;
-        let mut rnd = || {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            (s >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rnd = xorshift_uniform(0x2545_F491_4F6C_DD1D);
         let (mut rolled, mut locked, mut hinted) = (0u32, 0u32, 0u32);
         let (mut warm_evals, mut cold_evals) = (0u64, 0u64);
         for i in 0..120_000 {
             let p = &sets[if i % 4 == 3 { 1 + (i / 4) % 2 } else { 0 }];
             let ang = std::f64::consts::TAU * rnd();
-            let speed = if rnd() < 0.2 { 0.1 * rnd() } else { 40.0 * rnd() };
+            let speed = random_speed(&mut rnd);
             // Mostly small slip angles (rolling), some spins.
             let ang = if rnd() < 0.5 { 0.3 * (ang - std::f64::consts::PI) / std::f64::consts::PI } else { ang };
             let (v_x, v_y) = (speed * ang.cos(), speed * ang.sin());
-            let mu = 0.1 + 1.4 * rnd();
-            let fz = 100.0 + 9000.0 * rnd();
-            let b = [0.01, 0.05, 0.25, 0.5, 0.9, 0.998, 0.999 * rnd()][(rnd() * 7.0) as usize];
+            let (mu, fz, b) = random_road_load_brake(&mut rnd);
             let tm = p.at_load(fz, mu);
             let f_req = brake_request_n(b, mu, fz, v_x);
             let cold = solve_rolling_speed(&tm, v_x, v_y, f_req);
