@@ -12,9 +12,22 @@ use crate::units::G;
 use crate::validate::Problems;
 
 /// The four wheels, in the order every per-wheel array uses.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    Hash,
+    Serialize,
+    Deserialize,
+    strum::IntoStaticStr,
+    strum::EnumString,
+    strum::VariantArray,
+)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
 pub enum Wheel {
     /// Front axle, left side (+y).
     FrontLeft,
@@ -32,12 +45,7 @@ impl Wheel {
 
     /// The JSON name (`front_left`, ...).
     pub fn name(self) -> &'static str {
-        match self {
-            Wheel::FrontLeft => "front_left",
-            Wheel::FrontRight => "front_right",
-            Wheel::RearLeft => "rear_left",
-            Wheel::RearRight => "rear_right",
-        }
+        self.into()
     }
 
     /// True for the steered front wheels.

@@ -104,9 +104,22 @@ pub struct TireMarkEvidence {
 }
 
 /// Which recorded quantity an EDR target constrains.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    Hash,
+    Serialize,
+    Deserialize,
+    strum::IntoStaticStr,
+    strum::EnumString,
+    strum::VariantArray,
+)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
 pub enum EdrQuantity {
     /// Pre-impact CG speed, m/s.
     ImpactSpeedMps,
@@ -121,12 +134,7 @@ pub enum EdrQuantity {
 impl EdrQuantity {
     /// The JSON name (`impact_speed_mps`, …).
     pub fn name(self) -> &'static str {
-        match self {
-            EdrQuantity::ImpactSpeedMps => "impact_speed_mps",
-            EdrQuantity::DeltaVMps => "delta_v_mps",
-            EdrQuantity::DeltaVLongitudinalMps => "delta_v_longitudinal_mps",
-            EdrQuantity::DeltaVLateralMps => "delta_v_lateral_mps",
-        }
+        self.into()
     }
 
     /// True for the signed ΔV components (valid [−100, 100] m/s rather than [0, 100]).

@@ -5,11 +5,16 @@ use serde::{Deserialize, Serialize};
 
 use crate::vehicle::Wheel;
 
+/// `fit.time_limit_s` when absent, s.
+pub const DEFAULT_TIME_LIMIT_S: f64 = 60.0;
+/// `fit.max_evaluations` when absent.
+pub const DEFAULT_MAX_EVALUATIONS: u64 = 60_000;
+
 fn default_time_limit() -> f64 {
-    60.0
+    DEFAULT_TIME_LIMIT_S
 }
 fn default_max_evaluations() -> u64 {
-    60_000
+    DEFAULT_MAX_EVALUATIONS
 }
 fn default_within() -> f64 {
     0.5
@@ -41,9 +46,22 @@ pub struct FitSpec {
 }
 
 /// Which quantity a `fit.vary` entry varies.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    Hash,
+    Serialize,
+    Deserialize,
+    strum::IntoStaticStr,
+    strum::EnumString,
+    strum::VariantArray,
+)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
 pub enum ParamKind {
     /// Pre-impact CG speed of a vehicle, m/s (run-out case: post-impact speed).
     SpeedMps,
@@ -86,23 +104,12 @@ impl ParamKind {
 
     /// The kind with this JSON name.
     pub fn from_name(name: &str) -> Option<Self> {
-        Self::ALL.into_iter().find(|k| k.name() == name)
+        name.parse().ok()
     }
 
     /// The JSON name.
     pub fn name(self) -> &'static str {
-        match self {
-            ParamKind::SpeedMps => "speed_mps",
-            ParamKind::CourseDeg => "course_deg",
-            ParamKind::YawRateDps => "yaw_rate_dps",
-            ParamKind::Restitution => "restitution",
-            ParamKind::ImpulseRatio => "impulse_ratio",
-            ParamKind::CollisionPointOffsetM => "collision_point_offset_m",
-            ParamKind::NormalDeg => "normal_deg",
-            ParamKind::SteeringWheelDeg => "steering_wheel_deg",
-            ParamKind::SteeringRiseS => "steering_rise_s",
-            ParamKind::BrakeFactor => "brake_factor",
-        }
+        self.into()
     }
 
     /// True when an entry names a `vehicle`.

@@ -153,9 +153,22 @@ pub struct EvidenceUncertaintySpec {
 }
 
 /// A per-run output of a study.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    Hash,
+    Serialize,
+    Deserialize,
+    strum::IntoStaticStr,
+    strum::EnumString,
+    strum::VariantArray,
+)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
 pub enum OutputName {
     /// CG path length from impact to rest, m.
     TravelM,
@@ -168,8 +181,10 @@ pub enum OutputName {
     /// Largest |yaw rate|, deg/s.
     PeakYawRateDps,
     /// Rest position x, m.
+    #[strum(serialize = "rest_x_m")]
     RestXM,
     /// Rest position y, m.
+    #[strum(serialize = "rest_y_m")]
     RestYM,
     /// Rest heading, degrees, unwrapped.
     RestHeadingDeg,
@@ -201,20 +216,7 @@ impl OutputName {
 
     /// The JSON (and CSV column) name.
     pub fn name(self) -> &'static str {
-        match self {
-            OutputName::TravelM => "travel_m",
-            OutputName::RotationDeg => "rotation_deg",
-            OutputName::DragFactor => "drag_factor",
-            OutputName::RotationalEnergyShare => "rotational_energy_share",
-            OutputName::PeakYawRateDps => "peak_yaw_rate_dps",
-            OutputName::RestXM => "rest_x_m",
-            OutputName::RestYM => "rest_y_m",
-            OutputName::RestHeadingDeg => "rest_heading_deg",
-            OutputName::RestTimeS => "rest_time_s",
-            OutputName::TranslationalEnergyJ => "translational_energy_j",
-            OutputName::RotationalEnergyJ => "rotational_energy_j",
-            OutputName::ErrorPercent => "error_percent",
-        }
+        self.into()
     }
 }
 
@@ -332,4 +334,34 @@ pub struct StudySpec {
     /// A polynomial trend to fit and report (and draw when it matches the plot's axes).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub trend: Option<TrendSpec>,
+}
+
+#[cfg(test)]
+mod name_tests {
+    use strum::VariantArray;
+
+    use super::OutputName;
+    use crate::document::{EdrQuantity, ParamKind};
+    use crate::vehicle::Wheel;
+
+    /// Each variant's strum name (used for columns, messages and lookups) against the serde name
+    /// (what JSON carries), so the two spellings cannot drift apart.
+    fn assert_names_match_serde<T>(name: impl Fn(T) -> &'static str)
+    where
+        T: VariantArray + Copy + serde::Serialize + std::str::FromStr + PartialEq + std::fmt::Debug,
+    {
+        for &v in T::VARIANTS {
+            let json = serde_json::to_value(v).unwrap();
+            assert_eq!(json.as_str(), Some(name(v)), "{v:?}");
+            assert_eq!(name(v).parse::<T>().ok(), Some(v), "{v:?}");
+        }
+    }
+
+    #[test]
+    fn json_names_are_the_serde_names() {
+        assert_names_match_serde(OutputName::name);
+        assert_names_match_serde(ParamKind::name);
+        assert_names_match_serde(EdrQuantity::name);
+        assert_names_match_serde(Wheel::name);
+    }
 }
