@@ -22,6 +22,7 @@ use crate::evidence::{Evidence, Residual};
 use crate::motion::{Integrator, RunoutSettings};
 use crate::validate::{Bounds, Problems};
 
+pub use crate::document::fit::{DEFAULT_MAX_EVALUATIONS, DEFAULT_TIME_LIMIT_S};
 pub use crate::document::{FitSpec, ParamKind, VarySpec};
 pub use objective::Objective;
 pub use progress::{ChannelProgress, Progress, Snapshot, Stage};
@@ -34,12 +35,8 @@ pub const FIT_FORMAT: &str = "crashfit.fit/1";
 pub const DEFAULT_SEED: u64 = 1;
 /// Largest `fit.time_limit_s` accepted, s.
 pub const MAX_TIME_LIMIT_S: f64 = 3600.0;
-/// `fit.time_limit_s` when absent, s.
-pub const DEFAULT_TIME_LIMIT_S: f64 = 60.0;
 /// Valid `fit.time_limit_s`, s.
 pub const TIME_LIMIT_S: Bounds = Bounds::above(0.0, MAX_TIME_LIMIT_S);
-/// `fit.max_evaluations` when absent.
-pub const DEFAULT_MAX_EVALUATIONS: u64 = 60_000;
 /// Smallest `fit.max_evaluations` accepted.
 pub const MIN_MAX_EVALUATIONS: u64 = 10;
 /// Largest `fit.max_evaluations` accepted.

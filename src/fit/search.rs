@@ -21,6 +21,7 @@ use serde::Serialize;
 use crate::fit::de::{DeSettings, DifferentialEvolution};
 use crate::fit::objective::Objective;
 use crate::fit::progress::{Progress, Snapshot, Stage};
+use crate::fit::{DEFAULT_MAX_EVALUATIONS, DEFAULT_TIME_LIMIT_S};
 
 /// Why the search stopped.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -72,8 +73,8 @@ impl SearchSettings {
     pub fn for_dim(d: usize, seed: u64) -> Self {
         Self {
             seed,
-            time_limit_s: 60.0,
-            max_evaluations: 60_000,
+            time_limit_s: DEFAULT_TIME_LIMIT_S,
+            max_evaluations: DEFAULT_MAX_EVALUATIONS,
             de: DeSettings::for_dim(d),
             polish_starts: 4,
             polish_separation: 0.2,
