@@ -1,10 +1,10 @@
 //! The HTTP service (`crashfit serve`): a thin axum shell over the core.
 //!
 //! [`app`] is the one constructor of the router, used by `crashfit serve` and by the tests
-//! (in-process with `tower::ServiceExt::oneshot`, and over a real socket on port 0). Fits are jobs
-//! ([`jobs`]): persisted in the [`crate::store`], run on a worker pool sized to the cores, followed
-//! over server-sent events ([`sse`]) and cancelled through the core's
-//! [`Progress`](crate::fit::Progress) adapter. Every error is one [`ApiError`] rendered as RFC 9457
+//! (in-process with `tower::ServiceExt::oneshot`, and over a real socket on port 0). Fits and
+//! studies are jobs ([`jobs`], [`studies`]): persisted in the [`crate::store`], run on a worker
+//! pool sized to the cores, followed over server-sent events ([`sse`]) and cancelled through the
+//! core's [`Progress`](crate::fit::Progress) adapter. Every error is one [`ApiError`] rendered as RFC 9457
 //! `application/problem+json`.
 //!
 //! On startup, fits that were queued or running when the previous process stopped are marked
