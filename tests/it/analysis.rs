@@ -202,8 +202,8 @@ fn analysis_documents_name_json_pointers() {
 
 #[test]
 fn cli_analyze_prints_the_answer_and_exits_1_naming_the_field() {
-    let dir = std::env::temp_dir().join(format!("crashfit-analyze-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let scratch = crate::service::TempDir::new("analyze");
+    let dir = &scratch.0;
     let good = dir.join("good.json");
     let doc = serde_json::json!({ "format": "crashfit.analysis/1", "drag_factor": serde_json::to_value(paper_segment()).unwrap() });
     std::fs::write(&good, doc.to_string()).unwrap();
@@ -221,5 +221,4 @@ fn cli_analyze_prints_the_answer_and_exits_1_naming_the_field() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(err.contains("/drag_factor/tires/0/load_lb"), "{err}");
-    std::fs::remove_dir_all(&dir).ok();
 }

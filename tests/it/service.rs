@@ -5,7 +5,6 @@ use std::io::BufRead;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
 use axum::body::Body;
@@ -28,25 +27,18 @@ pub(crate) const TEST_TIMEOUT: Duration = Duration::from_secs(120);
 // ---------------------------------------------------------------------------------------------
 
 /// A scratch directory removed on drop.
-pub(crate) struct TempDir(pub(crate) PathBuf);
+pub(crate) struct TempDir(
+    pub(crate) PathBuf,
+    // Held only for its `Drop`, which removes the directory.
+    #[allow(dead_code)] tempfile::TempDir,
+);
 
 impl TempDir {
+    /// A fresh directory named after `label` (for a reader of a leftover from a crashed run),
+    /// removed when dropped.
     pub(crate) fn new(label: &str) -> Self {
-        static N: AtomicU32 = AtomicU32::new(0);
-        let path = std::env::temp_dir().join(format!(
-            "crashfit-{label}-{}-{}",
-            std::process::id(),
-            N.fetch_add(1, Ordering::Relaxed)
-        ));
-        let _ = std::fs::remove_dir_all(&path);
-        std::fs::create_dir_all(&path).unwrap();
-        Self(path)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
+        let dir = tempfile::Builder::new().prefix(&format!("crashfit-{label}-")).tempdir().expect("temp dir");
+        Self(dir.path().to_path_buf(), dir)
     }
 }
 

@@ -22,6 +22,7 @@ use serde_json::{json, Value};
 use tower::ServiceExt;
 
 use crate::common::fixture_text;
+use crate::service::TempDir;
 
 /// The whole test runs under this bound; it normally takes 10–20 s.
 const TEST_TIMEOUT: Duration = Duration::from_secs(150);
@@ -44,23 +45,6 @@ impl Drop for ChildGuard {
 }
 
 /// A scratch directory removed on drop.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(label: &str) -> Self {
-        let path = std::env::temp_dir().join(format!("crashfit-web-{label}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&path);
-        std::fs::create_dir_all(&path).expect("temp dir");
-        Self(path)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
 /// Where the test leaves its screenshots: `target/web-e2e/`.
 fn output_dir() -> PathBuf {
     let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).parent().expect("target dir").join("web-e2e");
