@@ -5,6 +5,7 @@
 //! `rear_right` (−b, −t_r/2), where a is the CG-to-front-axle distance and b = l − a.
 
 use serde::{Deserialize, Serialize};
+use strum::{EnumString, IntoStaticStr, VariantArray};
 
 use crate::geom::Vec2;
 use crate::tire::TireModel;
@@ -12,19 +13,7 @@ use crate::units::G;
 use crate::validate::Problems;
 
 /// The four wheels, in the order every per-wheel array uses.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    PartialEq,
-    Eq,
-    Hash,
-    Serialize,
-    Deserialize,
-    strum::IntoStaticStr,
-    strum::EnumString,
-    strum::VariantArray,
-)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, IntoStaticStr, EnumString, VariantArray)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 #[strum(serialize_all = "snake_case")]
