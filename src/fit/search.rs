@@ -9,7 +9,7 @@
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Mutex;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use argmin::core::{CostFunction, Error, Executor};
 use argmin::solver::neldermead::NelderMead;
@@ -137,13 +137,23 @@ fn splitmix(mut z: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// Longest gap between two progress reports while a stage runs: besides the reports at the end
+/// of each generation and stage, evaluations send a snapshot once this much time has passed, so
+/// the receiver hears from every stage (and can stop it) however long its steps take.
+pub const REPORT_EVERY: Duration = Duration::from_millis(100);
+
 /// Shared limits, cancellation, the archive of batch (DE) evaluations and progress reporting.
 pub struct SearchControl<'p> {
     started: Instant,
     time_limit_s: f64,
     evaluations: AtomicU64,
+    /// A hard stop (time limit or cancellation): every stage ends at its next evaluation.
     stop: Mutex<Option<Stopped>>,
     stopping: AtomicBool,
+    /// The evaluation limit shortened a stage; the search goes on with what is left.
+    limit_noted: AtomicBool,
+    /// Milliseconds since `started` of the last progress report.
+    last_report_ms: AtomicU64,
     progress: Mutex<&'p mut dyn Progress>,
     archive: Mutex<Vec<Evaluated>>,
     best: Mutex<(f64, Vec<f64>)>,
@@ -163,6 +173,8 @@ impl<'p> SearchControl<'p> {
             evaluations: AtomicU64::new(0),
             stop: Mutex::new(None),
             stopping: AtomicBool::new(false),
+            limit_noted: AtomicBool::new(false),
+            last_report_ms: AtomicU64::new(0),
             progress: Mutex::new(progress),
             archive: Mutex::new(Vec::new()),
             best: Mutex::new((f64::INFINITY, Vec::new())),
@@ -179,7 +191,17 @@ impl<'p> SearchControl<'p> {
 
     /// Record that the evaluation limit shortened a stage (the search goes on with what is left).
     fn note_limit(&self) {
-        self.stop.lock().expect("stop lock").get_or_insert(Stopped::EvaluationLimit);
+        self.limit_noted.store(true, Ordering::SeqCst);
+    }
+
+    /// Why the search stopped: a hard stop (time limit, cancellation) wins over a shortened stage,
+    /// which wins over convergence.
+    fn stopped(&self) -> Stopped {
+        match *self.stop.lock().expect("stop lock") {
+            Some(reason) => reason,
+            None if self.limit_noted.load(Ordering::SeqCst) => Stopped::EvaluationLimit,
+            None => Stopped::Converged,
+        }
     }
 
     /// True once a limit or a cancellation has been hit; checked before every evaluation.
@@ -199,6 +221,25 @@ impl<'p> SearchControl<'p> {
 
     fn count(&self) {
         self.evaluations.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Count an evaluation made inside a stage and, when [`REPORT_EVERY`] has passed since the
+    /// last report, send a snapshot of the running stage (from whichever thread gets there first).
+    fn count_and_tick(&self) {
+        self.count();
+        let now_ms = self.started.elapsed().as_millis() as u64;
+        let last = self.last_report_ms.load(Ordering::Relaxed);
+        if now_ms.saturating_sub(last) >= REPORT_EVERY.as_millis() as u64
+            && self.last_report_ms.compare_exchange(last, now_ms, Ordering::Relaxed, Ordering::Relaxed).is_ok()
+        {
+            let stage = *self.stage.lock().expect("stage lock");
+            self.report(stage);
+        }
+    }
+
+    /// Name the running stage for the reports sent between evaluations.
+    fn set_stage(&self, stage: Stage) {
+        *self.stage.lock().expect("stage lock") = stage;
     }
 
     fn note_best(&self, x: &[f64], error: f64) {
@@ -230,6 +271,7 @@ impl<'p> SearchControl<'p> {
     /// Send a snapshot to the progress receiver; a `Break` cancels the fit.
     pub fn report(&self, stage: Stage) {
         *self.stage.lock().expect("stage lock") = stage;
+        self.last_report_ms.fetch_max(self.started.elapsed().as_millis() as u64, Ordering::Relaxed);
         let (best_error, best_x) = self.best.lock().expect("best lock").clone();
         let snapshot = Snapshot {
             stage,
@@ -284,7 +326,7 @@ impl ThresholdCost for BatchCost<'_, '_, '_> {
         if self.control.should_stop() {
             return Err(StopSearch.into());
         }
-        self.control.count();
+        self.control.count_and_tick();
         Ok(finite_or_penalty(self.objective.error_percent_above(x, threshold)))
     }
 }
@@ -322,7 +364,7 @@ impl CostFunction for SimplexCost<'_, '_, '_> {
             // A huge cost keeps the untouchable init phase moving; afterwards the run ends.
             return if in_init { Ok(f64::MAX) } else { Err(StopSearch.into()) };
         }
-        self.control.count();
+        self.control.count_and_tick();
         let clipped: Vec<f64> = x.iter().map(|v| v.clamp(0.0, 1.0)).collect();
         let e = finite_or_penalty(self.objective.error_percent(&clipped));
         log.push(Evaluated { x: clipped, error_percent: e });
@@ -344,6 +386,10 @@ fn simplex_run(
     vertices: Vec<Vec<f64>>,
     budget: u64,
 ) -> Vec<Evaluated> {
+    // A start reached after a stop (time limit, cancellation) is skipped outright.
+    if control.should_stop() {
+        return Vec::new();
+    }
     let cost = SimplexCost {
         objective,
         control,
@@ -488,6 +534,7 @@ pub fn search(
     // They run in pairs from the same incumbent, in parallel (the pair is the same whatever the
     // thread count), and are judged in index order as if the second had followed the first.
     let before = control.evaluations();
+    control.set_stage(Stage::Restart);
     let mut small_improvements = 0;
     let mut restart = 0;
     while restart < settings.max_restarts && small_improvements < 2 && !control.should_stop() {
@@ -530,7 +577,7 @@ pub fn search(
         best_error_percent: control.best_error(),
     });
 
-    let stopped = (*control.stop.lock().expect("stop lock")).unwrap_or(Stopped::Converged);
+    let stopped = control.stopped();
     control.report(Stage::Done);
     let (best_error_percent, best_x) = control.best.into_inner().expect("best lock");
     SearchOutcome {

@@ -426,4 +426,10 @@ impl Progress for ServiceProgress<'_> {
             ControlFlow::Continue(())
         }
     }
+
+    /// Polled before every evaluation: a `DELETE` or a shutdown stops the job at once, in
+    /// whatever stage it is, without waiting for its next snapshot.
+    fn cancel_requested(&self) -> bool {
+        self.live.cancel.is_cancelled()
+    }
 }

@@ -6,6 +6,7 @@
 //! suffix in one segment, so `GET /v1/studies/{id}` answers it when the id ends in `.csv`.
 
 use std::ops::ControlFlow;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use axum::extract::rejection::QueryRejection;
@@ -62,21 +63,36 @@ fn study_caps(limits: &Limits, spec: &StudySpec, problems: &mut Problems) {
     }
 }
 
-/// Forwards to the service's adapter, and stops the study once `deadline` has passed.
+/// Forwards to the service's adapter, and stops the study once `deadline` has passed: at its
+/// next report, or before its next run (or refit evaluation) when the study polls.
 struct TimeCap<'a> {
     inner: &'a mut dyn Progress,
     deadline: Instant,
-    reached: bool,
+    reached: AtomicBool,
+}
+
+impl TimeCap<'_> {
+    fn past_deadline(&self) -> bool {
+        let past = Instant::now() >= self.deadline;
+        if past {
+            self.reached.store(true, Ordering::Relaxed);
+        }
+        past
+    }
 }
 
 impl Progress for TimeCap<'_> {
     fn report(&mut self, snapshot: &Snapshot) -> ControlFlow<()> {
         let flow = self.inner.report(snapshot);
-        if flow.is_continue() && Instant::now() >= self.deadline {
-            self.reached = true;
+        if flow.is_continue() && self.past_deadline() {
             return ControlFlow::Break(());
         }
         flow
+    }
+
+    fn cancel_requested(&self) -> bool {
+        // A user's cancel is checked first, so that it is not mistaken for the time cap.
+        self.inner.cancel_requested() || self.past_deadline()
     }
 }
 
@@ -88,9 +104,10 @@ fn best_error_percent(result: &StudyResult) -> Option<f64> {
 
 /// A study's work: run it within the server's time cap, then render its table and plot.
 fn study_work(study: &Study, time_cap: Duration, progress: &mut dyn Progress) -> Result<JobOutput, JobFailure> {
-    let mut capped = TimeCap { inner: progress, deadline: Instant::now() + time_cap, reached: false };
+    let mut capped = TimeCap { inner: progress, deadline: Instant::now() + time_cap, reached: AtomicBool::new(false) };
     let mut result = study.run(&mut capped);
-    if capped.reached && result.stopped == StudyStopped::Cancelled {
+    let user_cancelled = capped.inner.cancel_requested();
+    if capped.reached.load(Ordering::Relaxed) && !user_cancelled && result.stopped == StudyStopped::Cancelled {
         result.stopped = StudyStopped::TimeLimit;
     }
     let svg = render_svg(&result).map_err(|e| tracing::warn!(error = %e, "the study's plot cannot be drawn")).ok();

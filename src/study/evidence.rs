@@ -186,6 +186,9 @@ impl EvidencePlan {
                 let mut last = Instant::now();
                 while !done.load(Ordering::Acquire) {
                     std::thread::sleep(Duration::from_millis(10));
+                    if progress.cancel_requested() {
+                        cancel.store(true, Ordering::Release);
+                    }
                     if last.elapsed().as_secs_f64() < REPORT_INTERVAL_S {
                         continue;
                     }

@@ -335,7 +335,14 @@ impl Study {
             let start = records.len();
             let end = (start + batch).min(total);
             let t0 = Instant::now();
-            let done: Vec<RunRecord> = (start..end).into_par_iter().map(|i| self.run_one(i)).collect();
+            // A cancel or deadline seen before a run starts skips it and the rest of the batch:
+            // only the finished prefix is kept, so rows stay runs 0 … completed − 1.
+            let asked = std::sync::Mutex::new(&mut *progress);
+            let stop = || asked.lock().is_ok_and(|p| p.cancel_requested());
+            let done: Vec<Option<RunRecord>> =
+                (start..end).into_par_iter().map(|i| (!stop()).then(|| self.run_one(i))).collect();
+            let done: Vec<RunRecord> = done.into_iter().map_while(|r| r).collect();
+            let cut_short = done.len() < end - start;
             for (k, r) in done.iter().enumerate() {
                 if let Some(e) = r.error_percent {
                     if best.is_none_or(|(b, _)| e < b) {
@@ -355,7 +362,8 @@ impl Study {
                 best_params: best.map(|(_, i)| records[i].values.clone()).unwrap_or_default(),
                 elapsed_s: started.elapsed().as_secs_f64(),
             };
-            if progress.report(&snapshot).is_break() && records.len() < total {
+            let flow = progress.report(&snapshot);
+            if (cut_short || flow.is_break()) && records.len() < total {
                 stopped = StudyStopped::Cancelled;
                 break;
             }

@@ -8,6 +8,7 @@ mod common;
 mod evidence;
 mod fit;
 mod recovery;
+mod reliability;
 mod runout;
 mod service;
 mod service_studies;

@@ -1,0 +1,220 @@
+//! Issue 14's regression tests, one section per item of the issue. Waits are bounded polling
+//! deadlines for correctness events, never thresholds on speed.
+
+use std::ops::ControlFlow;
+use std::time::{Duration, Instant};
+
+use crashfit::case::{Case, CaseSpec};
+use crashfit::fit::{FitProblem, Snapshot, Stage, Stopped};
+use crashfit::study::{Study, StudyLimits, StudySpec, StudyStopped};
+use serde_json::{json, Value};
+
+use crate::common::{fixture_spec, fixture_text};
+use crate::service::{case_body, config, evaluations, state, Server, SseReader, TempDir, TEST_TIMEOUT};
+
+// ---------------------------------------------------------------------------------------------
+// Helpers
+// ---------------------------------------------------------------------------------------------
+
+/// A bounded wait for a correctness event.
+const DEADLINE: Duration = Duration::from_secs(10);
+/// A bounded wait for a fit to reach a stage (the global stage takes seconds).
+const STAGE_DEADLINE: Duration = Duration::from_secs(90);
+
+/// The issue's fit: the paper's fit (c) with a budget of 1,000,000 evaluations and 3,000 extra
+/// starts, so its polish stage runs for the rest of its time limit (the issue's 20 s; 60 s here,
+/// so that a loaded machine still reaches the polish well inside it). The tests cancel it.
+fn polishing_fit() -> CaseSpec {
+    let mut spec = fixture_spec("fit_paper_steering_free.json");
+    let fit = spec.fit.as_mut().expect("a fit case");
+    fit.time_limit_s = 60.0;
+    fit.max_evaluations = 1_000_000;
+    // Spread deterministically over the box (a low-discrepancy walk per axis).
+    fit.starts = (0..3000)
+        .map(|i| {
+            fit.vary
+                .iter()
+                .enumerate()
+                .map(|(j, v)| {
+                    let u = ((i as f64 + 0.5) * (0.618_034 + 0.1 * j as f64)).fract();
+                    v.min + u * (v.max - v.min)
+                })
+                .collect()
+        })
+        .collect();
+    spec
+}
+
+async fn submit(client: &reqwest::Client, url: String, spec: &CaseSpec) -> String {
+    let res = client.post(url).header("content-type", "application/json").body(case_body(spec)).send().await.unwrap();
+    assert_eq!(res.status(), 202);
+    res.json::<Value>().await.unwrap()["id"].as_str().unwrap().to_string()
+}
+
+async fn get_json(client: &reqwest::Client, url: String) -> Value {
+    client.get(url).send().await.unwrap().json().await.unwrap()
+}
+
+/// Poll `url` (a job) until `done` holds, within `limit`.
+async fn poll_url(
+    client: &reqwest::Client,
+    url: String,
+    limit: Duration,
+    what: &str,
+    done: impl Fn(&Value) -> bool,
+) -> Value {
+    let deadline = Instant::now() + limit;
+    loop {
+        let job = get_json(client, url.clone()).await;
+        if done(&job) {
+            return job;
+        }
+        assert!(Instant::now() < deadline, "timed out waiting for {what}: {job}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+fn stage(job_or_event: &Value) -> &str {
+    job_or_event["progress"]["stage"].as_str().unwrap_or("")
+}
+
+/// Read events until one satisfies `pred`, within `limit`; the events read on the way.
+async fn events_until(
+    events: &mut SseReader,
+    limit: Duration,
+    pred: impl Fn(&crate::service::SseEvent) -> bool,
+) -> Vec<crate::service::SseEvent> {
+    let deadline = tokio::time::Instant::now() + limit;
+    let mut seen = Vec::new();
+    loop {
+        let next = tokio::time::timeout_at(deadline, events.next()).await;
+        let e = match next {
+            Ok(Some(e)) => e,
+            Ok(None) => panic!("the stream ended early after {seen:?}"),
+            Err(_) => panic!(
+                "timed out; events so far: {:?}",
+                seen.iter()
+                    .map(|e: &crate::service::SseEvent| (e.event.clone(), stage(&e.data).to_string()))
+                    .collect::<Vec<_>>()
+            ),
+        };
+        let hit = pred(&e);
+        seen.push(e);
+        if hit {
+            return seen;
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// 2. Cancellation and progress in every stage of a fit
+// ---------------------------------------------------------------------------------------------
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn deleting_a_fit_in_its_polish_stage_cancels_it_and_its_events_keep_flowing() {
+    tokio::time::timeout(TEST_TIMEOUT, async {
+        let dir = TempDir::new("polish-cancel");
+        let server = Server::start(state(config(&dir))).await;
+        let client = reqwest::Client::new();
+        let id = submit(&client, server.url("/v1/fits"), &polishing_fit()).await;
+        let res = client.get(server.url(&format!("/v1/fits/{id}/events"))).send().await.unwrap();
+        let mut events = SseReader::new(res);
+        events_until(&mut events, STAGE_DEADLINE, |e| stage(&e.data) == "polish").await;
+        // The polish keeps reporting: more progress events arrive while it runs.
+        let seen = events_until(&mut events, DEADLINE, |e| e.event == "progress" && stage(&e.data) == "polish").await;
+        assert!(seen.iter().all(|e| e.event == "progress"), "{seen:?}");
+
+        let answer = client.delete(server.url(&format!("/v1/fits/{id}"))).send().await.unwrap();
+        assert!(answer.status() == 200 || answer.status() == 202, "{}", answer.status());
+        let fit = poll_url(&client, server.url(&format!("/v1/fits/{id}")), DEADLINE, "the cancel", |f| {
+            f["status"] != "running"
+        })
+        .await;
+        assert_eq!(fit["status"], "cancelled", "{fit}");
+        assert_eq!(fit["report"]["stopped"], "cancelled");
+        let polish = &fit["report"]["stages"][1];
+        assert_eq!(polish["stage"], "polish");
+        assert!(polish["evaluations"].as_u64().unwrap() > 0);
+        // The evaluation count has stopped growing, and the stream ended with `done`.
+        let count = evaluations(&fit);
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        assert_eq!(evaluations(&get_json(&client, server.url(&format!("/v1/fits/{id}"))).await), count);
+        let last = events_until(&mut events, DEADLINE, |e| e.event == "done").await.pop().unwrap();
+        assert_eq!(last.data["status"], "cancelled");
+        server.stop().await;
+    })
+    .await
+    .unwrap();
+}
+
+/// A case and settings whose global stage is short and whose polish would outlast any test: 3,000
+/// extra starts, the global stage cut to one generation.
+fn polish_problem(time_limit_s: f64) -> (FitProblem, crashfit::fit::SearchSettings) {
+    let problem = FitProblem::new(Case::try_from(polishing_fit()).unwrap()).unwrap();
+    let mut settings = problem.settings();
+    settings.time_limit_s = time_limit_s;
+    settings.de.max_evaluations = 2 * settings.de.population as u64;
+    (problem, settings)
+}
+
+#[test]
+fn a_progress_receiver_that_only_reads_snapshots_hears_from_the_polish_and_can_stop_it() {
+    // A receiver without `cancel_requested`: it can only stop the fit by answering a snapshot.
+    let (problem, settings) = polish_problem(60.0);
+    let mut polish_snapshots = 0;
+    let mut receiver = |s: &Snapshot| {
+        if s.stage == Stage::Polish {
+            polish_snapshots += 1;
+        }
+        // The first polish snapshot comes before the stage; stop at the next one, from inside it.
+        if polish_snapshots >= 2 {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
+    };
+    let report = problem.run_with(&settings, &mut receiver).unwrap();
+    assert_eq!(report.stopped, Stopped::Cancelled, "stages {:?}", report.stages);
+    assert!(polish_snapshots >= 2);
+    assert!(report.stages[1].evaluations > 0, "it stopped inside the polish: {:?}", report.stages);
+}
+
+#[test]
+fn a_time_limit_reached_in_the_polish_is_reported_as_the_time_limit() {
+    // The polish budget is shortened by the evaluation limit (3,001 starts share what is left),
+    // but it is the clock that stops it.
+    let (problem, settings) = polish_problem(3.0);
+    let report = problem.run_with(&settings, &mut ()).unwrap();
+    assert_eq!(report.stopped, Stopped::TimeLimit, "stages {:?}", report.stages);
+    assert!(report.stages[1].evaluations > 0, "{:?}", report.stages);
+}
+
+/// A receiver that asks to stop from the start and never through a snapshot.
+struct AskToStop;
+
+impl crashfit::fit::Progress for AskToStop {
+    fn report(&mut self, _: &Snapshot) -> ControlFlow<()> {
+        ControlFlow::Continue(())
+    }
+
+    fn cancel_requested(&self) -> bool {
+        true
+    }
+}
+
+#[test]
+fn a_study_checks_for_a_cancel_before_each_run() {
+    let doc = json!({
+        "format": "crashfit.study/1",
+        "case": serde_json::from_str::<Value>(&fixture_text("spin_check.json")).unwrap(),
+        "monte_carlo": { "runs": 2000, "seed": 5, "draws": [
+            { "param": "speed_mps", "vehicle": "car", "distribution": "normal", "mean": 8.94, "sd": 1.0 }
+        ] },
+        "outputs": ["travel_m"]
+    });
+    let spec: StudySpec = serde_json::from_value(doc).unwrap();
+    let study = Study::new(spec, &StudyLimits::default()).unwrap();
+    let result = study.run(&mut AskToStop);
+    assert_eq!(result.stopped, StudyStopped::Cancelled);
+    assert_eq!(result.completed, 0, "no run starts once a cancel is pending");
+}
