@@ -10,9 +10,18 @@
 //! What a job computes is a [`Work`] closure over the core's [`Progress`] trait; fits and
 //! studies differ only in that closure and in the [`JobKind`] stored with them.
 //!
-//! The jobs' parallel work runs on the service's own rayon pool (one thread per core), not the
-//! process-wide one: whatever else uses rayon in the process cannot stall a fit's generation or a
-//! study's batch, which are also the granularity of their cancellation.
+//! Each running job has its own rayon pool of `job_threads` threads (by default one per core),
+//! built when it starts and dropped when it ends. One pool shared by all jobs let a single job
+//! monopolise it: `ThreadPool::install` from a second worker only queues its closure in the
+//! pool's injector, and busy pool threads serve their own deques (a fit's polish of thousands of
+//! starts) before the injector, so the second job sat `queued`, holding a free worker permit, until
+//! the first finished. With a pool per job the operating system shares the cores between the
+//! running jobs, and each job's stages poll its cancellation before every evaluation (or study run).
+//!
+//! Shutdown cancels every job, waits up to a grace period for them to store what they have, and
+//! then records any job still going as `interrupted` (or `cancelled`, when a `DELETE` came first)
+//! with its last progress, so that no row stays `queued` or `running` and every event stream gets
+//! its `done`.
 
 use std::collections::HashMap;
 use std::ops::ControlFlow;
@@ -32,6 +41,14 @@ use super::error::{cause_chain, ApiError};
 
 /// How often a running job's progress is written to the store (the rest only go to watchers).
 const PERSIST_PROGRESS_EVERY: Duration = Duration::from_secs(1);
+
+/// Detail of a running job the server stopped; its result holds what it had found.
+const SHUT_DOWN_RUNNING: &str = "the server shut down; the result holds what was found before it stopped";
+/// Detail of a queued job the server stopped before it started.
+const SHUT_DOWN_QUEUED: &str = "the server shut down before this job started; resubmit its document";
+/// Detail of a job that had not stopped by the end of the shutdown grace period.
+const SHUT_DOWN_STRAGGLER: &str =
+    "the server shut down before this job stopped; only its last progress is kept (resubmit its document)";
 
 /// What a job's work produced.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -89,6 +106,8 @@ pub struct LiveJob {
     pub kind: JobKind,
     cancel: CancellationToken,
     user_cancelled: AtomicBool,
+    /// Set once the terminal state is published; later publications are ignored.
+    ended: AtomicBool,
     state: watch::Sender<LiveState>,
 }
 
@@ -104,6 +123,12 @@ impl LiveJob {
     }
 
     fn publish(&self, status: JobStatus, progress: Option<Snapshot>, detail: Option<String>) {
+        if !self.ended.load(Ordering::SeqCst) {
+            self.send(status, progress, detail);
+        }
+    }
+
+    fn send(&self, status: JobStatus, progress: Option<Snapshot>, detail: Option<String>) {
         self.state.send_modify(|s| {
             s.status = status;
             if progress.is_some() {
@@ -114,6 +139,16 @@ impl LiveJob {
             }
             s.seq += 1;
         });
+    }
+
+    /// The terminal status a job that ends without running to its end takes: `cancelled` after a
+    /// `DELETE`, else `interrupted` (the server is shutting down).
+    fn stopped_status(&self) -> JobStatus {
+        if self.user_cancelled.load(Ordering::SeqCst) {
+            JobStatus::Cancelled
+        } else {
+            JobStatus::Interrupted
+        }
     }
 
     /// Wait until the job reaches a terminal status or `timeout` passes; true if it did.
@@ -159,20 +194,14 @@ pub struct Jobs {
     tracker: TaskTracker,
     shutdown: CancellationToken,
     retry_after_s: u64,
-    pool: Option<Arc<rayon::ThreadPool>>,
+    job_threads: usize,
 }
 
 impl Jobs {
-    /// A manager running at most `workers` jobs at once with `queue` more waiting.
-    pub fn new(store: Arc<Store>, workers: usize, queue: usize, retry_after_s: u64) -> Self {
+    /// A manager running at most `workers` jobs at once with `queue` more waiting, each job on
+    /// its own pool of `job_threads` threads.
+    pub fn new(store: Arc<Store>, workers: usize, queue: usize, retry_after_s: u64, job_threads: usize) -> Self {
         let workers = workers.max(1);
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(super::cores())
-            .thread_name(|i| format!("crashfit-job-{i}"))
-            .build()
-            .map_err(|e| tracing::warn!(error = %e, "no dedicated job thread pool; using rayon's global one"))
-            .ok()
-            .map(Arc::new);
         Self {
             store,
             admission: Arc::new(Semaphore::new(workers + queue)),
@@ -181,7 +210,7 @@ impl Jobs {
             tracker: TaskTracker::new(),
             shutdown: CancellationToken::new(),
             retry_after_s,
-            pool,
+            job_threads: job_threads.max(1),
         }
     }
 
@@ -231,6 +260,7 @@ impl Jobs {
             kind,
             cancel: self.shutdown.child_token(),
             user_cancelled: AtomicBool::new(false),
+            ended: AtomicBool::new(false),
             state,
         });
         self.live_map().insert(id.clone(), live.clone());
@@ -256,20 +286,45 @@ impl Jobs {
     }
 
     /// Stop: refuse new jobs, cancel queued and running ones (each persists what it has so far)
-    /// and wait up to `grace` for them.
+    /// and wait up to `grace` for them. A job still going after that is recorded as it stands
+    /// (`interrupted` with its last progress, or `cancelled` after a `DELETE`) and its watchers
+    /// get their final state; its thread may run on briefly but can no longer change its row.
     pub async fn shutdown(&self, grace: Duration) {
         self.shutdown.cancel();
         self.tracker.close();
-        if tokio::time::timeout(grace, self.tracker.wait()).await.is_err() {
-            tracing::warn!(?grace, "jobs still running after the shutdown grace period");
+        if tokio::time::timeout(grace, self.tracker.wait()).await.is_ok() {
+            return;
+        }
+        let stragglers: Vec<Arc<LiveJob>> = self.live_map().values().cloned().collect();
+        tracing::warn!(?grace, jobs = stragglers.len(), "jobs still running after the shutdown grace period");
+        for live in stragglers {
+            let status = live.stopped_status();
+            let progress = live.current().progress.and_then(|p| serde_json::to_string(&p).ok());
+            self.persist_end(&live.id, status, Some(SHUT_DOWN_STRAGGLER), progress).await;
+            // The job may have stored its own end just before: publish whatever the row says.
+            let (store, kind, id) = (self.store.clone(), live.kind, live.id.clone());
+            let stored = tokio::task::spawn_blocking(move || store.get(kind, &id)).await.ok().and_then(|r| r.ok());
+            match stored.flatten().filter(|r| r.status.is_terminal()) {
+                Some(row) => self.end(&live, row.status, row.detail),
+                None => self.end(&live, status, Some(SHUT_DOWN_STRAGGLER.into())),
+            }
         }
     }
 
-    /// Persist a terminal state from the async side; a failure to is logged.
-    async fn persist_end(&self, id: &str, status: JobStatus, detail: Option<&'static str>) {
+    /// Persist a terminal state without a result from the async side; a failure to is logged.
+    async fn persist_end(
+        &self,
+        id: &str,
+        status: JobStatus,
+        detail: Option<&'static str>,
+        progress_json: Option<String>,
+    ) {
         let store = self.store.clone();
         let id = id.to_string();
-        let finish = move || store.finish(&id, &Finish::without_result(status, detail));
+        let finish = move || {
+            let finish = Finish { progress_json: progress_json.as_deref(), ..Finish::without_result(status, detail) };
+            store.finish(&id, &finish)
+        };
         if let Err(e) = tokio::task::spawn_blocking(finish).await.map_err(ApiError::from).and_then(|r| Ok(r?)) {
             tracing::error!(error = %cause_chain(&e), %status, "cannot persist the end of a job");
         }
@@ -290,24 +345,24 @@ impl Jobs {
         };
         metrics::gauge!(names.queued).decrement(1.0);
         let Some(_worker) = worker else {
-            let (status, detail) = if live.user_cancelled.load(Ordering::SeqCst) {
-                (JobStatus::Cancelled, None)
-            } else {
-                (JobStatus::Interrupted, Some("the server shut down before this job started; resubmit its document"))
-            };
-            self.persist_end(&live.id, status, detail).await;
+            let status = live.stopped_status();
+            let detail = (status == JobStatus::Interrupted).then_some(SHUT_DOWN_QUEUED);
+            self.persist_end(&live.id, status, detail, None).await;
             self.end(&live, status, detail.map(String::from));
             return;
         };
         metrics::gauge!(names.running).increment(1.0);
         let store = self.store.clone();
         let job = live.clone();
-        let pool = self.pool.clone();
+        let threads = self.job_threads;
         let result = tokio::task::spawn_blocking(move || {
             let run = || span.in_scope(|| execute(&store, &job, work));
-            match pool {
-                Some(pool) => pool.install(run),
-                None => run(),
+            match job_pool(&job.id, threads) {
+                Ok(pool) => pool.install(run),
+                Err(e) => {
+                    tracing::warn!(parent: &span, error = %e, "no thread pool of its own; running on rayon's global one");
+                    run()
+                }
             }
         })
         .await;
@@ -318,23 +373,33 @@ impl Jobs {
                 // A panicking job fails alone; its cause goes to the log, not to the client.
                 tracing::error!(error = %cause_chain(&e), "job worker panicked");
                 let detail = "internal error while running (logged)";
-                self.persist_end(&live.id, JobStatus::Failed, Some(detail)).await;
+                self.persist_end(&live.id, JobStatus::Failed, Some(detail), None).await;
                 (JobStatus::Failed, Some(detail.to_string()))
             }
         };
         self.end(&live, status, detail);
     }
 
-    /// Publish the terminal state (after it is persisted) and forget the job.
+    /// Publish the terminal state (after it is persisted) and forget the job; only the first call
+    /// for a job counts.
     fn end(&self, live: &LiveJob, status: JobStatus, detail: Option<String>) {
-        live.publish(status, None, detail);
+        if live.ended.swap(true, Ordering::SeqCst) {
+            return;
+        }
+        live.send(status, None, detail);
         metrics::counter!(metrics_of(live.kind).finished_total, "status" => status.as_str()).increment(1);
         tracing::info!(%status, "{} finished", live.kind);
         self.live_map().remove(&live.id);
     }
 }
 
-const TAKEN_OVER: &str = "the job was taken over by another server on the same data directory";
+const TAKEN_OVER: &str = "the job's row was already finished (by the shutdown, or by another server process)";
+
+/// The rayon pool of one job, its threads named after the job.
+fn job_pool(id: &str, threads: usize) -> Result<rayon::ThreadPool, rayon::ThreadPoolBuildError> {
+    let short: String = id.chars().take(8).collect();
+    rayon::ThreadPoolBuilder::new().num_threads(threads).thread_name(move |i| format!("job-{short}-{i}")).build()
+}
 
 /// Run one job on a blocking thread and persist its end. Returns the terminal status and detail.
 fn execute(store: &Store, live: &LiveJob, work: Work) -> (JobStatus, Option<String>) {
@@ -342,6 +407,15 @@ fn execute(store: &Store, live: &LiveJob, work: Work) -> (JobStatus, Option<Stri
         tracing::error!(error = %cause_chain(e), "internal error while {what}");
         (JobStatus::Failed, Some(format!("internal error while {what} (logged)")))
     };
+    // Cancelled between getting a worker and starting: it ends as a queued job would.
+    if live.cancel.is_cancelled() {
+        let status = live.stopped_status();
+        let detail = (status == JobStatus::Interrupted).then_some(SHUT_DOWN_QUEUED);
+        return match store.finish(&live.id, &Finish::without_result(status, detail)) {
+            Ok(_) => (status, detail.map(String::from)),
+            Err(e) => internal("cancelling", &e),
+        };
+    }
     match store.mark_running(&live.id) {
         Ok(true) => {}
         // Another process on the same data directory has already marked it interrupted.
@@ -365,10 +439,7 @@ fn execute(store: &Store, live: &LiveJob, work: Work) -> (JobStatus, Option<Stri
         Ok(output) => {
             let (status, detail) = match output.stopped_early {
                 true if user_cancelled => (JobStatus::Cancelled, None),
-                true => (
-                    JobStatus::Interrupted,
-                    Some("the server shut down; the result holds what was found before it stopped".to_string()),
-                ),
+                true => (JobStatus::Interrupted, Some(SHUT_DOWN_RUNNING.to_string())),
                 false => (JobStatus::Done, None),
             };
             (status, Some(output), detail)

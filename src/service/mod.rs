@@ -57,6 +57,8 @@ pub use telemetry::{init_tracing, LogFormat};
 pub struct Limits {
     /// Jobs (fits and studies) running at once. Default: the number of cores.
     pub workers: usize,
+    /// Threads of each running job's own rayon pool. Default: the number of cores.
+    pub job_threads: usize,
     /// Jobs waiting beyond the running ones before `POST /v1/fits` or `POST /v1/studies` answers
     /// 503. Default 16.
     pub queue_capacity: usize,
@@ -94,6 +96,7 @@ impl Default for Limits {
     fn default() -> Self {
         Self {
             workers: cores(),
+            job_threads: cores(),
             queue_capacity: 16,
             max_body_bytes: 1 << 20,
             max_fit_time_s: 120.0,
@@ -167,7 +170,8 @@ struct Inner {
     simulate_permits: Semaphore,
 }
 
-/// How long shutdown waits for cancelled fits to persist their best so far.
+/// How long shutdown waits for cancelled jobs to persist their best so far; jobs still running
+/// then are recorded as they stand.
 pub const FIT_SHUTDOWN_GRACE: Duration = Duration::from_secs(3);
 
 impl AppState {
@@ -184,7 +188,8 @@ impl AppState {
         }
         let store = Arc::new(store);
         let l = &config.limits;
-        let jobs = Arc::new(jobs::Jobs::new(store.clone(), l.workers, l.queue_capacity, l.retry_after_s));
+        let jobs =
+            Arc::new(jobs::Jobs::new(store.clone(), l.workers, l.queue_capacity, l.retry_after_s, l.job_threads));
         let simulate_permits = Semaphore::new(l.simulate_concurrency.max(1));
         telemetry::prometheus();
         Ok(Self { inner: Arc::new(Inner { config, cors_origin, store, jobs, simulate_permits }) })
@@ -393,8 +398,9 @@ pub fn app(state: AppState) -> Router {
 }
 
 /// Serve `state` on `listener` until `signal` resolves, then shut down gracefully: stop
-/// accepting, cancel fits (their best so far is persisted), end SSE streams, and return within
-/// about 5 s whatever the clients do.
+/// accepting, cancel jobs (each stores its best so far; one still running after
+/// [`FIT_SHUTDOWN_GRACE`] is recorded as it stands), end SSE streams with `done`, and return
+/// within about 5 s whatever the clients do.
 pub async fn serve_until(
     listener: tokio::net::TcpListener,
     state: AppState,

@@ -15,8 +15,10 @@ use tokio_util::sync::CancellationToken;
 use super::jobs::{LiveJob, LiveState};
 use super::model::JobEvent;
 
-/// How long a stream stays open after shutdown begins, waiting for its job's final state.
-const SHUTDOWN_GRACE: Duration = Duration::from_secs(2);
+/// How long a stream stays open after shutdown begins, waiting for its job's final state: longer
+/// than the jobs' own grace period, after which every job has published one. Should a stream
+/// still be waiting then, it ends with a `done` event saying the job was interrupted.
+const SHUTDOWN_GRACE: Duration = Duration::from_secs(super::FIT_SHUTDOWN_GRACE.as_secs() + 1);
 
 enum Phase {
     Snapshot,
@@ -31,6 +33,8 @@ struct EventStream {
     rx: Option<watch::Receiver<LiveState>>,
     stored: JobEvent,
     shutdown: CancellationToken,
+    /// When the stream gives up waiting, once shutdown has begun.
+    deadline: Option<tokio::time::Instant>,
     // Keeps the live job (and so its sender) alive for as long as someone is watching.
     _live: Option<Arc<LiveJob>>,
 }
@@ -55,6 +59,7 @@ pub fn events(
         rx: live.as_ref().map(|l| l.subscribe()),
         stored,
         shutdown,
+        deadline: None,
         _live: live,
     };
     let stream = stream::unfold(state, |mut st| async move {
@@ -79,10 +84,19 @@ pub fn events(
             }
             Phase::Follow => {
                 let shutdown = st.shutdown.clone();
+                if shutdown.is_cancelled() && st.deadline.is_none() {
+                    st.deadline = Some(tokio::time::Instant::now() + SHUTDOWN_GRACE);
+                }
+                let deadline = st.deadline;
                 let rx = st.rx.as_mut()?;
                 let grace = async move {
-                    shutdown.cancelled().await;
-                    tokio::time::sleep(SHUTDOWN_GRACE).await;
+                    match deadline {
+                        Some(at) => tokio::time::sleep_until(at).await,
+                        None => {
+                            shutdown.cancelled().await;
+                            tokio::time::sleep(SHUTDOWN_GRACE).await;
+                        }
+                    }
                 };
                 tokio::select! {
                     changed = rx.changed() => {
@@ -96,7 +110,12 @@ pub fn events(
                             Some((Ok(event("progress", &data, Some(s.seq))), st))
                         }
                     }
-                    _ = grace => None,
+                    _ = grace => {
+                        let mut s = rx.borrow().clone();
+                        s.status = crate::store::JobStatus::Interrupted;
+                        s.detail = Some("the server shut down".into());
+                        Some((Ok(event("done", &JobEvent::live(&st.id, &s), Some(s.seq + 1))), st))
+                    }
                 }
             }
         }

@@ -1,16 +1,22 @@
 //! Issue 14's regression tests, one section per item of the issue. Waits are bounded polling
 //! deadlines for correctness events, never thresholds on speed.
 
+use std::io::BufRead;
+use std::net::SocketAddr;
 use std::ops::ControlFlow;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use crashfit::case::{Case, CaseSpec};
 use crashfit::fit::{FitProblem, Snapshot, Stage, Stopped};
+use crashfit::store::{JobKind, JobStatus, Store};
 use crashfit::study::{Study, StudyLimits, StudySpec, StudyStopped};
 use serde_json::{json, Value};
 
 use crate::common::{fixture_spec, fixture_text};
-use crate::service::{case_body, config, evaluations, state, Server, SseReader, TempDir, TEST_TIMEOUT};
+use crate::service::{case_body, config, evaluations, skid_fit, state, Server, SseReader, TempDir, TEST_TIMEOUT};
 
 // ---------------------------------------------------------------------------------------------
 // Helpers
@@ -104,6 +110,82 @@ async fn events_until(
             return seen;
         }
     }
+}
+
+/// A child `crashfit serve`, its stderr lines forwarded to a channel; killed on drop.
+struct ServeChild {
+    child: std::process::Child,
+    lines: mpsc::Receiver<String>,
+}
+
+impl ServeChild {
+    fn spawn(data_dir: &Path, extra: &[&str]) -> Self {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_crashfit"))
+            .args(["serve", "--log-format", "json", "--data-dir"])
+            .arg(data_dir)
+            .args(extra)
+            .env("RUST_LOG", "info")
+            .env_remove("CRASHFIT_TOKEN")
+            .env_remove("CRASHFIT_ALLOWED_HOSTS")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("crashfit serve starts");
+        let stderr = child.stderr.take().unwrap();
+        let (tx, lines) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in std::io::BufReader::new(stderr).lines().map_while(Result::ok) {
+                let _ = tx.send(line);
+            }
+        });
+        Self { child, lines }
+    }
+
+    /// The next stderr line satisfying `pred`, within `limit`.
+    fn line(&self, limit: Duration, pred: impl Fn(&str) -> bool) -> Option<String> {
+        let deadline = Instant::now() + limit;
+        while let Some(left) = deadline.checked_duration_since(Instant::now()) {
+            match self.lines.recv_timeout(left) {
+                Ok(line) if pred(&line) => return Some(line),
+                Ok(_) => {}
+                Err(_) => return None,
+            }
+        }
+        None
+    }
+
+    /// Wait for "listening" and return the address.
+    fn addr(&self) -> SocketAddr {
+        let line =
+            self.line(Duration::from_secs(30), |l| l.contains("\"listening\"")).expect("the server logs its address");
+        let v: Value = serde_json::from_str(&line).unwrap();
+        v["addr"].as_str().unwrap().parse().unwrap()
+    }
+
+    fn wait(&mut self, limit: Duration) -> Option<std::process::ExitStatus> {
+        let deadline = Instant::now() + limit;
+        loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                return Some(status);
+            }
+            if Instant::now() >= deadline {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for ServeChild {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn url(addr: SocketAddr, path: &str) -> String {
+    format!("http://{addr}{path}")
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -217,4 +299,97 @@ fn a_study_checks_for_a_cancel_before_each_run() {
     let result = study.run(&mut AskToStop);
     assert_eq!(result.stopped, StudyStopped::Cancelled);
     assert_eq!(result.completed, 0, "no run starts once a cancel is pending");
+}
+
+// ---------------------------------------------------------------------------------------------
+// 3. One polishing fit does not block the job system; SIGTERM stores every job
+// ---------------------------------------------------------------------------------------------
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_second_fit_runs_and_a_queued_one_cancels_while_the_first_polishes() {
+    tokio::time::timeout(TEST_TIMEOUT, async {
+        let dir = TempDir::new("fair");
+        let server = Server::start(state(config(&dir))).await; // two workers
+        let client = reqwest::Client::new();
+        let first = submit(&client, server.url("/v1/fits"), &polishing_fit()).await;
+        poll_url(&client, server.url(&format!("/v1/fits/{first}")), STAGE_DEADLINE, "the polish", |f| {
+            stage(f) == "polish"
+        })
+        .await;
+
+        // A second fit gets the free worker and runs to its end while the first polishes.
+        let second = submit(&client, server.url("/v1/fits"), &skid_fit(40)).await;
+        let done = poll_url(&client, server.url(&format!("/v1/fits/{second}")), 3 * DEADLINE, "the second fit", |f| {
+            f["status"] != "queued" && f["status"] != "running"
+        })
+        .await;
+        assert_eq!(done["status"], "done", "{done}");
+        let first_now = get_json(&client, server.url(&format!("/v1/fits/{first}"))).await;
+        assert_eq!((first_now["status"].as_str(), stage(&first_now)), (Some("running"), "polish"));
+
+        // A fit cancelled straight after its submission ends `cancelled` at once.
+        let third = submit(&client, server.url("/v1/fits"), &polishing_fit()).await;
+        let answer = client.delete(server.url(&format!("/v1/fits/{third}"))).send().await.unwrap();
+        assert!(answer.status() == 200 || answer.status() == 202);
+        let third = poll_url(&client, server.url(&format!("/v1/fits/{third}")), DEADLINE, "the cancel", |f| {
+            f["status"] != "queued" && f["status"] != "running"
+        })
+        .await;
+        assert_eq!(third["status"], "cancelled", "{third}");
+
+        client.delete(server.url(&format!("/v1/fits/{first}"))).send().await.unwrap();
+        server.stop().await;
+    })
+    .await
+    .unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sigterm_stores_every_job_keeps_a_delete_and_ends_every_stream_with_done() {
+    tokio::time::timeout(TEST_TIMEOUT, async {
+        let dir = TempDir::new("sigterm-all");
+        let mut child = ServeChild::spawn(&dir.0, &["--addr", "127.0.0.1:0", "--workers", "2"]);
+        let addr = child.addr();
+        let client = reqwest::Client::new();
+        let a = submit(&client, url(addr, "/v1/fits"), &polishing_fit()).await;
+        let b = submit(&client, url(addr, "/v1/fits"), &polishing_fit()).await;
+        // Two more wait for a worker; the first of them takes b's once b is cancelled.
+        let next = submit(&client, url(addr, "/v1/fits"), &polishing_fit()).await;
+        let queued = submit(&client, url(addr, "/v1/fits"), &polishing_fit()).await;
+        for id in [&a, &b] {
+            poll_url(&client, url(addr, &format!("/v1/fits/{id}")), STAGE_DEADLINE, "the polish", |f| {
+                stage(f) == "polish"
+            })
+            .await;
+        }
+        let res = client.get(url(addr, &format!("/v1/fits/{a}/events"))).send().await.unwrap();
+        let mut events = SseReader::new(res);
+        assert_eq!(events.next().await.unwrap().event, "snapshot");
+
+        // A DELETE of a polishing fit, then SIGTERM.
+        let answer = client.delete(url(addr, &format!("/v1/fits/{b}"))).send().await.unwrap();
+        assert!(answer.status() == 200 || answer.status() == 202);
+        let ok = Command::new("kill").args(["-TERM", &child.child.id().to_string()]).status().unwrap();
+        assert!(ok.success());
+        // The stream of the running fit ends with its final state.
+        let last = events_until(&mut events, DEADLINE, |e| e.event == "done").await.pop().unwrap();
+        assert_eq!(last.data["status"], "interrupted", "{:?}", last.data);
+        let status = tokio::task::spawn_blocking(move || child.wait(DEADLINE)).await.unwrap();
+        assert!(status.expect("the server exits").success());
+
+        let (store, interrupted_now) = Store::open(&dir.0).unwrap();
+        assert_eq!(interrupted_now, 0, "no row was left queued or running");
+        let row = |id: &str| store.get(JobKind::Fit, id).unwrap().unwrap();
+        let (a, b, next, queued) = (row(&a), row(&b), row(&next), row(&queued));
+        assert_eq!(a.status, JobStatus::Interrupted, "{:?}", a.detail);
+        let report: Value = serde_json::from_str(a.result_json.as_deref().expect("the best so far is kept")).unwrap();
+        assert_eq!(report["stopped"], "cancelled");
+        assert_eq!(b.status, JobStatus::Cancelled, "the DELETE is kept: {:?}", b.detail);
+        assert!(b.result_json.is_some(), "with its best so far");
+        assert_eq!(next.status, JobStatus::Interrupted, "{:?}", next.detail);
+        assert_eq!(queued.status, JobStatus::Interrupted);
+        assert!(queued.detail.unwrap().contains("before this job started"));
+    })
+    .await
+    .unwrap();
 }
