@@ -366,24 +366,35 @@ pub async fn fit_case(State(state): State<AppState>, Path(id): Path<String>) -> 
     Ok(json_response(StatusCode::OK, load(&state, JobKind::Fit, id).await?.input_json.into_bytes()))
 }
 
-/// Liveness: `200` while serving, `503` once shutdown has begun. Never needs the token.
+/// Liveness and readiness.
+///
+/// `200` while serving with a working job store; `503` once shutdown has begun, or while the store
+/// fails its check (a write read back, at most once a second). Never needs the token.
 #[utoipa::path(
     get,
     path = "/healthz",
     tag = "operations",
     responses(
         (status = 200, description = "Serving", body = Health),
-        (status = 503, description = "Shutting down", body = Health),
+        (status = 503, description = "Shutting down, or the job store is failing", body = Health),
     )
 )]
 pub async fn healthz(State(state): State<AppState>) -> Response {
     let stopping = state.inner.jobs.shutdown_token().is_cancelled();
-    let health = Health {
-        status: if stopping { "shutting_down" } else { "ok" }.into(),
-        version: env!("CARGO_PKG_VERSION").into(),
+    let store = state.store_health().await;
+    let status = match (&store, stopping) {
+        (_, true) => "shutting_down",
+        (Err(_), false) => "store_unavailable",
+        (Ok(()), false) => "ok",
     };
-    let status = if stopping { StatusCode::SERVICE_UNAVAILABLE } else { StatusCode::OK };
-    (status, Json(health)).into_response()
+    let health = Health {
+        status: status.into(),
+        version: env!("CARGO_PKG_VERSION").into(),
+        // The cause is logged; an open endpoint does not show it.
+        store: if store.is_ok() { "ok" } else { "failing" }.into(),
+    };
+    let code = if status == "ok" { StatusCode::OK } else { StatusCode::SERVICE_UNAVAILABLE };
+    (code, Json(health)).into_response()
 }
 
 /// Prometheus metrics (text exposition format).

@@ -26,8 +26,8 @@ pub mod web;
 use std::future::{Future, IntoFuture};
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::time::Duration;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use axum::extract::{DefaultBodyLimit, Request};
 use axum::http::{header, HeaderName, HeaderValue, Method};
@@ -168,11 +168,18 @@ struct Inner {
     store: Arc<Store>,
     jobs: Arc<jobs::Jobs>,
     simulate_permits: Semaphore,
+    /// The last store health check: when, and its failure if it failed.
+    health: Mutex<Option<(Instant, Option<String>)>>,
 }
 
 /// How long shutdown waits for cancelled jobs to persist their best so far; jobs still running
 /// then are recorded as they stand.
 pub const FIT_SHUTDOWN_GRACE: Duration = Duration::from_secs(3);
+
+/// How long `/healthz` reuses a store health check (a flood of probes makes no flood of writes).
+const HEALTH_CACHE: Duration = Duration::from_secs(1);
+/// How long a store health check may take before it counts as failed.
+const HEALTH_TIMEOUT: Duration = Duration::from_secs(2);
 
 impl AppState {
     /// Open the store in `config.data_dir` (marking fits left unfinished by a previous process
@@ -192,7 +199,31 @@ impl AppState {
             Arc::new(jobs::Jobs::new(store.clone(), l.workers, l.queue_capacity, l.retry_after_s, l.job_threads));
         let simulate_permits = Semaphore::new(l.simulate_concurrency.max(1));
         telemetry::prometheus();
-        Ok(Self { inner: Arc::new(Inner { config, cors_origin, store, jobs, simulate_permits }) })
+        let health = Mutex::new(None);
+        Ok(Self { inner: Arc::new(Inner { config, cors_origin, store, jobs, simulate_permits, health }) })
+    }
+
+    /// Check that the store takes a write and reads it back (at most once per second; later
+    /// calls within that reuse the answer). `Err` says what failed.
+    pub async fn store_health(&self) -> Result<(), String> {
+        if let Some((at, failure)) = self.inner.health.lock().unwrap_or_else(|p| p.into_inner()).clone() {
+            if at.elapsed() < HEALTH_CACHE {
+                return failure.map_or(Ok(()), Err);
+            }
+        }
+        let store = self.inner.store.clone();
+        let check = tokio::task::spawn_blocking(move || store.check_health());
+        let failure = match tokio::time::timeout(HEALTH_TIMEOUT, check).await {
+            Ok(Ok(Ok(()))) => None,
+            Ok(Ok(Err(e))) => Some(error::cause_chain(&e)),
+            Ok(Err(e)) => Some(error::cause_chain(&e)),
+            Err(_) => Some(format!("the store did not answer within {HEALTH_TIMEOUT:?}")),
+        };
+        if let Some(f) = &failure {
+            tracing::error!(error = %f, "the job store failed its health check");
+        }
+        *self.inner.health.lock().unwrap_or_else(|p| p.into_inner()) = Some((Instant::now(), failure.clone()));
+        failure.map_or(Ok(()), Err)
     }
 
     /// The limits in force.

@@ -307,10 +307,12 @@ impl JobEvent {
 /// `GET /healthz`.
 #[derive(Clone, Debug, Serialize, ToSchema)]
 pub struct Health {
-    /// `ok`, or `shutting_down` (with status 503).
+    /// `ok`; `shutting_down` or `store_unavailable` (with status 503).
     pub status: String,
     /// crashfit version.
     pub version: String,
+    /// The job store's readiness check (a write read back): `ok`, or `failing` (the log has the cause).
+    pub store: String,
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -11,8 +11,17 @@
 //! `kind` column (existing rows become fits) and a study's rendered `result_csv` and `result_svg`,
 //! so a data directory written by an older crashfit opens unchanged.
 //!
+//! One server at a time: [`Store::open`] takes an exclusive advisory lock on
+//! `<data_dir>/crashfit.lock` (holding the owner's pid) for as long as the store is open, so a
+//! second server on the same directory refuses to start, naming the holder, instead of marking
+//! the first one's jobs `interrupted`. The operating system releases the lock when the process
+//! dies, however it dies. A store file that is empty, not SQLite, or SQLite without crashfit's
+//! schema is refused with an error, never reset or written to.
+//!
 //! Methods are synchronous and short; async callers run them on the blocking pool.
 
+use std::fs::File;
+use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
@@ -21,6 +30,15 @@ use serde::{Deserialize, Serialize};
 
 /// File name of the database inside the data directory.
 pub const DATABASE_FILE: &str = "crashfit.sqlite3";
+
+/// File name of the lock inside the data directory; it holds the pid of the server using it.
+pub const LOCK_FILE: &str = "crashfit.lock";
+
+/// `PRAGMA application_id` of a crashfit store (`crft`); stores written before it was set have 0.
+const APPLICATION_ID: i64 = 0x6372_6674;
+
+/// The first 16 bytes of every SQLite 3 database file.
+const SQLITE_HEADER: &[u8; 16] = b"SQLite format 3\0";
 
 /// Schema version written to `PRAGMA user_version`.
 const SCHEMA_VERSION: i64 = 2;
@@ -128,6 +146,33 @@ pub enum StoreError {
     /// SQLite reported an error.
     #[error("database error")]
     Sqlite(#[from] rusqlite::Error),
+    /// Another process holds the data directory's lock.
+    #[error(
+        "the data directory {dir} is in use by another crashfit server ({}); stop it or choose another --data-dir",
+        holder.map_or("pid unknown".to_string(), |pid| format!("pid {pid}"))
+    )]
+    Locked {
+        /// The data directory.
+        dir: PathBuf,
+        /// The pid written in the lock file by the holder, when readable.
+        holder: Option<u32>,
+    },
+    /// The lock file could not be created or locked.
+    #[error("cannot lock {path}")]
+    Lock {
+        /// The lock file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The store file exists but is not a crashfit store; it is left untouched.
+    #[error("{path} is not a crashfit job store ({why}); crashfit leaves it untouched: move it away or choose another --data-dir")]
+    NotAStore {
+        /// The database file.
+        path: PathBuf,
+        /// What is wrong with it.
+        why: String,
+    },
     /// The database was written by a newer crashfit.
     #[error("the database has schema version {found}; this crashfit understands up to {SCHEMA_VERSION}")]
     NewerSchema {
@@ -241,23 +286,112 @@ const NOW: &str = "strftime('%Y-%m-%dT%H:%M:%fZ', 'now')";
 pub struct Store {
     conn: Mutex<Connection>,
     path: PathBuf,
+    /// The data directory's lock, held while the store is open.
+    _lock: File,
+}
+
+/// Take the exclusive lock on `<data_dir>/crashfit.lock` and write this process's pid into it.
+fn lock_data_dir(data_dir: &Path) -> Result<File, StoreError> {
+    let path = data_dir.join(LOCK_FILE);
+    let lock_error = |source| StoreError::Lock { path: path.clone(), source };
+    // Not truncated on open: until the lock is ours, the pid in it is the holder's.
+    let mut file = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .map_err(lock_error)?;
+    match file.try_lock() {
+        Ok(()) => {}
+        Err(std::fs::TryLockError::WouldBlock) => {
+            let mut text = String::new();
+            let holder = file.read_to_string(&mut text).ok().and_then(|_| text.trim().parse().ok());
+            return Err(StoreError::Locked { dir: data_dir.to_path_buf(), holder });
+        }
+        Err(std::fs::TryLockError::Error(e)) => return Err(lock_error(e)),
+    }
+    file.set_len(0)
+        .and_then(|()| writeln!(file, "{}", std::process::id()))
+        .and_then(|()| file.flush())
+        .map_err(lock_error)?;
+    Ok(file)
+}
+
+/// Refuse a database file that exists but cannot be a crashfit store: empty, or not SQLite.
+fn check_file(path: &Path) -> Result<(), StoreError> {
+    let not_a_store = |why: &str| StoreError::NotAStore { path: path.to_path_buf(), why: why.into() };
+    let mut file = match File::open(path) {
+        Ok(f) => f,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => return Err(not_a_store(&format!("cannot read it: {e}"))),
+    };
+    let mut header = [0u8; 16];
+    let mut read = 0;
+    while read < header.len() {
+        match file.read(&mut header[read..]) {
+            Ok(0) => break,
+            Ok(n) => read += n,
+            Err(e) => return Err(not_a_store(&format!("cannot read it: {e}"))),
+        }
+    }
+    match read {
+        0 => Err(not_a_store("the file is empty (0 bytes)")),
+        _ if read < header.len() || header != *SQLITE_HEADER => Err(not_a_store("it is not an SQLite database")),
+        _ => Ok(()),
+    }
+}
+
+/// Refuse an SQLite database that another program made: a foreign `application_id`, or tables
+/// that do not match its `user_version`.
+fn check_schema(conn: &Connection, path: &Path) -> Result<(), StoreError> {
+    let not_a_store = |why: String| StoreError::NotAStore { path: path.to_path_buf(), why };
+    let app: i64 = conn.pragma_query_value(None, "application_id", |r| r.get(0))?;
+    if app != 0 && app != APPLICATION_ID {
+        return Err(not_a_store(format!("its application_id is {app:#x}, not crashfit's")));
+    }
+    let version: i64 = conn.pragma_query_value(None, "user_version", |r| r.get(0))?;
+    let mut stmt = conn.prepare("SELECT name FROM sqlite_master WHERE type = 'table' AND name NOT LIKE 'sqlite_%'")?;
+    let tables: Vec<String> = stmt.query_map([], |r| r.get(0))?.collect::<Result<_, _>>()?;
+    let expected = match version {
+        0 if tables.is_empty() => return Ok(()),
+        0 => return Err(not_a_store(format!("it holds tables crashfit did not create: {}", tables.join(", ")))),
+        1 => "fits",
+        _ => "jobs",
+    };
+    if !tables.iter().any(|t| t == expected) {
+        return Err(not_a_store(format!("schema version {version} without its `{expected}` table")));
+    }
+    Ok(())
 }
 
 impl Store {
     /// Open (creating if needed) the store in `data_dir`, migrating an older schema, and mark every
     /// job that was queued or running as `interrupted`: the process that owned it is gone. Returns
     /// the store and how many jobs were marked.
+    ///
+    /// Fails with [`StoreError::Locked`] while another process has the directory open, and with
+    /// [`StoreError::NotAStore`] for a database file that is not a crashfit store.
     pub fn open(data_dir: &Path) -> Result<(Self, usize), StoreError> {
         std::fs::create_dir_all(data_dir)
             .map_err(|source| StoreError::DataDir { path: data_dir.to_path_buf(), source })?;
+        let lock = lock_data_dir(data_dir)?;
         let path = data_dir.join(DATABASE_FILE);
+        check_file(&path)?;
         let conn = Connection::open(&path)?;
         conn.busy_timeout(std::time::Duration::from_secs(5))?;
+        check_schema(&conn, &path)?;
         // WAL: readers never block the writer; NORMAL: durable against process crashes.
         conn.pragma_update(None, "journal_mode", "WAL")?;
         conn.pragma_update(None, "synchronous", "NORMAL")?;
         migrate(&conn)?;
-        let store = Self { conn: Mutex::new(conn), path };
+        conn.pragma_update(None, "application_id", APPLICATION_ID)?;
+        // Outside the versioned schema, so an older crashfit still opens the directory.
+        conn.execute_batch(
+            "CREATE TABLE IF NOT EXISTS store_health (
+                 id INTEGER PRIMARY KEY CHECK (id = 1), token TEXT NOT NULL, checked_at TEXT NOT NULL)",
+        )?;
+        let store = Self { conn: Mutex::new(conn), path, _lock: lock };
         let interrupted = store.interrupt_unfinished(
             "the server stopped before this job finished (it is not re-run automatically: resubmit its document)",
         )?;
@@ -267,6 +401,24 @@ impl Store {
     /// The database file.
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// A readiness check: write a fresh token into the database and read it back.
+    pub fn check_health(&self) -> Result<(), StoreError> {
+        let token = uuid::Uuid::new_v4().to_string();
+        let conn = self.conn();
+        conn.execute(
+            &format!("INSERT OR REPLACE INTO store_health (id, token, checked_at) VALUES (1, ?1, {NOW})"),
+            params![token],
+        )?;
+        let back: String = conn.query_row("SELECT token FROM store_health WHERE id = 1", [], |r| r.get(0))?;
+        if back != token {
+            return Err(StoreError::Corrupt {
+                id: "(health check)".into(),
+                what: "read back a different token".into(),
+            });
+        }
+        Ok(())
     }
 
     fn conn(&self) -> std::sync::MutexGuard<'_, Connection> {

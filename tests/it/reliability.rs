@@ -9,14 +9,16 @@ use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+use axum::http::StatusCode;
 use crashfit::case::{Case, CaseSpec};
 use crashfit::fit::{FitProblem, Snapshot, Stage, Stopped};
-use crashfit::store::{JobKind, JobStatus, Store};
+use crashfit::service::{app, AppState, Config, ServiceError};
+use crashfit::store::{JobKind, JobStatus, Store, StoreError, DATABASE_FILE};
 use crashfit::study::{Study, StudyLimits, StudySpec, StudyStopped};
 use serde_json::{json, Value};
 
 use crate::common::{fixture_spec, fixture_text};
-use crate::service::{case_body, config, evaluations, skid_fit, state, Server, SseReader, TempDir, TEST_TIMEOUT};
+use crate::service::{case_body, config, evaluations, send, skid_fit, state, Server, SseReader, TempDir, TEST_TIMEOUT};
 
 // ---------------------------------------------------------------------------------------------
 // Helpers
@@ -389,6 +391,123 @@ async fn sigterm_stores_every_job_keeps_a_delete_and_ends_every_stream_with_done
         assert_eq!(next.status, JobStatus::Interrupted, "{:?}", next.detail);
         assert_eq!(queued.status, JobStatus::Interrupted);
         assert!(queued.detail.unwrap().contains("before this job started"));
+    })
+    .await
+    .unwrap();
+}
+
+// ---------------------------------------------------------------------------------------------
+// 4. One server per data directory; foreign store files; health
+// ---------------------------------------------------------------------------------------------
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_second_server_on_the_same_data_dir_exits_naming_the_holder() {
+    tokio::time::timeout(TEST_TIMEOUT, async {
+        let dir = TempDir::new("two-servers");
+        let first = ServeChild::spawn(&dir.0, &["--addr", "127.0.0.1:0"]);
+        let addr = first.addr();
+        let client = reqwest::Client::new();
+        let id = submit(&client, url(addr, "/v1/fits"), &crate::service::long_fit()).await;
+        poll_url(&client, url(addr, &format!("/v1/fits/{id}")), STAGE_DEADLINE, "running", |f| {
+            f["status"] == "running" && evaluations(f) > 0
+        })
+        .await;
+
+        let mut second = ServeChild::spawn(&dir.0, &["--addr", "127.0.0.1:0"]);
+        let status = tokio::task::spawn_blocking(move || (second.wait(DEADLINE), second)).await.unwrap();
+        let (status, second) = status;
+        let status = status.expect("the second server exits");
+        assert!(!status.success());
+        let mut stderr = String::new();
+        while let Ok(line) = second.lines.recv_timeout(Duration::from_secs(2)) {
+            stderr.push_str(&line);
+            stderr.push('\n');
+        }
+        assert!(stderr.contains(&dir.0.display().to_string()), "{stderr}");
+        assert!(stderr.contains(&format!("pid {}", first.child.id())), "{stderr}");
+        assert!(!stderr.contains("panicked"), "{stderr}");
+        // The first server's fit runs on untouched.
+        let fit = get_json(&client, url(addr, &format!("/v1/fits/{id}"))).await;
+        assert_eq!(fit["status"], "running", "{fit}");
+        client.delete(url(addr, &format!("/v1/fits/{id}"))).send().await.unwrap();
+    })
+    .await
+    .unwrap();
+}
+
+#[test]
+fn a_second_state_in_one_process_is_refused_until_the_first_is_gone() {
+    let dir = TempDir::new("lock-in-process");
+    let first = AppState::open(Config::new(&dir.0)).unwrap();
+    match AppState::open(Config::new(&dir.0)) {
+        Err(ServiceError::Store(StoreError::Locked { dir: d, holder })) => {
+            assert_eq!(d, dir.0);
+            assert_eq!(holder, Some(std::process::id()));
+        }
+        other => panic!("expected a locked data directory, got {other:?}"),
+    }
+    drop(first);
+    AppState::open(Config::new(&dir.0)).expect("the lock goes with the store");
+}
+
+#[test]
+fn an_empty_or_foreign_store_file_is_refused_and_left_untouched() {
+    for label in ["empty", "text", "foreign-sqlite"] {
+        let dir = TempDir::new(&format!("foreign-{label}"));
+        let file = dir.0.join(DATABASE_FILE);
+        match label {
+            "empty" => std::fs::write(&file, b"").unwrap(),
+            "text" => std::fs::write(&file, b"name,age\nada,36\n").unwrap(),
+            _ => {
+                let conn = rusqlite::Connection::open(&file).unwrap();
+                conn.execute_batch("CREATE TABLE people (name TEXT); INSERT INTO people VALUES ('ada');").unwrap();
+            }
+        }
+        let before = std::fs::read(&file).unwrap();
+        match Store::open(&dir.0) {
+            Err(e @ StoreError::NotAStore { .. }) => {
+                let message = e.to_string();
+                assert!(
+                    message.contains(&file.display().to_string()) && message.contains("not a crashfit"),
+                    "{message}"
+                );
+            }
+            Err(other) => panic!("{label}: expected NotAStore, got {other:?}"),
+            Ok(_) => panic!("{label}: a foreign store file was opened"),
+        }
+        assert!(std::fs::read(&file).unwrap() == before, "{label}: the file was changed");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn healthz_answers_503_while_the_store_cannot_take_a_write() {
+    tokio::time::timeout(TEST_TIMEOUT, async {
+        let dir = TempDir::new("health");
+        let app = app(state(config(&dir)));
+        let ok = send(&app, crate::service::get("/healthz")).await;
+        assert_eq!(ok.status, StatusCode::OK);
+        assert_eq!((ok.json()["status"].as_str(), ok.json()["store"].as_str()), (Some("ok"), Some("ok")));
+
+        // Another connection holds SQLite's write lock, so the health check's write cannot land.
+        let blocker = rusqlite::Connection::open(dir.0.join(DATABASE_FILE)).unwrap();
+        blocker.execute_batch("BEGIN IMMEDIATE").unwrap();
+        let deadline = Instant::now() + DEADLINE;
+        let failing = loop {
+            let answer = send(&app, crate::service::get("/healthz")).await;
+            if answer.status != StatusCode::OK {
+                break answer;
+            }
+            assert!(Instant::now() < deadline, "healthz never noticed the blocked store");
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        };
+        assert_eq!(failing.status, StatusCode::SERVICE_UNAVAILABLE);
+        assert_eq!(failing.json()["status"], "store_unavailable");
+        blocker.execute_batch("ROLLBACK").unwrap();
+        let deadline = Instant::now() + 3 * DEADLINE;
+        while send(&app, crate::service::get("/healthz")).await.status != StatusCode::OK {
+            assert!(Instant::now() < deadline, "healthz never recovered");
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
     })
     .await
     .unwrap();

@@ -709,23 +709,26 @@ async fn finished_fits_survive_a_restart_unchanged() {
 async fn a_fit_running_when_the_process_dies_comes_back_interrupted() {
     tokio::time::timeout(TEST_TIMEOUT, async {
         let dir = TempDir::new("crash");
-        // The first "process" is never shut down: as after kill -9, only the store remains.
-        let crashed = state(config(&dir));
-        let app1 = app(crashed.clone());
-        let id = send(&app1, post("/v1/fits", case_body(&long_fit()))).await.json()["id"].as_str().unwrap().to_string();
-        poll(&app1, &id, "progress", |f| f["status"] == "running" && evaluations(f) > 0).await;
+        // What kill -9 leaves: the fit's row `running` with its last progress, and no lock holder
+        // (the operating system drops the data directory's lock with the process). A live first
+        // server cannot be left running here: it holds the lock (see tests/it/reliability.rs).
+        let id = "fit-of-a-crashed-process";
+        {
+            let (crashed, _) = Store::open(&dir.0).unwrap();
+            crashed.insert_queued(JobKind::Fit, id, None, &serde_json::to_string(&long_fit()).unwrap()).unwrap();
+            assert!(crashed.mark_running(id).unwrap());
+            assert!(crashed.save_progress(id, r#"{"stage":"global","evaluations":80}"#).unwrap());
+        }
 
         let app2 = app(state(config(&dir)));
         let fit = send(&app2, get(&format!("/v1/fits/{id}"))).await.json();
         assert_eq!(fit["status"], "interrupted", "{fit}");
         assert!(fit["detail"].as_str().unwrap().contains("resubmit"));
         assert!(fit.get("report").is_none());
+        assert_eq!(evaluations(&fit), 80, "the last persisted progress is kept");
         // Nothing submitted is lost: the case is there to resubmit.
         let case = send(&app2, get(&format!("/v1/fits/{id}/case"))).await.json();
         assert_eq!(case, serde_json::to_value(long_fit()).unwrap());
-        // The old worker cannot overwrite what the new process decided.
-        crashed.shutdown().await;
-        assert_eq!(send(&app2, get(&format!("/v1/fits/{id}"))).await.json()["status"], "interrupted");
     })
     .await
     .unwrap();

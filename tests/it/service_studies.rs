@@ -6,6 +6,7 @@ use std::time::{Duration, Instant};
 
 use axum::http::StatusCode;
 use axum::Router;
+use crashfit::store::{JobKind, Store};
 use crashfit::study::{run_study_json, StudyLimits};
 use serde_json::{json, Value};
 
@@ -368,9 +369,17 @@ async fn studies_survive_a_restart_and_a_running_one_comes_back_interrupted() {
             assert_eq!(answer.status, StatusCode::OK, "{path}");
             before.push(answer.body);
         }
-        // The second study is running when this "process" dies: it is never shut down.
-        let running = accepted_id(&send(&app1, post("/v1/studies", body(&long_study()))).await);
-        poll_study(&app1, &running, "progress", |s| s["status"] == "running" && evaluations(s) > 0).await;
+        first.shutdown().await;
+        drop((app1, first));
+        // A second study was running when a later process died with kill -9: its row stays
+        // `running` and the operating system drops the data directory's lock. (A live first
+        // server cannot be left running here: it holds the lock, see tests/it/reliability.rs.)
+        let running = "study-of-a-crashed-process";
+        {
+            let (crashed, _) = Store::open(&dir.0).unwrap();
+            crashed.insert_queued(JobKind::Study, running, None, &long_study().to_string()).unwrap();
+            assert!(crashed.mark_running(running).unwrap());
+        }
 
         let app2 = crashfit::service::app(state(config(&dir)));
         for (path, old) in paths.iter().zip(&before) {
@@ -382,9 +391,6 @@ async fn studies_survive_a_restart_and_a_running_one_comes_back_interrupted() {
         assert_eq!(study["status"], "interrupted", "{study}");
         assert!(study["detail"].as_str().unwrap().contains("resubmit"));
         assert_eq!(send(&app2, get(&format!("/v1/studies/{running}/study"))).await.json(), long_study());
-        // The old worker cannot overwrite what the new process decided.
-        first.shutdown().await;
-        assert_eq!(send(&app2, get(&format!("/v1/studies/{running}"))).await.json()["status"], "interrupted");
     })
     .await
     .unwrap();
