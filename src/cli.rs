@@ -117,6 +117,10 @@ pub struct ServeArgs {
     /// Longest a study runs, s; it then ends with `stopped: time_limit` and the runs finished.
     #[arg(long, default_value_t = crate::service::Limits::default().max_study_time.as_secs_f64())]
     pub max_study_time_s: f64,
+    /// Also answer these host names (comma-separated; port ignored). Without a token only loopback
+    /// names (localhost, 127.0.0.0/8, [::1]) and these are answered.
+    #[arg(long = "allowed-host", env = "CRASHFIT_ALLOWED_HOSTS", value_delimiter = ',')]
+    pub allowed_hosts: Vec<String>,
 }
 
 impl ServeArgs {
@@ -141,6 +145,7 @@ impl ServeArgs {
         l.max_study_refits = self.max_study_refits;
         l.max_study_time = std::time::Duration::try_from_secs_f64(self.max_study_time_s)
             .map_err(|_| "--max-study-time-s must be a non-negative number of seconds".to_string())?;
+        config.allowed_hosts = self.allowed_hosts.clone();
         if self.token.as_deref() == Some("") {
             return Err("the token (--token / CRASHFIT_TOKEN) is empty".into());
         }

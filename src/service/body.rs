@@ -5,7 +5,7 @@
 
 use axum::body::Bytes;
 use axum::extract::{FromRequest, Request};
-use axum::http::header;
+use axum::http::{header, HeaderMap};
 use serde::de::DeserializeOwned;
 use serde_json::Value;
 
@@ -23,17 +23,27 @@ const MAX_SCHEMA_PROBLEMS: usize = 64;
 #[derive(Debug)]
 pub struct JsonBody(pub Bytes);
 
+/// 415 unless the headers declare a JSON body (`application/json` or `application/…+json`).
+/// Browsers send only `text/plain`, form and multipart bodies cross-site without asking first
+/// (a CORS preflight), so a JSON-only API cannot be written to by a foreign page's form.
+pub fn require_json(headers: &HeaderMap) -> Result<(), ApiError> {
+    let Some(ct) = headers.get(header::CONTENT_TYPE) else {
+        return Err(ApiError::UnsupportedMediaType(None));
+    };
+    let ct = ct.to_str().unwrap_or("").to_ascii_lowercase();
+    let essence = ct.split(';').next().unwrap_or("").trim();
+    if essence == "application/json" || (essence.starts_with("application/") && essence.ends_with("+json")) {
+        Ok(())
+    } else {
+        Err(ApiError::UnsupportedMediaType(Some(essence.to_string())))
+    }
+}
+
 impl FromRequest<AppState> for JsonBody {
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &AppState) -> Result<Self, ApiError> {
-        if let Some(ct) = req.headers().get(header::CONTENT_TYPE) {
-            let ct = ct.to_str().unwrap_or("").to_ascii_lowercase();
-            let essence = ct.split(';').next().unwrap_or("").trim();
-            if !(essence == "application/json" || essence.ends_with("+json")) {
-                return Err(ApiError::UnsupportedMediaType(essence.to_string()));
-            }
-        }
+        require_json(req.headers())?;
         let limit = state.limits().max_body_bytes;
         Bytes::from_request(req, state).await.map(JsonBody).map_err(|rejection| {
             if rejection.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE {

@@ -33,6 +33,14 @@ pub enum ApiError {
     /// Missing or wrong bearer token (401).
     #[error("missing or invalid bearer token")]
     Unauthorized,
+    /// A cross-origin write: the `Origin` is neither this server's own nor the CORS origin (403).
+    #[error("cross-origin request from {origin:?} refused")]
+    CrossOrigin {
+        /// The request's method.
+        method: String,
+        /// The `Origin` header.
+        origin: String,
+    },
     /// No such resource (404).
     #[error("{0}")]
     NotFound(String),
@@ -45,9 +53,13 @@ pub enum ApiError {
         /// The limit, bytes.
         limit: usize,
     },
-    /// The body is not declared as JSON (415).
+    /// The body is not declared as JSON, or not declared at all (415).
     #[error("unsupported content type {0:?}")]
-    UnsupportedMediaType(String),
+    UnsupportedMediaType(Option<String>),
+    /// The `Host` names a server this one does not answer for: without a token only loopback
+    /// names and the allowed hosts (421).
+    #[error("this server does not answer for host {0:?}")]
+    MisdirectedRequest(String),
     /// Valid JSON whose values are wrong: schema violations (unknown keys, wrong types, missing
     /// fields) and out-of-range or inconsistent values, each with its JSON pointer (422).
     #[error("invalid case:\n{0}")]
@@ -77,6 +89,8 @@ impl ApiError {
         match self {
             ApiError::MalformedJson { .. } | ApiError::BadRequest(_) => StatusCode::BAD_REQUEST,
             ApiError::Unauthorized => StatusCode::UNAUTHORIZED,
+            ApiError::CrossOrigin { .. } => StatusCode::FORBIDDEN,
+            ApiError::MisdirectedRequest(_) => StatusCode::MISDIRECTED_REQUEST,
             ApiError::NotFound(_) => StatusCode::NOT_FOUND,
             ApiError::Conflict(_) => StatusCode::CONFLICT,
             ApiError::PayloadTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
@@ -119,7 +133,26 @@ impl ApiError {
             ApiError::UnsupportedMediaType(ct) => p(
                 "unsupported-media-type",
                 "Unsupported media type",
-                format!("send the case as `Content-Type: application/json`, not {ct:?}"),
+                match ct {
+                    Some(ct) => format!("send the body as `Content-Type: application/json`, not {ct:?}"),
+                    None => "a request with a body must declare it `Content-Type: application/json`".into(),
+                },
+            ),
+            ApiError::CrossOrigin { method, origin } => p(
+                "cross-origin",
+                "Cross-origin request refused",
+                format!(
+                    "{method} from origin {origin:?} refused: only this server's own pages and the configured \
+                     --cors-origin may write"
+                ),
+            ),
+            ApiError::MisdirectedRequest(host) => p(
+                "misdirected-request",
+                "Misdirected request",
+                format!(
+                    "this server does not answer for host {host:?}: without a token it answers only loopback names \
+                     (localhost, 127.0.0.0/8, [::1]) and the hosts given with --allowed-host"
+                ),
             ),
             ApiError::Invalid(problems) => Problem {
                 errors: Some(problems.0.clone()),
@@ -148,8 +181,9 @@ impl ApiError {
 #[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct Problem {
     /// A URI naming the problem type, `urn:crashfit:problem:<name>` (`malformed-json`,
-    /// `bad-request`, `unauthorized`, `not-found`, `conflict`, `payload-too-large`,
-    /// `unsupported-media-type`, `invalid-case`, `queue-full`, `shutting-down`, `internal`).
+    /// `bad-request`, `unauthorized`, `cross-origin`, `not-found`, `conflict`,
+    /// `payload-too-large`, `unsupported-media-type`, `misdirected-request`, `invalid-case`,
+    /// `queue-full`, `shutting-down`, `internal`).
     #[serde(rename = "type")]
     pub kind: String,
     /// Short, human-readable summary of the type.

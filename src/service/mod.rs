@@ -15,6 +15,7 @@
 pub mod analysis;
 pub mod body;
 pub mod error;
+pub mod guard;
 pub mod handlers;
 pub mod jobs;
 pub mod model;
@@ -124,12 +125,21 @@ pub struct Config {
     pub token: Option<String>,
     /// The one origin CORS allows (e.g. `https://crashfit.example`); `None` disables CORS.
     pub cors_origin: Option<String>,
+    /// Host names answered besides the loopback ones (port ignored). Without a token only these
+    /// and loopback names are answered; with a token, when any are given, too.
+    pub allowed_hosts: Vec<String>,
 }
 
 impl Config {
     /// Defaults with the store in `data_dir`.
     pub fn new(data_dir: impl Into<PathBuf>) -> Self {
-        Self { data_dir: data_dir.into(), limits: Limits::default(), token: None, cors_origin: None }
+        Self {
+            data_dir: data_dir.into(),
+            limits: Limits::default(),
+            token: None,
+            cors_origin: None,
+            allowed_hosts: Vec::new(),
+        }
     }
 }
 
@@ -383,9 +393,12 @@ async fn not_found() -> ApiError {
     ApiError::NotFound("no such route".into())
 }
 
-/// The service's router: every route, with request ids, tracing, metrics, the body limit and,
-/// when configured, CORS and the bearer check.
+/// The service's router: every route, with request ids, tracing, metrics, the cross-site guard,
+/// the body limit and, when configured, CORS and the bearer check.
 pub fn app(state: AppState) -> Router {
+    let config = &state.inner.config;
+    let guard_config =
+        Arc::new(guard::GuardConfig::new(config.token.is_some(), &config.allowed_hosts, config.cors_origin.as_deref()));
     let token = state.inner.config.token.as_deref().map(Arc::from);
     let (router, api) = routes(token);
     let api_json: Arc<str> = Arc::from(api.to_pretty_json().unwrap_or_else(|_| "{}".into()));
@@ -415,6 +428,7 @@ pub fn app(state: AppState) -> Router {
         );
     }
     router
+        .layer(axum::middleware::from_fn_with_state(guard_config, guard::guard))
         .layer(PropagateRequestIdLayer::x_request_id())
         .layer(
             TraceLayer::new_for_http()
@@ -489,6 +503,14 @@ pub fn run(addr: SocketAddr, config: Config) -> Result<(), ServiceError> {
             tokio::net::TcpListener::bind(addr).await.map_err(|source| ServiceError::Bind { addr, source })?;
         let local = listener.local_addr()?;
         tracing::info!(addr = %local, data_dir = %state.store().path().display(), "listening");
+        if state.inner.config.token.is_none() && !guard::is_loopback_addr(local.ip()) {
+            tracing::warn!(
+                addr = %local,
+                "listening on a non-loopback address without a token: anyone who can reach it may submit and \
+                 cancel jobs; set --token (CRASHFIT_TOKEN). Until then only Host headers naming a loopback \
+                 address or an --allowed-host are answered"
+            );
+        }
         let upkeep = state.shutdown_token();
         tokio::spawn(async move {
             // Histograms and counters are aggregated lazily; keep them bounded between scrapes.

@@ -9,7 +9,8 @@ use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use axum::http::StatusCode;
+use axum::body::Body;
+use axum::http::{Request, StatusCode};
 use crashfit::case::{Case, CaseSpec};
 use crashfit::fit::{FitProblem, Snapshot, Stage, Stopped};
 use crashfit::service::{app, AppState, Config, ServiceError};
@@ -51,6 +52,14 @@ fn polishing_fit() -> CaseSpec {
         })
         .collect();
     spec
+}
+
+fn request(method: &str, uri: &str, headers: &[(&str, &str)], body: impl Into<Body>) -> Request<Body> {
+    let mut builder = Request::builder().method(method).uri(uri);
+    for (k, v) in headers {
+        builder = builder.header(*k, *v);
+    }
+    builder.body(body.into()).unwrap()
 }
 
 async fn submit(client: &reqwest::Client, url: String, spec: &CaseSpec) -> String {
@@ -511,4 +520,119 @@ async fn healthz_answers_503_while_the_store_cannot_take_a_write() {
     })
     .await
     .unwrap();
+}
+
+// ---------------------------------------------------------------------------------------------
+// 5. Cross-site requests
+// ---------------------------------------------------------------------------------------------
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_body_must_be_declared_json() {
+    let dir = TempDir::new("no-content-type");
+    let app = app(state(config(&dir)));
+    let host = [("host", "localhost:8080")];
+    for uri in ["/v1/fits", "/v1/simulate", "/v1/studies", "/v1/analysis/drag-factor"] {
+        let p = send(&app, request("POST", uri, &host, case_body(&skid_fit(10)))).await;
+        let p = p.assert_problem(StatusCode::UNSUPPORTED_MEDIA_TYPE);
+        assert_eq!(p["type"], "urn:crashfit:problem:unsupported-media-type");
+    }
+    // A body on a method that takes none is refused too, by its declared length.
+    let res =
+        send(&app, request("DELETE", "/v1/fits/x", &[("host", "localhost"), ("content-length", "3")], "a=1")).await;
+    res.assert_problem(StatusCode::UNSUPPORTED_MEDIA_TYPE);
+    // Declared JSON is accepted.
+    let res = send(
+        &app,
+        request("POST", "/v1/fits", &[host[0], ("content-type", "application/json")], case_body(&skid_fit(10))),
+    )
+    .await;
+    assert_eq!(res.status, StatusCode::ACCEPTED);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn without_a_token_only_loopback_and_allowed_hosts_are_answered() {
+    let dir = TempDir::new("hosts");
+    let app = app(state(config(&dir)));
+    for host in ["evil.example", "evil.example:8080", "10.1.2.3:8080", "localhost.evil.example"] {
+        for uri in ["/v1/fits", "/", "/healthz"] {
+            let p = send(&app, request("GET", uri, &[("host", host)], Body::empty())).await;
+            let p = p.assert_problem(StatusCode::MISDIRECTED_REQUEST);
+            assert_eq!(p["type"], "urn:crashfit:problem:misdirected-request");
+        }
+        // The cross-site POST: no content type, a foreign host and origin.
+        let post =
+            request("POST", "/v1/fits", &[("host", host), ("origin", "http://evil.example")], case_body(&skid_fit(10)));
+        assert_eq!(send(&app, post).await.status, StatusCode::MISDIRECTED_REQUEST);
+    }
+    for host in ["localhost", "localhost:8080", "127.0.0.1:1234", "127.9.9.9", "[::1]:8080"] {
+        let res = send(&app, request("GET", "/v1/fits", &[("host", host)], Body::empty())).await;
+        assert_eq!(res.status, StatusCode::OK, "{host}");
+    }
+    drop(app);
+
+    // An allowed host is answered; with a token any host is.
+    let mut c = config(&dir);
+    c.allowed_hosts = vec!["crashfit.example".into()];
+    let app = crashfit::service::app(state(c));
+    assert_eq!(
+        send(&app, request("GET", "/v1/fits", &[("host", "CrashFit.example:8443")], Body::empty())).await.status,
+        StatusCode::OK
+    );
+    assert_eq!(
+        send(&app, request("GET", "/v1/fits", &[("host", "evil.example")], Body::empty())).await.status,
+        StatusCode::MISDIRECTED_REQUEST
+    );
+    drop(app);
+    let mut c = config(&dir);
+    c.token = Some("s3cret".into());
+    let app = crashfit::service::app(state(c));
+    let res = send(
+        &app,
+        request("GET", "/v1/fits", &[("host", "crashfit.internal"), ("authorization", "Bearer s3cret")], Body::empty()),
+    )
+    .await;
+    assert_eq!(res.status, StatusCode::OK);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cross_origin_writes_are_403() {
+    let dir = TempDir::new("origin");
+    let mut c = config(&dir);
+    c.cors_origin = Some("https://front.example".into());
+    let app = app(state(c));
+    let json_post = |origin: &str| {
+        request(
+            "POST",
+            "/v1/fits",
+            &[("host", "localhost:8080"), ("content-type", "application/json"), ("origin", origin)],
+            case_body(&skid_fit(10)),
+        )
+    };
+    for origin in ["http://evil.example", "null", "http://localhost:9999", "https://localhost:8080.evil.example"] {
+        let p = send(&app, json_post(origin)).await.assert_problem(StatusCode::FORBIDDEN);
+        assert_eq!(p["type"], "urn:crashfit:problem:cross-origin");
+    }
+    let del = request(
+        "DELETE",
+        "/v1/fits/x",
+        &[("host", "localhost:8080"), ("origin", "http://evil.example")],
+        Body::empty(),
+    );
+    send(&app, del).await.assert_problem(StatusCode::FORBIDDEN);
+    // The server's own pages and the configured CORS origin may write; reads are not checked.
+    for origin in ["http://localhost:8080", "https://front.example"] {
+        assert_eq!(send(&app, json_post(origin)).await.status, StatusCode::ACCEPTED, "{origin}");
+    }
+    let read =
+        request("GET", "/v1/fits", &[("host", "localhost:8080"), ("origin", "http://evil.example")], Body::empty());
+    assert_eq!(send(&app, read).await.status, StatusCode::OK);
+}
+
+#[test]
+fn listening_on_a_non_loopback_address_without_a_token_logs_a_warning() {
+    let dir = TempDir::new("exposed");
+    let child = ServeChild::spawn(&dir.0, &["--addr", "0.0.0.0:0"]);
+    let warning = child.line(Duration::from_secs(30), |l| l.contains("without a token"));
+    let warning: Value = serde_json::from_str(&warning.expect("a warning is logged")).unwrap();
+    assert_eq!(warning["level"], "WARN");
 }
