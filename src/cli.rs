@@ -20,6 +20,8 @@ pub struct Cli {
 
 /// The subcommands.
 #[derive(Debug, Subcommand)]
+// Parsed once per process: the size of `Serve`'s options does not matter.
+#[allow(clippy::large_enum_variant)]
 pub enum Command {
     /// Simulate a case and print its `crashfit.result/1` JSON on stdout.
     Simulate {
@@ -121,6 +123,21 @@ pub struct ServeArgs {
     /// names (localhost, 127.0.0.0/8, [::1]) and these are answered.
     #[arg(long = "allowed-host", env = "CRASHFIT_ALLOWED_HOSTS", value_delimiter = ',')]
     pub allowed_hosts: Vec<String>,
+    /// Threads of each running job's own pool [default: the number of cores].
+    #[arg(long)]
+    pub job_threads: Option<usize>,
+    /// Time a connection has to deliver a complete request head, s.
+    #[arg(long, default_value_t = crate::service::Limits::default().header_read_timeout.as_secs_f64())]
+    pub header_read_timeout_s: f64,
+    /// Time a kept-alive connection may wait for its next request, s.
+    #[arg(long, default_value_t = crate::service::Limits::default().keep_alive_timeout.as_secs_f64())]
+    pub keep_alive_timeout_s: f64,
+    /// Time a request body has to arrive, s (408 after).
+    #[arg(long, default_value_t = crate::service::Limits::default().body_read_timeout.as_secs_f64())]
+    pub body_read_timeout_s: f64,
+    /// Connections open at once; beyond, new ones get 503 and are closed.
+    #[arg(long, default_value_t = crate::service::Limits::default().max_connections)]
+    pub max_connections: usize,
 }
 
 impl ServeArgs {
@@ -145,6 +162,16 @@ impl ServeArgs {
         l.max_study_refits = self.max_study_refits;
         l.max_study_time = std::time::Duration::try_from_secs_f64(self.max_study_time_s)
             .map_err(|_| "--max-study-time-s must be a non-negative number of seconds".to_string())?;
+        crate::service::apply_serve_limits(
+            l,
+            self.job_threads,
+            [
+                ("--header-read-timeout-s", self.header_read_timeout_s),
+                ("--keep-alive-timeout-s", self.keep_alive_timeout_s),
+                ("--body-read-timeout-s", self.body_read_timeout_s),
+            ],
+            self.max_connections,
+        )?;
         config.allowed_hosts = self.allowed_hosts.clone();
         if self.token.as_deref() == Some("") {
             return Err("the token (--token / CRASHFIT_TOKEN) is empty".into());

@@ -19,7 +19,7 @@ use super::AppState;
 const MAX_SCHEMA_PROBLEMS: usize = 64;
 
 /// The raw body of a JSON request, within the configured size limit
-/// ([`axum::extract::DefaultBodyLimit`]).
+/// ([`axum::extract::DefaultBodyLimit`]) and body-read timeout.
 #[derive(Debug)]
 pub struct JsonBody(pub Bytes);
 
@@ -45,7 +45,12 @@ impl FromRequest<AppState> for JsonBody {
     async fn from_request(req: Request, state: &AppState) -> Result<Self, ApiError> {
         require_json(req.headers())?;
         let limit = state.limits().max_body_bytes;
-        Bytes::from_request(req, state).await.map(JsonBody).map_err(|rejection| {
+        let timeout = state.limits().body_read_timeout;
+        let read = Bytes::from_request(req, state);
+        let bytes = tokio::time::timeout(timeout, read)
+            .await
+            .map_err(|_| ApiError::BodyTimeout { timeout_s: timeout.as_secs_f64() })?;
+        bytes.map(JsonBody).map_err(|rejection| {
             if rejection.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE {
                 ApiError::PayloadTooLarge { limit }
             } else {

@@ -41,6 +41,12 @@ pub enum ApiError {
         /// The `Origin` header.
         origin: String,
     },
+    /// The body did not arrive within the body-read timeout (408).
+    #[error("the request body did not arrive within {timeout_s} s")]
+    BodyTimeout {
+        /// The timeout, s.
+        timeout_s: f64,
+    },
     /// No such resource (404).
     #[error("{0}")]
     NotFound(String),
@@ -90,6 +96,7 @@ impl ApiError {
             ApiError::MalformedJson { .. } | ApiError::BadRequest(_) => StatusCode::BAD_REQUEST,
             ApiError::Unauthorized => StatusCode::UNAUTHORIZED,
             ApiError::CrossOrigin { .. } => StatusCode::FORBIDDEN,
+            ApiError::BodyTimeout { .. } => StatusCode::REQUEST_TIMEOUT,
             ApiError::MisdirectedRequest(_) => StatusCode::MISDIRECTED_REQUEST,
             ApiError::NotFound(_) => StatusCode::NOT_FOUND,
             ApiError::Conflict(_) => StatusCode::CONFLICT,
@@ -146,6 +153,11 @@ impl ApiError {
                      --cors-origin may write"
                 ),
             ),
+            ApiError::BodyTimeout { timeout_s } => p(
+                "request-timeout",
+                "Request body timeout",
+                format!("the request body did not arrive within {timeout_s} s"),
+            ),
             ApiError::MisdirectedRequest(host) => p(
                 "misdirected-request",
                 "Misdirected request",
@@ -181,7 +193,7 @@ impl ApiError {
 #[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct Problem {
     /// A URI naming the problem type, `urn:crashfit:problem:<name>` (`malformed-json`,
-    /// `bad-request`, `unauthorized`, `cross-origin`, `not-found`, `conflict`,
+    /// `bad-request`, `unauthorized`, `cross-origin`, `not-found`, `request-timeout`, `conflict`,
     /// `payload-too-large`, `unsupported-media-type`, `misdirected-request`, `invalid-case`,
     /// `queue-full`, `shutting-down`, `internal`).
     #[serde(rename = "type")]

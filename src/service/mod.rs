@@ -7,6 +7,11 @@
 //! [`Progress`](crate::fit::Progress) adapter. Every error is one [`ApiError`] rendered as RFC 9457
 //! `application/problem+json`.
 //!
+//! Requests pass the cross-site [`guard`] (loopback `Host` names only when no token is set, no
+//! foreign-origin writes, JSON bodies only) and are served by the bounded connection loop of
+//! [`conn`] (header-read and keep-alive timeouts, a connection cap). The data directory is
+//! locked for the life of the [`Store`]: a second server on it refuses to start.
+//!
 //! On startup, fits that were queued or running when the previous process stopped are marked
 //! `interrupted` and not re-run: a fit's result depends on its wall-clock limit and the machine's
 //! load, so silently re-running it would hand back a different answer than the one asked for at
@@ -14,6 +19,7 @@
 
 pub mod analysis;
 pub mod body;
+pub mod conn;
 pub mod error;
 pub mod guard;
 pub mod handlers;
@@ -24,7 +30,7 @@ pub mod studies;
 pub mod telemetry;
 pub mod web;
 
-use std::future::{Future, IntoFuture};
+use std::future::Future;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
@@ -86,6 +92,56 @@ pub struct Limits {
     /// Longest a study runs; it then ends `done` with `stopped: time_limit` and the runs finished
     /// by then. Default 600 s.
     pub max_study_time: Duration,
+    /// Time a new connection (or a kept-alive one, from the first byte of its next request) has
+    /// to deliver a complete request head. Default 10 s.
+    pub header_read_timeout: Duration,
+    /// Time a kept-alive connection may wait for its next request. Default 30 s.
+    pub keep_alive_timeout: Duration,
+    /// Time a request body has to arrive, once its head has (408 after). Default 30 s.
+    pub body_read_timeout: Duration,
+    /// Connections open at once; beyond, a new one gets `503` and is closed. Default 512.
+    pub max_connections: usize,
+}
+
+impl Limits {
+    /// The limits of the connection loop.
+    pub fn conn_limits(&self) -> conn::ConnLimits {
+        conn::ConnLimits {
+            header_read_timeout: self.header_read_timeout,
+            keep_alive_timeout: self.keep_alive_timeout,
+            max_connections: self.max_connections,
+        }
+    }
+}
+
+/// Apply `crashfit serve`'s connection and thread options to `limits`: the job threads (when
+/// given), the header-read, keep-alive and body-read timeouts (flag name and seconds, in that
+/// order; each must be positive) and the connection cap (at least 1).
+pub fn apply_serve_limits(
+    limits: &mut Limits,
+    job_threads: Option<usize>,
+    timeouts: [(&str, f64); 3],
+    max_connections: usize,
+) -> Result<(), String> {
+    if let Some(n) = job_threads {
+        if n == 0 {
+            return Err("--job-threads must be at least 1".into());
+        }
+        limits.job_threads = n;
+    }
+    let mut parsed = [Duration::ZERO; 3];
+    for ((flag, secs), out) in timeouts.into_iter().zip(&mut parsed) {
+        *out = Duration::try_from_secs_f64(secs)
+            .ok()
+            .filter(|d| !d.is_zero())
+            .ok_or_else(|| format!("{flag} must be a positive number of seconds"))?;
+    }
+    [limits.header_read_timeout, limits.keep_alive_timeout, limits.body_read_timeout] = parsed;
+    if max_connections == 0 {
+        return Err("--max-connections must be at least 1".into());
+    }
+    limits.max_connections = max_connections;
+    Ok(())
 }
 
 /// The number of cores (1 when unknown).
@@ -110,6 +166,10 @@ impl Default for Limits {
             max_study_runs: crate::study::DEFAULT_MAX_RUNS,
             max_study_refits: 100,
             max_study_time: Duration::from_secs(600),
+            header_read_timeout: conn::ConnLimits::default().header_read_timeout,
+            keep_alive_timeout: conn::ConnLimits::default().keep_alive_timeout,
+            body_read_timeout: Duration::from_secs(30),
+            max_connections: conn::ConnLimits::default().max_connections,
         }
     }
 }
@@ -451,11 +511,8 @@ pub async fn serve_until(
     state: AppState,
     signal: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServiceError> {
-    let token = state.shutdown_token();
-    let stop_accepting = token.clone();
-    let server = axum::serve(listener, app(state.clone()))
-        .with_graceful_shutdown(async move { stop_accepting.cancelled().await })
-        .into_future();
+    let limits = state.limits().conn_limits();
+    let server = conn::serve(listener, app(state.clone()), limits, state.shutdown_token());
     let server = tokio::spawn(server);
     signal.await;
     tracing::info!("shutting down");

@@ -1,8 +1,8 @@
 //! Issue 14's regression tests, one section per item of the issue. Waits are bounded polling
 //! deadlines for correctness events, never thresholds on speed.
 
-use std::io::BufRead;
-use std::net::SocketAddr;
+use std::io::{BufRead, Read, Write};
+use std::net::{SocketAddr, TcpStream};
 use std::ops::ControlFlow;
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -60,6 +60,10 @@ fn request(method: &str, uri: &str, headers: &[(&str, &str)], body: impl Into<Bo
         builder = builder.header(*k, *v);
     }
     builder.body(body.into()).unwrap()
+}
+
+fn addr_of(server: &Server) -> SocketAddr {
+    server.url("").trim_start_matches("http://").parse().unwrap()
 }
 
 async fn submit(client: &reqwest::Client, url: String, spec: &CaseSpec) -> String {
@@ -635,4 +639,128 @@ fn listening_on_a_non_loopback_address_without_a_token_logs_a_warning() {
     let warning = child.line(Duration::from_secs(30), |l| l.contains("without a token"));
     let warning: Value = serde_json::from_str(&warning.expect("a warning is logged")).unwrap();
     assert_eq!(warning["level"], "WARN");
+}
+
+// ---------------------------------------------------------------------------------------------
+// 6. Connection timeouts and cap
+// ---------------------------------------------------------------------------------------------
+
+fn short_timeouts(dir: &TempDir, header: Duration, keep_alive: Duration, max_connections: usize) -> Config {
+    let mut c = config(dir);
+    c.limits.header_read_timeout = header;
+    c.limits.keep_alive_timeout = keep_alive;
+    c.limits.max_connections = max_connections;
+    c
+}
+
+/// Read until the server closes the connection (end of stream or reset) within `limit`; the bytes
+/// received. Panics if it is still open then.
+fn read_until_closed(stream: &mut TcpStream, limit: Duration) -> Vec<u8> {
+    let deadline = Instant::now() + limit;
+    let mut got = Vec::new();
+    let mut buf = [0u8; 4096];
+    loop {
+        let left = deadline.checked_duration_since(Instant::now()).expect("the server kept the connection open");
+        stream.set_read_timeout(Some(left.max(Duration::from_millis(1)))).unwrap();
+        match stream.read(&mut buf) {
+            Ok(0) => return got,
+            Ok(n) => got.extend_from_slice(&buf[..n]),
+            Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {
+                panic!("the server kept the connection open past {limit:?}; got {:?}", String::from_utf8_lossy(&got))
+            }
+            Err(_) => return got, // reset: closed
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn idle_connections_are_closed_after_their_timeout() {
+    tokio::time::timeout(TEST_TIMEOUT, async {
+        let dir = TempDir::new("idle");
+        let server =
+            Server::start(state(short_timeouts(&dir, Duration::from_secs(1), Duration::from_secs(1), 64))).await;
+        let addr = addr_of(&server);
+        tokio::task::spawn_blocking(move || {
+            // A connection that never sends a byte.
+            let mut silent = TcpStream::connect(addr).unwrap();
+            assert!(read_until_closed(&mut silent, DEADLINE).is_empty());
+            // A kept-alive connection after its response.
+            let mut kept = TcpStream::connect(addr).unwrap();
+            kept.write_all(b"GET /healthz HTTP/1.1\r\nHost: localhost\r\n\r\n").unwrap();
+            let got = String::from_utf8(read_until_closed(&mut kept, DEADLINE)).unwrap();
+            assert!(got.starts_with("HTTP/1.1 200"), "{got}");
+            assert_eq!(got.matches("HTTP/1.1").count(), 1, "{got}");
+        })
+        .await
+        .unwrap();
+        server.stop().await;
+    })
+    .await
+    .unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_connection_trickling_its_request_head_is_closed() {
+    tokio::time::timeout(TEST_TIMEOUT, async {
+        let dir = TempDir::new("trickle");
+        // A long keep-alive timeout: only the header-read timeout can close this connection.
+        let server =
+            Server::start(state(short_timeouts(&dir, Duration::from_secs(1), Duration::from_secs(60), 64))).await;
+        let addr = addr_of(&server);
+        tokio::task::spawn_blocking(move || {
+            let mut stream = TcpStream::connect(addr).unwrap();
+            let mut reader = stream.try_clone().unwrap();
+            let closed = std::thread::spawn(move || read_until_closed(&mut reader, DEADLINE));
+            stream.write_all(b"GET /healthz HTTP/1.1\r\nHost: localhost\r\n").unwrap();
+            let deadline = Instant::now() + DEADLINE;
+            let mut i = 0;
+            while !closed.is_finished() && Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(100));
+                // Writes fail once the server has closed; the reader sees it either way.
+                let _ = stream.write_all(format!("x-trickle-{i}: y\r\n").as_bytes());
+                i += 1;
+            }
+            let got = closed.join().expect("the server closed the connection");
+            assert!(!String::from_utf8_lossy(&got).contains("200 OK"), "the trickled request was answered");
+        })
+        .await
+        .unwrap();
+        server.stop().await;
+    })
+    .await
+    .unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn connections_over_the_cap_get_503_and_a_freed_place_is_reused() {
+    tokio::time::timeout(TEST_TIMEOUT, async {
+        let dir = TempDir::new("cap");
+        let server =
+            Server::start(state(short_timeouts(&dir, Duration::from_secs(60), Duration::from_secs(60), 2))).await;
+        let addr = addr_of(&server);
+        tokio::task::spawn_blocking(move || {
+            let held: Vec<TcpStream> = (0..2).map(|_| TcpStream::connect(addr).unwrap()).collect();
+            let mut over = TcpStream::connect(addr).unwrap();
+            let got = String::from_utf8(read_until_closed(&mut over, DEADLINE)).unwrap();
+            assert!(got.starts_with("HTTP/1.1 503"), "{got}");
+            assert!(got.contains("too-many-connections"), "{got}");
+            drop(held);
+            let deadline = Instant::now() + DEADLINE;
+            loop {
+                let mut stream = TcpStream::connect(addr).unwrap();
+                stream.write_all(b"GET /healthz HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n").unwrap();
+                let got = String::from_utf8(read_until_closed(&mut stream, DEADLINE)).unwrap();
+                if got.starts_with("HTTP/1.1 200") {
+                    break;
+                }
+                assert!(Instant::now() < deadline, "no place was freed: {got}");
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        })
+        .await
+        .unwrap();
+        server.stop().await;
+    })
+    .await
+    .unwrap();
 }
