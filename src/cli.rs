@@ -210,10 +210,7 @@ pub fn run(cli: Cli) -> ExitCode {
                 .and_then(|case| simulate_case(&case));
             match result {
                 Ok(result) => match serde_json::to_string_pretty(&result) {
-                    Ok(json) => {
-                        println!("{json}");
-                        ExitCode::SUCCESS
-                    }
+                    Ok(json) => crate::cli_output::emit_line(&json),
                     Err(e) => fail(EXIT_INTERNAL, &format!("cannot serialise the result: {e}")),
                 },
                 Err(e @ CaseError::Numeric { .. }) => fail(EXIT_INTERNAL, &e.to_string()),
@@ -253,10 +250,7 @@ pub fn run(cli: Cli) -> ExitCode {
                 problem.run(&mut ())
             };
             match report.map(|r| serde_json::to_string_pretty(&r)) {
-                Ok(Ok(json)) => {
-                    println!("{json}");
-                    ExitCode::SUCCESS
-                }
+                Ok(Ok(json)) => crate::cli_output::emit_line(&json),
                 Ok(Err(e)) => fail(EXIT_INTERNAL, &format!("cannot serialise the report: {e}")),
                 Err(e) => fail(EXIT_INTERNAL, &e.to_string()),
             }
@@ -272,10 +266,7 @@ pub fn run(cli: Cli) -> ExitCode {
                 Err(e) => fail(EXIT_INTERNAL, &crate::service::error::cause_chain(&e)),
             }
         }
-        Command::Openapi => {
-            print!("{}", crate::service::openapi_json());
-            ExitCode::SUCCESS
-        }
+        Command::Openapi => crate::cli_output::emit(&crate::service::openapi_json()),
         Command::Healthcheck { addr } => match crate::service::healthcheck(addr, std::time::Duration::from_secs(3)) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => fail(EXIT_INVALID, &e),
@@ -294,12 +285,10 @@ pub fn run(cli: Cli) -> ExitCode {
             let mut problems = Problems::default();
             validate_spec(&spec, &mut problems);
             if problems.is_empty() {
-                println!("ok: {} vehicle(s), no problems found", spec.vehicles.len());
-                ExitCode::SUCCESS
+                crate::cli_output::emit_line(&format!("ok: {} vehicle(s), no problems found", spec.vehicles.len()))
             } else {
-                for p in &problems.0 {
-                    println!("{p}");
-                }
+                let lines: String = problems.0.iter().map(|p| format!("{p}\n")).collect();
+                let _ = crate::cli_output::emit(&lines);
                 eprintln!("{} problem(s) found", problems.0.len());
                 ExitCode::from(EXIT_INVALID)
             }

@@ -40,6 +40,7 @@
 pub mod analysis;
 pub mod case;
 pub mod cli;
+pub mod cli_output;
 pub mod collision;
 pub mod evidence;
 pub mod fit;

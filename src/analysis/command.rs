@@ -31,10 +31,7 @@ pub fn run(path: &Path) -> ExitCode {
     };
     match crate::analysis::analyze_json(&text) {
         Ok(answer) => match serde_json::to_string_pretty(&answer) {
-            Ok(json) => {
-                println!("{json}");
-                ExitCode::SUCCESS
-            }
+            Ok(json) => crate::cli_output::emit_line(&json),
             Err(e) => fail(EXIT_INTERNAL, &format!("cannot serialise the answer: {e}")),
         },
         Err(problems) => fail(EXIT_INVALID, &format!("invalid analysis:\n{problems}")),

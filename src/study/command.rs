@@ -60,14 +60,10 @@ pub fn run(path: &Path, csv: bool, plot: Option<&Path>) -> ExitCode {
         }
     }
     if csv {
-        print!("{}", result.to_csv());
-        return ExitCode::SUCCESS;
+        return crate::cli_output::emit(&result.to_csv());
     }
     match serde_json::to_string_pretty(&result) {
-        Ok(json) => {
-            println!("{json}");
-            ExitCode::SUCCESS
-        }
+        Ok(json) => crate::cli_output::emit_line(&json),
         Err(e) => fail(EXIT_INTERNAL, &format!("cannot serialise the result: {e}")),
     }
 }

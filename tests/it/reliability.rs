@@ -764,3 +764,36 @@ async fn connections_over_the_cap_get_503_and_a_freed_place_is_reused() {
     .await
     .unwrap();
 }
+
+// ---------------------------------------------------------------------------------------------
+// 10. The CLI on a closed pipe
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn the_cli_exits_quietly_when_its_reader_closes_the_pipe() {
+    let flagship = crate::common::fixture_path("flagship.json");
+    let cases: [(Vec<&str>, usize); 3] = [
+        // Read 80 bytes of a large output (over a pipe's buffer), then close: `| head -c 80`.
+        (vec!["openapi"], 80),
+        // Close before the command writes anything.
+        (vec!["simulate", flagship.to_str().unwrap()], 0),
+        (vec!["check", flagship.to_str().unwrap()], 0),
+    ];
+    for (args, take) in cases {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_crashfit"))
+            .args(&args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut stdout = child.stdout.take().unwrap();
+        let mut head = vec![0u8; take];
+        stdout.read_exact(&mut head).unwrap();
+        drop(stdout);
+        let out = child.wait_with_output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!stderr.contains("panicked") && !stderr.contains("Broken pipe"), "{args:?}: {stderr}");
+        assert_eq!(out.status.code(), Some(0), "{args:?}: {stderr}");
+    }
+}
