@@ -3,7 +3,11 @@
 # binary with --locked, and the runtime image runs it as an unprivileged user.
 #
 #   docker build -t crashfit .
-#   docker run --rm -p 8080:8080 -v crashfit-data:/data -e CRASHFIT_TOKEN=change-me crashfit
+#   docker run --rm -p 8080:8080 -v crashfit-data:/data -e CRASHFIT_TOKEN="$(openssl rand -hex 16)" crashfit
+#
+# Set a token: the image listens on all interfaces. Without one the server warns at startup and
+# answers only requests whose Host is a loopback name (http://localhost:8080 through -p) or one
+# listed in CRASHFIT_ALLOWED_HOSTS.
 
 ARG RUST_VERSION=1.95
 
