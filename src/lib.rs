@@ -1,7 +1,7 @@
 //! # crashfit
 //!
 //! Traffic-collision reconstruction: a planar impulse–momentum collision, a four-wheel post-impact
-//! run-out to rest, and (in later modules) the fit of both to scene evidence.
+//! run-out to rest, and the fit of both to scene evidence.
 //!
 //! ## Units, frames and signs
 //!
@@ -15,6 +15,17 @@
 //!   steering-wheel angle turns left.
 //! - **Collision.** The contact normal points from vehicle 1 into vehicle 2 and the impulse J acts
 //!   on vehicle 2 (vehicle 1 receives −J).
+//!
+//! ## Cargo features
+//!
+//! The physics, case, evidence, fit, study and analysis modules are the pure core and build with
+//! `--no-default-features` (no async runtime, HTTP, database, terminal or OpenAPI crates).
+//!
+//! - `openapi`: OpenAPI schemas (`utoipa::ToSchema`) of the documents and results.
+//! - `cli`: the `cli` module and the `crashfit` binary (argument parsing, progress bars).
+//! - `service`: the HTTP service (`service`) and its job store (`store`); implies `openapi`.
+//!
+//! `default = ["cli", "service"]`.
 //!
 //! ## Example: a straight locked-wheel skid
 //!
@@ -30,7 +41,7 @@
 //! let controls = Controls { brake_factors: BrakeFactors::LOCKED, steering: SteeringProgramme::default() };
 //! let mut buffers = RunoutBuffers::default();
 //! let run = simulate_runout(&car, 0.75, &start, &controls, &RunoutSettings::default(), &mut buffers).unwrap();
-//! let distance = run.final_state[0];
+//! let distance = run.end.position_m.x;
 //! // v²/(2µg) = 5.434 m
 //! assert!((distance - 5.434).abs() < 0.03);
 //! ```
@@ -39,14 +50,18 @@
 
 pub mod analysis;
 pub mod case;
+#[cfg(feature = "cli")]
 pub mod cli;
-pub mod cli_output;
 pub mod collision;
+pub mod document;
 pub mod evidence;
 pub mod fit;
 pub mod geom;
 pub mod motion;
+pub mod pipeline;
+#[cfg(feature = "service")]
 pub mod service;
+#[cfg(feature = "service")]
 pub mod store;
 pub mod study;
 pub mod tire;

@@ -14,17 +14,19 @@ pub mod progress;
 pub mod search;
 pub mod space;
 
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
-use crate::case::{simulate_case, Case, CaseResult, CaseSpec};
+use crate::case::{simulate_case, validate_spec_with, Case, CaseResult};
+use crate::document::CaseSpec;
 use crate::evidence::{Evidence, Residual};
 use crate::motion::{Integrator, RunoutSettings};
-use crate::validate::Problems;
+use crate::validate::{Bounds, Problems};
 
+pub use crate::document::{FitSpec, ParamKind, VarySpec};
 pub use objective::Objective;
 pub use progress::{ChannelProgress, Progress, Snapshot, Stage};
 pub use search::{search, Evaluated, SearchOutcome, SearchSettings, StageSummary, Stopped};
-pub use space::{ParamKind, ParameterSpace, VarySpec};
+pub use space::ParameterSpace;
 
 /// The fit report format identifier.
 pub const FIT_FORMAT: &str = "crashfit.fit/1";
@@ -32,6 +34,16 @@ pub const FIT_FORMAT: &str = "crashfit.fit/1";
 pub const DEFAULT_SEED: u64 = 1;
 /// Largest `fit.time_limit_s` accepted, s.
 pub const MAX_TIME_LIMIT_S: f64 = 3600.0;
+/// `fit.time_limit_s` when absent, s.
+pub const DEFAULT_TIME_LIMIT_S: f64 = 60.0;
+/// Valid `fit.time_limit_s`, s.
+pub const TIME_LIMIT_S: Bounds = Bounds::above(0.0, MAX_TIME_LIMIT_S);
+/// `fit.max_evaluations` when absent.
+pub const DEFAULT_MAX_EVALUATIONS: u64 = 60_000;
+/// Smallest `fit.max_evaluations` accepted.
+pub const MIN_MAX_EVALUATIONS: u64 = 10;
+/// Largest `fit.max_evaluations` accepted.
+pub const MAX_MAX_EVALUATIONS: u64 = 10_000_000;
 
 /// Local position error bound of the search's adaptive run-outs, m.
 pub const SEARCH_TOLERANCE_M: f64 = 1e-4;
@@ -40,7 +52,7 @@ pub const SEARCH_TOLERANCE_M: f64 = 1e-4;
 /// [`SEARCH_TOLERANCE_M`] (or at the case's own adaptive tolerance when that is looser), recording
 /// wheel paths only for tyre-mark evidence ([`Case::scoring_settings`]). The best
 /// point is re-simulated with the case's own settings for the report; on the shipped cases the
-/// search's rest positions lie within a few millimetres of RK4's (docs/physics-notes.md).
+/// search's rest positions lie within a few millimetres of RK4's (docs/physics.md §9.3).
 pub fn search_settings(case: &Case) -> RunoutSettings {
     RunoutSettings {
         integrator: Integrator::Adaptive { tolerance_m: search_tolerance_m(case) },
@@ -57,71 +69,57 @@ pub fn search_tolerance_m(case: &Case) -> f64 {
     }
 }
 
-fn default_time_limit() -> f64 {
-    60.0
-}
-fn default_max_evaluations() -> u64 {
-    60_000
-}
-fn default_within() -> f64 {
-    0.5
-}
-
-/// The `fit` block of a case.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
-#[serde(deny_unknown_fields)]
-pub struct FitSpec {
-    /// The parameters to vary, with bounds in their own units. At least one.
-    pub vary: Vec<VarySpec>,
-    /// Seed of the search's random streams. Default 1.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub seed: Option<u64>,
-    /// Wall-clock limit, s. Default 60; valid (0, 3600].
-    #[serde(default = "default_time_limit")]
-    pub time_limit_s: f64,
-    /// Evaluation limit over all stages. Default 60,000; valid [10, 10⁷].
-    #[serde(default = "default_max_evaluations")]
-    pub max_evaluations: u64,
-    /// Margin of the near-optimal set above the best error, percentage points. Default 0.5;
-    /// valid (0, 100].
-    #[serde(default = "default_within")]
-    pub near_optimal_within_percent: f64,
-    /// Extra Nelder–Mead-only starting points, each a list of physical values in `vary` order.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub starts: Vec<Vec<f64>>,
-}
-
-impl FitSpec {
-    /// Check the block against its case; `base` is its pointer (`/fit`).
-    pub fn validate(&self, spec: &CaseSpec, base: &str, problems: &mut Problems) -> Option<ParameterSpace> {
-        problems.above(&format!("{base}/time_limit_s"), self.time_limit_s, 0.0, MAX_TIME_LIMIT_S, "s");
-        if !(10..=10_000_000).contains(&self.max_evaluations) {
-            problems.push(format!("{base}/max_evaluations"), "must lie in [10, 10000000]");
-        }
-        problems.above(
-            &format!("{base}/near_optimal_within_percent"),
-            self.near_optimal_within_percent,
-            0.0,
-            100.0,
-            "%",
+/// Check a case document's `fit` block against the rest of the document; `base` is its pointer
+/// (`/fit`).
+pub fn validate_fit(fit: &FitSpec, spec: &CaseSpec, base: &str, problems: &mut Problems) -> Option<ParameterSpace> {
+    problems.within(&format!("{base}/time_limit_s"), fit.time_limit_s, TIME_LIMIT_S, "s");
+    if !(MIN_MAX_EVALUATIONS..=MAX_MAX_EVALUATIONS).contains(&fit.max_evaluations) {
+        problems.push(
+            format!("{base}/max_evaluations"),
+            format!("must lie in [{MIN_MAX_EVALUATIONS}, {MAX_MAX_EVALUATIONS}]"),
         );
-        let space = ParameterSpace::new(&self.vary, spec, &format!("{base}/vary"), problems)?;
-        for (i, start) in self.starts.iter().enumerate() {
-            if start.len() != space.dim() {
-                problems
-                    .push(format!("{base}/starts/{i}"), format!("needs {} values, one per vary entry", space.dim()));
-                continue;
-            }
-            for (j, (v, p)) in start.iter().zip(&space.params).enumerate() {
-                problems.range(&format!("{base}/starts/{i}/{j}"), *v, p.min, p.max, "");
-            }
+    }
+    problems.above(&format!("{base}/near_optimal_within_percent"), fit.near_optimal_within_percent, 0.0, 100.0, "%");
+    let space = ParameterSpace::new(&fit.vary, spec, &format!("{base}/vary"), problems)?;
+    for (i, start) in fit.starts.iter().enumerate() {
+        if start.len() != space.dim() {
+            problems.push(format!("{base}/starts/{i}"), format!("needs {} values, one per vary entry", space.dim()));
+            continue;
         }
-        Some(space)
+        for (j, (v, p)) in start.iter().zip(&space.params).enumerate() {
+            problems.range(&format!("{base}/starts/{i}/{j}"), *v, p.min, p.max, "");
+        }
+    }
+    Some(space)
+}
+
+/// The `fit` block's checks, where [`crate::case::validate_spec_with`] places them.
+fn check_fit_block(spec: &CaseSpec, problems: &mut Problems) {
+    if let Some(fit) = &spec.fit {
+        validate_fit(fit, spec, "/fit", problems);
+    }
+}
+
+/// Every value check of a whole case document, its `fit` block included (`crashfit check`);
+/// problems are appended with their JSON pointers.
+pub fn validate_document(spec: &CaseSpec, problems: &mut Problems) {
+    validate_spec_with(spec, problems, check_fit_block);
+}
+
+/// A case from its whole document: every block is checked, the `fit` block included (the fit is
+/// the layer that knows what that block means, so the conversion lives here rather than in
+/// [`crate::case`]).
+impl TryFrom<CaseSpec> for Case {
+    type Error = Problems;
+
+    fn try_from(spec: CaseSpec) -> Result<Self, Problems> {
+        Case::new(spec, check_fit_block)
     }
 }
 
 /// One fitted parameter.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ParamValue {
     /// Parameter name.
     pub param: &'static str,
@@ -142,7 +140,8 @@ pub struct ParamValue {
 }
 
 /// A parameter's range over the near-optimal set.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ParamRange {
     /// Parameter name.
     pub param: &'static str,
@@ -159,7 +158,8 @@ pub struct ParamRange {
 }
 
 /// A distinct basin of near-optimal solutions.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Basin {
     /// Best error in the basin, percent.
     pub error_percent: f64,
@@ -170,7 +170,8 @@ pub struct Basin {
 }
 
 /// Everything within `within_percent` of the best error: what the evidence does not pin down.
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct NearOptimal {
     /// The margin above the best error, percentage points.
     pub within_percent: f64,
@@ -188,7 +189,8 @@ pub const BASIN_RADIUS: f64 = 0.1;
 pub const MAX_BASINS: usize = 5;
 
 /// The fit report (`crashfit.fit/1`).
-#[derive(Clone, Debug, PartialEq, Serialize, utoipa::ToSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct FitReport {
     /// Always `crashfit.fit/1`.
     pub format: &'static str,
@@ -253,7 +255,7 @@ impl FitProblem {
             problems.push("/fit", "a fit needs a fit block with vary entries");
             return Err(problems);
         };
-        let space = fit.validate(&case.spec, "/fit", &mut problems);
+        let space = validate_fit(&fit, &case.spec, "/fit", &mut problems);
         let evidence = case.evidence.clone();
         match (&evidence, space) {
             (Some(e), Some(space)) if !e.is_empty() && problems.is_empty() => {

@@ -3,8 +3,7 @@
 use std::path::Path;
 use std::process::ExitCode;
 
-use crate::analysis::command::{fail, read_input};
-use crate::cli::{EXIT_INTERNAL, EXIT_INVALID};
+use super::{fail, read_input, EXIT_INTERNAL, EXIT_INVALID};
 use crate::fit::Snapshot;
 use crate::study::{parse_study, render_svg, Study, StudyLimits};
 
@@ -60,10 +59,10 @@ pub fn run(path: &Path, csv: bool, plot: Option<&Path>) -> ExitCode {
         }
     }
     if csv {
-        return crate::cli_output::emit(&result.to_csv());
+        return crate::cli::output::emit(&result.to_csv());
     }
     match serde_json::to_string_pretty(&result) {
-        Ok(json) => crate::cli_output::emit_line(&json),
+        Ok(json) => crate::cli::output::emit_line(&json),
         Err(e) => fail(EXIT_INTERNAL, &format!("cannot serialise the result: {e}")),
     }
 }

@@ -1,12 +1,17 @@
-//! The `crashfit` command line: a thin shell over the library.
+//! The `crashfit` command line (feature `cli`): a thin shell over the library. Everything that
+//! only a terminal needs lives here: reading files, exit codes and progress bars.
 
-use std::path::PathBuf;
+mod analysis;
+pub mod output;
+mod study;
+
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-use crate::case::{parse_case, simulate_case, validate_spec, Case, CaseError};
-use crate::fit::FitProblem;
+use crate::case::{parse_case, simulate_case, Case, CaseError};
+use crate::fit::{validate_document, FitProblem};
 use crate::validate::Problems;
 
 /// crashfit: traffic-collision reconstruction.
@@ -58,11 +63,14 @@ pub enum Command {
         plot: Option<PathBuf>,
     },
     /// Run the HTTP service (`/v1/simulate`, `/v1/fits`, `/docs`, ...) until SIGTERM or SIGINT.
+    #[cfg(feature = "service")]
     Serve(ServeArgs),
     /// Print the HTTP service's OpenAPI document on stdout (`api/openapi.json`).
+    #[cfg(feature = "service")]
     Openapi,
     /// Exit 0 when a `crashfit serve` at `--addr` answers `GET /healthz` with 200 (for container
     /// health checks, where no HTTP client is installed).
+    #[cfg(feature = "service")]
     Healthcheck {
         /// Address of the server.
         #[arg(long, default_value = "127.0.0.1:8080")]
@@ -71,6 +79,7 @@ pub enum Command {
 }
 
 /// Options of `crashfit serve`; the limits' defaults are [`crate::service::Limits::default`].
+#[cfg(feature = "service")]
 #[derive(Debug, clap::Args)]
 pub struct ServeArgs {
     /// Address to listen on. Loopback by default; `0.0.0.0:8080` exposes the service.
@@ -86,7 +95,8 @@ pub struct ServeArgs {
     /// when absent.
     #[arg(long)]
     pub cors_origin: Option<String>,
-    /// Require `Authorization: Bearer <TOKEN>` on every /v1 route (/healthz and /metrics stay open).
+    /// Require `Authorization: Bearer <TOKEN>` on every /v1 route; /healthz, /metrics,
+    /// /openapi.json, /docs and the web page (/, /web/*) stay open.
     #[arg(long, env = "CRASHFIT_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
     /// Jobs (fits and studies) running at once [default: the number of cores].
@@ -140,6 +150,7 @@ pub struct ServeArgs {
     pub max_connections: usize,
 }
 
+#[cfg(feature = "service")]
 impl ServeArgs {
     /// The service configuration these options describe.
     pub fn config(&self) -> Result<crate::service::Config, String> {
@@ -187,7 +198,8 @@ pub const EXIT_INVALID: u8 = 1;
 /// Exit code for an internal failure.
 pub const EXIT_INTERNAL: u8 = 2;
 
-fn read_input(path: &PathBuf) -> Result<String, String> {
+/// The text of `path` (`-`: stdin), or why it cannot be read.
+fn read_input(path: &Path) -> Result<String, String> {
     if path.as_os_str() == "-" {
         let mut s = String::new();
         std::io::Read::read_to_string(&mut std::io::stdin(), &mut s).map_err(|e| format!("cannot read stdin: {e}"))?;
@@ -210,7 +222,7 @@ pub fn run(cli: Cli) -> ExitCode {
                 .and_then(|case| simulate_case(&case));
             match result {
                 Ok(result) => match serde_json::to_string_pretty(&result) {
-                    Ok(json) => crate::cli_output::emit_line(&json),
+                    Ok(json) => crate::cli::output::emit_line(&json),
                     Err(e) => fail(EXIT_INTERNAL, &format!("cannot serialise the result: {e}")),
                 },
                 Err(e @ CaseError::Numeric { .. }) => fail(EXIT_INTERNAL, &e.to_string()),
@@ -250,11 +262,12 @@ pub fn run(cli: Cli) -> ExitCode {
                 problem.run(&mut ())
             };
             match report.map(|r| serde_json::to_string_pretty(&r)) {
-                Ok(Ok(json)) => crate::cli_output::emit_line(&json),
+                Ok(Ok(json)) => crate::cli::output::emit_line(&json),
                 Ok(Err(e)) => fail(EXIT_INTERNAL, &format!("cannot serialise the report: {e}")),
                 Err(e) => fail(EXIT_INTERNAL, &e.to_string()),
             }
         }
+        #[cfg(feature = "service")]
         Command::Serve(args) => {
             crate::service::init_tracing(args.log_format);
             let config = match args.config() {
@@ -266,13 +279,15 @@ pub fn run(cli: Cli) -> ExitCode {
                 Err(e) => fail(EXIT_INTERNAL, &crate::service::error::cause_chain(&e)),
             }
         }
-        Command::Openapi => crate::cli_output::emit(&crate::service::openapi_json()),
+        #[cfg(feature = "service")]
+        Command::Openapi => crate::cli::output::emit(&crate::service::openapi_json()),
+        #[cfg(feature = "service")]
         Command::Healthcheck { addr } => match crate::service::healthcheck(addr, std::time::Duration::from_secs(3)) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => fail(EXIT_INVALID, &e),
         },
-        Command::Analyze { file } => crate::analysis::command::run(&file),
-        Command::Study { file, csv, plot } => crate::study::command::run(&file, csv, plot.as_deref()),
+        Command::Analyze { file } => analysis::run(&file),
+        Command::Study { file, csv, plot } => study::run(&file, csv, plot.as_deref()),
         Command::Check { case } => {
             let text = match read_input(&case) {
                 Ok(t) => t,
@@ -283,12 +298,12 @@ pub fn run(cli: Cli) -> ExitCode {
                 Err(e) => return fail(EXIT_INVALID, &e.to_string()),
             };
             let mut problems = Problems::default();
-            validate_spec(&spec, &mut problems);
+            validate_document(&spec, &mut problems);
             if problems.is_empty() {
-                crate::cli_output::emit_line(&format!("ok: {} vehicle(s), no problems found", spec.vehicles.len()))
+                crate::cli::output::emit_line(&format!("ok: {} vehicle(s), no problems found", spec.vehicles.len()))
             } else {
                 let lines: String = problems.0.iter().map(|p| format!("{p}\n")).collect();
-                let _ = crate::cli_output::emit(&lines);
+                let _ = crate::cli::output::emit(&lines);
                 eprintln!("{} problem(s) found", problems.0.len());
                 ExitCode::from(EXIT_INVALID)
             }
@@ -296,6 +311,7 @@ pub fn run(cli: Cli) -> ExitCode {
     }
 }
 
+/// Print `error: message` on stderr and return `code`.
 fn fail(code: u8, message: &str) -> ExitCode {
     eprintln!("error: {message}");
     ExitCode::from(code)
