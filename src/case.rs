@@ -43,6 +43,72 @@ pub const BRAKE_FACTOR: Bounds = Bounds::closed(0.0, 1.0);
 /// Valid times of steering-programme points, s after impact.
 pub const STEERING_TIME_S: Bounds = Bounds::closed(0.0, 120.0);
 
+/// Most integration steps one simulation of a case may plan, summed over its vehicles:
+/// `max_time_s / time_step_s` per vehicle for `rk4`, `max_time_s /` [`ADAPTIVE_MIN_STEP_S`] for
+/// `adaptive` (its smallest step). About 3 s of one core; the default settings plan 30,000 per
+/// vehicle. Every run of a fit or a study simulates with the case's settings, so the same budget
+/// bounds each of them.
+pub const MAX_SIMULATED_STEPS: u64 = 1_000_000;
+/// Most trajectory samples one simulation of a case may produce, summed over its vehicles:
+/// `max_time_s / trajectory_interval_s` per vehicle (about 150 bytes of JSON each). The default
+/// settings produce at most 3,000 per vehicle.
+pub const MAX_TRAJECTORY_SAMPLES: u64 = 100_000;
+
+/// The steps and trajectory samples a simulation with `settings` may take per vehicle, at most.
+pub fn planned_cost(settings: &SimulationSpec) -> (u64, u64) {
+    let step = match settings.integrator {
+        IntegratorName::Rk4 => settings.time_step_s,
+        IntegratorName::Adaptive => crate::motion::runout::ADAPTIVE_MIN_STEP_S,
+    };
+    let count = |interval: f64| (settings.max_time_s / interval).ceil() as u64 + 1;
+    (count(step), count(settings.trajectory_interval_s))
+}
+
+/// The cost budget of a case ([`MAX_SIMULATED_STEPS`], [`MAX_TRAJECTORY_SAMPLES`]); `base` is
+/// the case's pointer in its document. A problem names the setting that drives the cost: the step
+/// (or interval) when the default one would fit the budget, otherwise `max_time_s`.
+pub fn check_cost_budget(spec: &CaseSpec, base: &str, problems: &mut Problems) {
+    let s = &spec.simulation;
+    let valid = |v: f64| v.is_finite() && v > 0.0;
+    if !(valid(s.max_time_s) && valid(s.time_step_s) && valid(s.trajectory_interval_s)) {
+        return; // The range checks name these.
+    }
+    let vehicles = spec.vehicles.len().clamp(1, 2) as u64;
+    let (steps, samples) = planned_cost(s);
+    let defaults = SimulationSpec { max_time_s: s.max_time_s, integrator: s.integrator, ..SimulationSpec::default() };
+    let (default_steps, default_samples) = planned_cost(&defaults);
+    if steps * vehicles > MAX_SIMULATED_STEPS {
+        let field = if default_steps * vehicles <= MAX_SIMULATED_STEPS && s.integrator == IntegratorName::Rk4 {
+            "time_step_s"
+        } else {
+            "max_time_s"
+        };
+        problems.push(
+            format!("{base}/simulation/{field}"),
+            format!(
+                "max_time_s {} s at this step plans {} integration steps for {vehicles} vehicle(s), over the budget \
+                 of {MAX_SIMULATED_STEPS}: raise time_step_s or lower max_time_s",
+                s.max_time_s,
+                steps * vehicles
+            ),
+        );
+    }
+    if samples * vehicles > MAX_TRAJECTORY_SAMPLES {
+        let field =
+            if default_samples * vehicles <= MAX_TRAJECTORY_SAMPLES { "trajectory_interval_s" } else { "max_time_s" };
+        problems.push(
+            format!("{base}/simulation/{field}"),
+            format!(
+                "max_time_s {} s every {} s plans {} trajectory samples for {vehicles} vehicle(s), over the budget \
+                 of {MAX_TRAJECTORY_SAMPLES}: raise trajectory_interval_s or lower max_time_s",
+                s.max_time_s,
+                s.trajectory_interval_s,
+                samples * vehicles
+            ),
+        );
+    }
+}
+
 /// Why a case could not be run.
 #[derive(Debug, thiserror::Error)]
 pub enum CaseError {
@@ -155,14 +221,18 @@ impl Case {
             .collect::<Vec<_>>();
         let collision = spec.collision.as_ref().map(|c| collision_setup(c, &motions));
         let evidence = spec.evidence.as_ref().and_then(|e| build_evidence(&spec, e, &mut Problems::default()));
-        Ok(Case {
+        let case = Case {
             friction: spec.road.friction,
             collision,
             settings: spec.simulation.settings(),
             motions,
             evidence,
             spec: std::sync::Arc::new(spec),
-        })
+        };
+        let mut problems = Problems::default();
+        check_poi(&case, &mut problems);
+        problems.into_result()?;
+        Ok(case)
     }
 }
 
@@ -345,6 +415,7 @@ pub fn validate_spec_with(spec: &CaseSpec, problems: &mut Problems, later: impl 
     problems.range("/simulation/min_brake_factor", s.min_brake_factor, 0.0, 1.0, "");
     problems.range("/simulation/trajectory_interval_s", s.trajectory_interval_s, s.time_step_s.max(1e-5), 1.0, "s");
     problems.range("/simulation/tolerance_m", s.tolerance_m, 1e-7, 1e-2, "m");
+    check_cost_budget(spec, "", problems);
 }
 
 /// One vehicle's side of the collision, as reported.
@@ -444,6 +515,94 @@ pub struct CaseResult {
 /// POI farther than this outside either vehicle's outline raises `poi_outside_outline`, m: the
 /// same tolerance beyond which a fit penalises the evaluation.
 pub use crate::evidence::POI_OUTSIDE_TOLERANCE_M;
+/// Farthest the impulse point of a two-vehicle case may lie outside *both* outlines at impact, m:
+/// the vehicles touch where their outlines meet, so a point this far from either body is a typing
+/// or unit error, and one far enough out gives the collision a lever arm that no impulse can
+/// balance. The case is refused with a problem at `/collision/point_m` (a point just outside
+/// only raises the `poi_outside_outline` warning, beyond [`POI_OUTSIDE_TOLERANCE_M`]).
+pub const POI_OUTSIDE_BOTH_MAX_M: f64 = 2.0;
+
+/// The impulse point's geometry of a built two-vehicle case: a problem at `/collision/point_m`
+/// when it lies more than [`POI_OUTSIDE_BOTH_MAX_M`] outside both outlines.
+fn check_poi(case: &Case, problems: &mut Problems) {
+    let Some(setup) = &case.collision else { return };
+    let nearest = poi_outside_outlines_m(case, setup).fold(f64::INFINITY, f64::min);
+    if nearest > POI_OUTSIDE_BOTH_MAX_M {
+        problems.push(
+            "/collision/point_m",
+            format!(
+                "the impulse point lies {nearest:.2} m outside the nearer vehicle's outline at impact (at most \
+                 {POI_OUTSIDE_BOTH_MAX_M} m): it must be where the vehicles touch"
+            ),
+        );
+    }
+}
+
+/// The JSON pointer (in the case document) of the input most responsible for a collision
+/// failure: the named input of an invalid one; the impulse point when it lies outside an outline
+/// by more than [`POI_OUTSIDE_TOLERANCE_M`] (its lever arm drives every invariant); otherwise the
+/// parameter the failed invariant depends on.
+pub fn collision_error_pointer(case: &Case, e: &CollisionError) -> String {
+    use crate::collision::Invariant;
+    let spec = &case.spec;
+    let motion = |i: usize| {
+        let id = spec.vehicles.get(i).map(|v| v.id.as_str()).unwrap_or("");
+        spec.motion.iter().position(|m| m.vehicle == id).unwrap_or(i)
+    };
+    let given_normal = spec.collision.as_ref().map_or("normal_deg", |c| {
+        if c.normal.is_some() {
+            "normal"
+        } else if c.tangent_deg.is_some() {
+            "tangent_deg"
+        } else {
+            "normal_deg"
+        }
+    });
+    let poi_outside = case
+        .collision
+        .as_ref()
+        .is_some_and(|setup| poi_outside_outlines_m(case, setup).any(|d| d > POI_OUTSIDE_TOLERANCE_M));
+    match e {
+        CollisionError::InvalidInput { vehicle: Some(i), field, .. } => match *field {
+            "mass_kg" | "yaw_inertia_kgm2" => format!("/vehicles/{i}/{field}"),
+            "position_m" => format!("/motion/{}/at_impact/position_m", motion(*i)),
+            "heading_rad" => format!("/motion/{}/at_impact/heading_deg", motion(*i)),
+            "velocity_mps" => format!("/motion/{}/at_impact/speed_mps", motion(*i)),
+            "yaw_rate_rps" => format!("/motion/{}/at_impact/yaw_rate_dps", motion(*i)),
+            _ => format!("/vehicles/{i}"),
+        },
+        CollisionError::InvalidInput { vehicle: None, field, .. } => match *field {
+            "point_m" | "restitution" | "impulse_ratio" => format!("/collision/{field}"),
+            "normal" => format!("/collision/{given_normal}"),
+            "fraction_of_critical" => "/collision/impulse_ratio/fraction_of_critical".into(),
+            _ => "/collision".into(),
+        },
+        _ if poi_outside => "/collision/point_m".into(),
+        CollisionError::Invalid(v) if v.contains(Invariant::NormalRestitution) => "/collision/restitution".into(),
+        CollisionError::Invalid(v)
+            if (v.contains(Invariant::TangentialVelocity)
+                || v.contains(Invariant::NoSlipReversal)
+                || v.contains(Invariant::SlidingEnergy)
+                || v.contains(Invariant::EnergyGain)) =>
+        {
+            "/collision/impulse_ratio".into()
+        }
+        CollisionError::Degenerate { .. } => format!("/collision/{given_normal}"),
+        _ => "/collision".into(),
+    }
+}
+
+/// The checks of a valid case that need its collision computed: the impulse, and the §2.5
+/// invariants. A failure is a problem at [`collision_error_pointer`]. `crashfit check` runs this,
+/// so that it refuses what `simulate` would.
+pub fn check_collision(case: &Case, problems: &mut Problems) {
+    if let Some(setup) = &case.collision {
+        if let Err(e) = crate::pipeline::apply_collision(case, setup) {
+            problems.push(collision_error_pointer(case, &e), format!("collision: {e}"));
+        }
+    }
+}
+
 /// Contact planes within this angle of the relative velocity raise `grazing_normal`, degrees.
 pub const GRAZING_ANGLE_DEG: f64 = 10.0;
 /// Energy loss below this share of the most a plastic sticking impact could dissipate
@@ -568,9 +727,22 @@ pub fn simulate_case(case: &Case) -> Result<CaseResult, CaseError> {
     Ok(CaseResult { format: RESULT_FORMAT, name: case.spec.name.clone(), collision, vehicles, warnings })
 }
 
+/// Parse and validate a case given as JSON text, with every problem in one answer (unknown keys
+/// together with the value problems of the rest), as `POST /v1/simulate` reports them.
+pub fn case_from_json(text: &str) -> Result<Case, Problems> {
+    let (spec, mut problems) = crate::validate::parse_collecting::<CaseSpec>(text)?;
+    match Case::try_from(spec) {
+        Ok(case) if problems.is_empty() => Ok(case),
+        Ok(_) => Err(problems),
+        Err(more) => {
+            problems.0.extend(more.0);
+            Err(problems)
+        }
+    }
+}
+
 /// Parse, validate and simulate a case given as JSON text.
 pub fn simulate_case_json(text: &str) -> Result<CaseResult, CaseError> {
-    let spec = parse_case(text)?;
-    let case = Case::try_from(spec).map_err(CaseError::Invalid)?;
+    let case = case_from_json(text).map_err(CaseError::Invalid)?;
     simulate_case(&case)
 }

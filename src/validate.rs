@@ -127,18 +127,202 @@ impl std::fmt::Display for Problems {
 
 impl std::error::Error for Problems {}
 
-/// Parse `text` as `T`; a syntax or schema error becomes one problem at the pointer of the bad
-/// field (an unknown key is appended so that the pointer names it). The CLI's and the core's entry
-/// point for every document.
-pub fn parse_json<T: DeserializeOwned>(text: &str) -> Result<T, Problems> {
-    let de = &mut serde_json::Deserializer::from_str(text);
-    serde_path_to_error::deserialize(de).map_err(|e| one_problem(e.path(), e.inner().to_string()))
+/// Schema problems collected at most before giving up on one document.
+pub const MAX_SCHEMA_PROBLEMS: usize = 64;
+
+/// Why a text is not a JSON document crashfit accepts.
+#[derive(Debug)]
+pub enum JsonError {
+    /// Not JSON: a syntax error, trailing characters after the document, nesting too deep.
+    /// `line` and `column` are 1-based.
+    Syntax {
+        /// What is wrong, without the position.
+        detail: String,
+        /// Line of the error.
+        line: usize,
+        /// Column of the error.
+        column: usize,
+    },
+    /// Well-formed JSON that no document can be: a key given twice in one object, or a number
+    /// that overflows a 64-bit float, named by pointer (with the position in the detail).
+    Invalid(Problems),
 }
 
-fn one_problem(path: &serde_path_to_error::Path, message: String) -> Problems {
-    let mut problems = Problems::default();
-    problems.push(pointer_of(path, &message).0, message);
-    problems
+impl JsonError {
+    /// The error as problems: a syntax error at `/`, with its position in the detail.
+    pub fn into_problems(self) -> Problems {
+        match self {
+            JsonError::Invalid(p) => p,
+            JsonError::Syntax { detail, line, column } => {
+                let mut p = Problems::default();
+                p.push("/", format!("{detail} at line {line} column {column}"));
+                p
+            }
+        }
+    }
+}
+
+/// Parse `text` as one JSON value, strictly: a key repeated in an object (which a lenient parser
+/// resolves silently, last one winning) and anything but whitespace after the value are errors.
+/// The one JSON reader of the CLI, the core and the service.
+pub fn parse_value(text: &str) -> Result<Value, JsonError> {
+    let failed_at = std::cell::RefCell::new(None);
+    let mut de = serde_json::Deserializer::from_str(text);
+    let parsed =
+        serde::de::DeserializeSeed::deserialize(StrictValue { at: &Path::Root, failed_at: &failed_at }, &mut de)
+            .and_then(|v| de.end().map(|()| v));
+    parsed.map_err(|e| {
+        let message = e.to_string();
+        let detail = message.rsplit_once(" at line ").map(|(m, _)| m.to_string()).unwrap_or(message);
+        let pointer = failed_at.into_inner();
+        let position = format!("line {} column {}", e.line(), e.column());
+        if detail.starts_with("duplicate key") || detail.starts_with("number out of range") {
+            let mut problems = Problems::default();
+            let detail = if detail.starts_with("number") {
+                "must be a finite number (this one overflows a 64-bit float)".to_string()
+            } else {
+                detail
+            };
+            problems.push(pointer.unwrap_or_else(|| "/".into()), format!("{detail} ({position})"));
+            JsonError::Invalid(problems)
+        } else {
+            JsonError::Syntax { detail, line: e.line(), column: e.column() }
+        }
+    })
+}
+
+/// Where a value being parsed sits, for the pointer of an error (built only on failure).
+enum Path<'a> {
+    Root,
+    Key(&'a Path<'a>, &'a str),
+    Index(&'a Path<'a>, usize),
+}
+
+impl Path<'_> {
+    fn pointer(&self) -> String {
+        match self {
+            Path::Root => String::new(),
+            Path::Key(parent, key) => format!("{}/{}", parent.pointer(), escape(key)),
+            Path::Index(parent, i) => format!("{}/{i}", parent.pointer()),
+        }
+    }
+}
+
+/// A [`Value`] seed that refuses duplicate keys and records the pointer of the innermost value
+/// that failed.
+struct StrictValue<'a> {
+    at: &'a Path<'a>,
+    failed_at: &'a std::cell::RefCell<Option<String>>,
+}
+
+impl StrictValue<'_> {
+    fn record(&self, at: &Path<'_>) {
+        let mut slot = self.failed_at.borrow_mut();
+        if slot.is_none() {
+            let p = at.pointer();
+            *slot = Some(if p.is_empty() { "/".into() } else { p });
+        }
+    }
+}
+
+impl<'de> serde::de::DeserializeSeed<'de> for StrictValue<'_> {
+    type Value = Value;
+
+    fn deserialize<D: serde::Deserializer<'de>>(self, deserializer: D) -> Result<Value, D::Error> {
+        deserializer.deserialize_any(self)
+    }
+}
+
+impl<'de> serde::de::Visitor<'de> for StrictValue<'_> {
+    type Value = Value;
+
+    fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("any JSON value")
+    }
+
+    fn visit_bool<E>(self, v: bool) -> Result<Value, E> {
+        Ok(Value::Bool(v))
+    }
+
+    fn visit_i64<E>(self, v: i64) -> Result<Value, E> {
+        Ok(Value::from(v))
+    }
+
+    fn visit_u64<E>(self, v: u64) -> Result<Value, E> {
+        Ok(Value::from(v))
+    }
+
+    fn visit_f64<E>(self, v: f64) -> Result<Value, E> {
+        Ok(serde_json::Number::from_f64(v).map_or(Value::Null, Value::Number))
+    }
+
+    fn visit_str<E>(self, v: &str) -> Result<Value, E> {
+        Ok(Value::String(v.to_owned()))
+    }
+
+    fn visit_string<E>(self, v: String) -> Result<Value, E> {
+        Ok(Value::String(v))
+    }
+
+    fn visit_unit<E>(self) -> Result<Value, E> {
+        Ok(Value::Null)
+    }
+
+    fn visit_none<E>(self) -> Result<Value, E> {
+        Ok(Value::Null)
+    }
+
+    fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Value, A::Error> {
+        let mut items = Vec::new();
+        loop {
+            let at = Path::Index(self.at, items.len());
+            match seq.next_element_seed(StrictValue { at: &at, failed_at: self.failed_at }) {
+                Ok(Some(v)) => items.push(v),
+                Ok(None) => return Ok(Value::Array(items)),
+                Err(e) => {
+                    self.record(&at);
+                    return Err(e);
+                }
+            }
+        }
+    }
+
+    fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<Value, A::Error> {
+        let mut object = serde_json::Map::new();
+        while let Some(key) = map.next_key::<String>()? {
+            let at = Path::Key(self.at, &key);
+            if object.contains_key(&key) {
+                self.record(&at);
+                return Err(serde::de::Error::custom(format_args!("duplicate key `{key}`")));
+            }
+            match map.next_value_seed(StrictValue { at: &at, failed_at: self.failed_at }) {
+                Ok(v) => {
+                    object.insert(key, v);
+                }
+                Err(e) => {
+                    self.record(&at);
+                    return Err(e);
+                }
+            }
+        }
+        Ok(Value::Object(object))
+    }
+}
+
+/// Parse `text` as `T` with [`parse_value`] and [`from_value_collecting`]: the document and its
+/// unknown-key problems, or every problem found. The CLI's and the core's entry point for every
+/// document; the service reads bodies the same way.
+pub fn parse_collecting<T: DeserializeOwned>(text: &str) -> Result<(T, Problems), Problems> {
+    let value = parse_value(text).map_err(JsonError::into_problems)?;
+    from_value_collecting(value, MAX_SCHEMA_PROBLEMS)
+}
+
+/// Parse `text` as `T`; any problem (syntax, a duplicate key, trailing characters, schema) fails
+/// with every problem found, each at the pointer of its field.
+pub fn parse_json<T: DeserializeOwned>(text: &str) -> Result<T, Problems> {
+    let (doc, problems) = parse_collecting(text)?;
+    problems.into_result()?;
+    Ok(doc)
 }
 
 /// Deserialize an already-decoded JSON document as `T` (the service's entry point), naming
@@ -240,6 +424,24 @@ mod tests {
         let (pointer, key) = pointer_of(e.path(), &e.inner().to_string());
         assert_eq!(pointer, "/bogus");
         assert_eq!(key.as_deref(), Some("bogus"));
+    }
+
+    #[test]
+    fn a_repeated_key_is_named_by_pointer_and_position() {
+        let text = "{\"a\": [1, {\"b/c\": 1,\n \"b/c\": 2}]}";
+        let Err(JsonError::Invalid(p)) = parse_value(text) else { panic!("accepted") };
+        assert_eq!(p.0[0].pointer, "/a/1/b~1c");
+        assert!(p.0[0].detail.contains("duplicate key `b/c` (line 2"), "{}", p.0[0].detail);
+        // The same key in sibling objects is fine.
+        assert!(parse_value("[{\"a\": 1}, {\"a\": 2}]").is_ok());
+    }
+
+    #[test]
+    fn trailing_characters_are_a_syntax_error_and_an_overflow_names_its_field() {
+        let Err(JsonError::Syntax { detail, line, column }) = parse_value("{}\n x") else { panic!("accepted") };
+        assert_eq!((detail.as_str(), line, column), ("trailing characters", 2, 2));
+        let Err(JsonError::Invalid(p)) = parse_value("{\"a\": {\"b\": [0, 1e999]}}") else { panic!("accepted") };
+        assert_eq!(p.0[0].pointer, "/a/b/1");
     }
 
     #[test]

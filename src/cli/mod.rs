@@ -10,8 +10,8 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-use crate::case::{parse_case, simulate_case, Case, CaseError};
-use crate::fit::{validate_document, FitProblem};
+use crate::case::{case_from_json, check_collision, simulate_case, CaseError};
+use crate::fit::FitProblem;
 use crate::validate::Problems;
 
 /// crashfit: traffic-collision reconstruction.
@@ -117,6 +117,9 @@ pub struct ServeArgs {
     /// Cap on `simulation.max_time_s`, s (422 above).
     #[arg(long, default_value_t = crate::service::Limits::default().max_simulation_time_s)]
     pub max_simulation_time_s: f64,
+    /// Largest answer of `POST /v1/simulate`, bytes (a larger result is a 422).
+    #[arg(long, default_value_t = crate::service::Limits::default().max_response_bytes)]
+    pub max_response_bytes: usize,
     /// Longest `POST /v1/fits?wait=true` waits for the fit before answering 202, s.
     #[arg(long, default_value_t = crate::service::Limits::default().wait_timeout.as_secs_f64())]
     pub wait_timeout_s: f64,
@@ -167,6 +170,7 @@ impl ServeArgs {
         l.max_fit_time_s = self.max_fit_time_s;
         l.max_fit_evaluations = self.max_fit_evaluations;
         l.max_simulation_time_s = self.max_simulation_time_s;
+        l.max_response_bytes = self.max_response_bytes;
         l.wait_timeout = std::time::Duration::try_from_secs_f64(self.wait_timeout_s)
             .map_err(|_| "--wait-timeout-s must be a non-negative number of seconds".to_string())?;
         l.max_study_runs = self.max_study_runs;
@@ -217,9 +221,7 @@ pub fn run(cli: Cli) -> ExitCode {
                 Ok(t) => t,
                 Err(e) => return fail(EXIT_INVALID, &e),
             };
-            let result = parse_case(&text)
-                .and_then(|spec| Case::try_from(spec).map_err(CaseError::Invalid))
-                .and_then(|case| simulate_case(&case));
+            let result = case_from_json(&text).map_err(CaseError::Invalid).and_then(|case| simulate_case(&case));
             match result {
                 Ok(result) => match serde_json::to_string_pretty(&result) {
                     Ok(json) => crate::cli::output::emit_line(&json),
@@ -234,10 +236,7 @@ pub fn run(cli: Cli) -> ExitCode {
                 Ok(t) => t,
                 Err(e) => return fail(EXIT_INVALID, &e),
             };
-            let problem = match parse_case(&text)
-                .and_then(|spec| Case::try_from(spec).map_err(CaseError::Invalid))
-                .and_then(|case| FitProblem::new(case).map_err(CaseError::Invalid))
-            {
+            let problem = match case_from_json(&text).and_then(FitProblem::new).map_err(CaseError::Invalid) {
                 Ok(p) => p,
                 Err(e) => return fail(EXIT_INVALID, &e.to_string()),
             };
@@ -293,14 +292,18 @@ pub fn run(cli: Cli) -> ExitCode {
                 Ok(t) => t,
                 Err(e) => return fail(EXIT_INVALID, &e),
             };
-            let spec = match parse_case(&text) {
-                Ok(spec) => spec,
-                Err(e) => return fail(EXIT_INVALID, &e.to_string()),
+            // Every check `simulate` makes before it runs the vehicles out: the schema (all unknown
+            // keys with the value problems of the rest), the values, and the collision.
+            let (vehicles, problems) = match case_from_json(&text) {
+                Ok(case) => {
+                    let mut problems = Problems::default();
+                    check_collision(&case, &mut problems);
+                    (case.spec.vehicles.len(), problems)
+                }
+                Err(problems) => (0, problems),
             };
-            let mut problems = Problems::default();
-            validate_document(&spec, &mut problems);
             if problems.is_empty() {
-                crate::cli::output::emit_line(&format!("ok: {} vehicle(s), no problems found", spec.vehicles.len()))
+                crate::cli::output::emit_line(&format!("ok: {vehicles} vehicle(s), no problems found"))
             } else {
                 let lines: String = problems.0.iter().map(|p| format!("{p}\n")).collect();
                 let _ = crate::cli::output::emit(&lines);

@@ -7,16 +7,12 @@ use axum::body::Bytes;
 use axum::extract::{FromRequest, Request};
 use axum::http::{header, HeaderMap};
 use serde::de::DeserializeOwned;
-use serde_json::Value;
 
 use crate::case::{Case, CaseSpec};
-use crate::validate::{from_value_collecting, pointer_of, Problems};
+use crate::validate::{from_value_collecting, parse_value, JsonError, Problems, MAX_SCHEMA_PROBLEMS};
 
 use super::error::ApiError;
 use super::AppState;
-
-/// Schema problems collected at most before giving up on one document.
-const MAX_SCHEMA_PROBLEMS: usize = 64;
 
 /// The raw body of a JSON request, within the configured size limit
 /// ([`axum::extract::DefaultBodyLimit`]) and body-read timeout.
@@ -60,16 +56,20 @@ impl FromRequest<AppState> for JsonBody {
     }
 }
 
-/// Parse a JSON document as `T`. Syntax errors are 400; schema errors are 422, except that unknown
-/// keys are dropped and reported together with whatever else is wrong: the answer is then the
-/// document and those problems (the caller adds its own checks and fails if any problem remains).
-/// Also returns the text as submitted.
+/// Parse a JSON document as `T` the way the CLI does ([`parse_value`]: a repeated key or trailing
+/// characters are errors). Syntax errors are 400; a repeated key, an overflowing number and schema
+/// errors are 422, except that unknown keys are dropped and reported together with whatever else
+/// is wrong: the answer is then the document and those problems (the caller adds its own checks
+/// and fails if any problem remains). Also returns the text as submitted.
 pub fn parse_document<T: DeserializeOwned>(bytes: &[u8]) -> Result<(T, Problems, String), ApiError> {
     let text = std::str::from_utf8(bytes).map_err(|e| {
         let (line, column) = line_column(bytes, e.valid_up_to());
         ApiError::MalformedJson { detail: "the body is not UTF-8".into(), line, column }
     })?;
-    let value: Value = serde_json::from_str(text).map_err(|e| syntax_error::<T>(text, e))?;
+    let value = parse_value(text).map_err(|e| match e {
+        JsonError::Syntax { detail, line, column } => ApiError::MalformedJson { detail, line, column },
+        JsonError::Invalid(problems) => ApiError::Invalid(problems),
+    })?;
     let (doc, problems) = from_value_collecting::<T>(value, MAX_SCHEMA_PROBLEMS).map_err(ApiError::Invalid)?;
     Ok((doc, problems, text.to_string()))
 }
@@ -97,26 +97,6 @@ pub fn parse_case(bytes: &[u8], caps: impl FnOnce(&CaseSpec, &mut Problems)) -> 
         caps(&spec, problems);
         Case::try_from(spec)
     })
-}
-
-/// A `serde_json` syntax error as 400 — except a number too large for f64 (`1e999`): that is
-/// well-formed JSON with an impossible value, so it is a 422 naming the field when we can find it.
-fn syntax_error<T: DeserializeOwned>(text: &str, e: serde_json::Error) -> ApiError {
-    if e.to_string().starts_with("number out of range") {
-        let de = &mut serde_json::Deserializer::from_str(text);
-        if let Err(typed) = serde_path_to_error::deserialize::<_, T>(de) {
-            if typed.inner().to_string().starts_with("number out of range") {
-                let (pointer, _) = pointer_of(typed.path(), "");
-                let mut problems = Problems::default();
-                problems.push(pointer, "must be a finite number (this one overflows a 64-bit float)");
-                return ApiError::Invalid(problems);
-            }
-        }
-    }
-    let message = e.to_string();
-    // serde_json appends " at line L column C"; the problem carries those as fields.
-    let detail = message.rsplit_once(" at line ").map(|(m, _)| m.to_string()).unwrap_or(message);
-    ApiError::MalformedJson { detail, line: e.line(), column: e.column() }
 }
 
 fn line_column(bytes: &[u8], offset: usize) -> (usize, usize) {

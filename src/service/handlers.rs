@@ -9,7 +9,7 @@ use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
 
-use crate::case::{simulate_case, CaseError, CaseResult, CaseSpec};
+use crate::case::{collision_error_pointer, simulate_case, Case, CaseError, CaseResult, CaseSpec};
 use crate::fit::FitProblem;
 use crate::store::{JobKind, JobRecord, JobSummaryRecord};
 use crate::validate::Problems;
@@ -74,12 +74,13 @@ fn fit_caps(limits: &Limits, spec: &CaseSpec, problems: &mut Problems) {
 
 /// A simulation failure of a valid case: the case's inputs cannot be simulated, so it is the
 /// client's to fix (422), not a server fault.
-fn simulation_error(spec: &CaseSpec, e: CaseError) -> ApiError {
+fn simulation_error(case: &Case, e: CaseError) -> ApiError {
+    let spec = &case.spec;
     let mut problems = Problems::default();
     match e {
         CaseError::Invalid(p) => return ApiError::Invalid(p),
         CaseError::Malformed(m) => problems.push("/", m),
-        CaseError::Collision(c) => problems.push("/collision", c.to_string()),
+        CaseError::Collision(c) => problems.push(collision_error_pointer(case, &c), format!("collision: {c}")),
         CaseError::Numeric { vehicle, source } => {
             let i = spec.motion.iter().position(|m| m.vehicle == vehicle).unwrap_or(0);
             problems.push(format!("/motion/{i}"), format!("vehicle {vehicle}: {source}"));
@@ -110,8 +111,22 @@ pub async fn simulate(State(state): State<AppState>, JsonBody(bytes): JsonBody) 
     let body = tokio::task::spawn_blocking(move || {
         let _entered = span.enter();
         let (case, _) = parse_case(&bytes, |spec, problems| simulation_caps(&limits, spec, "", problems))?;
-        let result = simulate_case(&case).map_err(|e| simulation_error(&case.spec, e))?;
-        to_json(&result)
+        let result = simulate_case(&case).map_err(|e| simulation_error(&case, e))?;
+        let body = to_json(&result)?;
+        if body.len() > limits.max_response_bytes {
+            let mut problems = Problems::default();
+            problems.push(
+                "/simulation/trajectory_interval_s",
+                format!(
+                    "the result is {} bytes, over this server's cap of {} bytes: raise trajectory_interval_s or lower \
+                     max_time_s",
+                    body.len(),
+                    limits.max_response_bytes
+                ),
+            );
+            return Err(ApiError::Invalid(problems));
+        }
+        Ok(body)
     })
     .await??;
     Ok(json_response(StatusCode::OK, body))

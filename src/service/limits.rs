@@ -8,8 +8,8 @@ use serde::Serialize;
 use utoipa::ToSchema;
 
 use crate::case::{
-    ANGLE_DEG, BRAKE_FACTOR, FRACTION_OF_CRITICAL, IMPULSE_RATIO_BRACH, IMPULSE_RATIO_KUDLICH_SLIBAR, RESTITUTION,
-    SPEED_MPS, STEERING_TIME_S, YAW_RATE_DPS,
+    ANGLE_DEG, BRAKE_FACTOR, FRACTION_OF_CRITICAL, IMPULSE_RATIO_BRACH, IMPULSE_RATIO_KUDLICH_SLIBAR,
+    MAX_SIMULATED_STEPS, MAX_TRAJECTORY_SAMPLES, RESTITUTION, SPEED_MPS, STEERING_TIME_S, YAW_RATE_DPS,
 };
 use crate::fit::{
     DEFAULT_MAX_EVALUATIONS, DEFAULT_TIME_LIMIT_S, MAX_MAX_EVALUATIONS, MIN_MAX_EVALUATIONS, TIME_LIMIT_S,
@@ -86,11 +86,29 @@ pub struct FitLimits {
     pub time_limit_s: Range,
 }
 
+/// The cost budget of one simulation (of a case, and of every run of a fit or a study): beyond
+/// it a request is a 422 naming the setting that drives the cost.
+#[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
+pub struct SimulationLimits {
+    /// Integration steps a simulation may plan, summed over its vehicles (`max_time_s /
+    /// time_step_s` each; `adaptive`: at its smallest step, 1e-4 s).
+    pub max_simulated_steps: u64,
+    /// Trajectory samples a simulation may produce, summed over its vehicles (`max_time_s /
+    /// trajectory_interval_s` each).
+    pub max_trajectory_samples: u64,
+    /// This server's cap on `simulation.max_time_s`, s.
+    pub max_time_s: f64,
+    /// This server's largest `POST /v1/simulate` answer, bytes.
+    pub max_response_bytes: usize,
+}
+
 /// `GET /v1/limits`.
 #[derive(Clone, Debug, PartialEq, Serialize, ToSchema)]
 pub struct LimitsDoc {
     /// A case's values.
     pub case: CaseLimits,
+    /// A simulation's cost budget.
+    pub simulation: SimulationLimits,
     /// A fit block's budget.
     pub fit: FitLimits,
 }
@@ -112,6 +130,12 @@ pub fn limits_doc(limits: &Limits) -> LimitsDoc {
             fraction_of_critical: Range::of(FRACTION_OF_CRITICAL),
             brake_factor: Range::of(BRAKE_FACTOR).with_default(0.0),
             steering_time_s: Range::of(STEERING_TIME_S),
+        },
+        simulation: SimulationLimits {
+            max_simulated_steps: MAX_SIMULATED_STEPS,
+            max_trajectory_samples: MAX_TRAJECTORY_SAMPLES,
+            max_time_s: limits.max_simulation_time_s,
+            max_response_bytes: limits.max_response_bytes,
         },
         fit: FitLimits {
             max_evaluations: Range::of(Bounds::closed(MIN_MAX_EVALUATIONS as f64, evaluations_max as f64))

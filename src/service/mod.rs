@@ -78,6 +78,9 @@ pub struct Limits {
     pub max_fit_evaluations: u64,
     /// Cap on `simulation.max_time_s`, s, for simulations and fits (422 above). Default 60.
     pub max_simulation_time_s: f64,
+    /// Largest `POST /v1/simulate` answer, bytes: a larger result is a 422 naming
+    /// `/simulation/trajectory_interval_s` instead. Default 32 MiB.
+    pub max_response_bytes: usize,
     /// Simulations running at once; more requests wait. Default: twice the cores.
     pub simulate_concurrency: usize,
     /// Longest `POST /v1/fits?wait=true` waits before answering 202 instead. Default 30 s.
@@ -160,6 +163,7 @@ impl Default for Limits {
             max_fit_time_s: 120.0,
             max_fit_evaluations: 1_000_000,
             max_simulation_time_s: 60.0,
+            max_response_bytes: 32 << 20,
             simulate_concurrency: 2 * cores(),
             wait_timeout: Duration::from_secs(30),
             cancel_wait: handlers::DEFAULT_CANCEL_WAIT,

@@ -82,9 +82,10 @@ fn non_finite_numbers_are_rejected() {
     // JSON has no NaN; an overflowing literal is the way infinity arrives, and it must be refused.
     let text = fixture_text("straight_skid.json").replace("\"mass_kg\": 1361.0", "\"mass_kg\": 1e999");
     for cmd in ["check", "simulate"] {
-        let (code, _, err) = crashfit(&[cmd, "-"], Some(&text));
+        let (code, out, err) = crashfit(&[cmd, "-"], Some(&text));
         assert_eq!(code, 1, "{err}");
-        assert!(err.contains("/vehicles/0/mass_kg"), "{err}");
+        // `check` lists its problems on stdout, `simulate` on stderr.
+        assert!(format!("{out}{err}").contains("/vehicles/0/mass_kg"), "{out}{err}");
     }
     // Through the library, NaN and infinity are caught by validation.
     let mut spec = crate::common::fixture_spec("straight_skid.json");

@@ -797,3 +797,255 @@ fn the_cli_exits_quietly_when_its_reader_closes_the_pipe() {
         assert_eq!(out.status.code(), Some(0), "{args:?}: {stderr}");
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// Shared by the parsing and validation sections below
+// ---------------------------------------------------------------------------------------------
+
+/// `crashfit ARGS` with `stdin`: exit code, stdout, stderr.
+fn crashfit_cli(args: &[&str], stdin: &str) -> (i32, String, String) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_crashfit"))
+        .args(args)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    child.stdin.take().unwrap().write_all(stdin.as_bytes()).unwrap();
+    let out = child.wait_with_output().unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into(),
+        String::from_utf8_lossy(&out.stderr).into(),
+    )
+}
+
+/// POST `body` to `path` of an in-process router with a JSON content type.
+async fn post_json(path: &str, body: impl Into<Body>) -> crate::service::Answer {
+    let dir = TempDir::new("hostile");
+    let app = app(state(config(&dir)));
+    send(&app, request("POST", path, &[("content-type", "application/json"), ("host", "localhost")], body)).await
+}
+
+/// The pointers of a 422's problems.
+fn pointers(answer: &crate::service::Answer) -> Vec<String> {
+    assert_eq!(answer.status, StatusCode::UNPROCESSABLE_ENTITY, "{}", String::from_utf8_lossy(&answer.body));
+    answer.json()["errors"].as_array().unwrap().iter().map(|p| p["pointer"].as_str().unwrap().to_string()).collect()
+}
+
+/// The pointers `crashfit check` prints (one `pointer: detail` line per problem).
+fn check_pointers(stdout: &str) -> Vec<String> {
+    stdout.lines().filter_map(|l| l.split_once(": ").map(|(p, _)| p.to_string())).collect()
+}
+
+// ---------------------------------------------------------------------------------------------
+// 1. Cost is bounded before work starts
+// ---------------------------------------------------------------------------------------------
+
+/// The 1.6 kB request: the flagship with friction 1e-9 (nothing ever stops) simulated for
+/// 60 s at a 10 µs step, sampled every 10 µs: 12 million steps and samples.
+fn gigabyte_case() -> Value {
+    let mut case: Value = serde_json::from_str(&fixture_text("flagship.json")).unwrap();
+    case["road"]["friction"] = json!(1e-9);
+    case["simulation"] = json!({"max_time_s": 60, "time_step_s": 1e-5, "trajectory_interval_s": 1e-5});
+    case
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_small_request_that_would_allocate_gigabytes_is_a_422_naming_its_step_and_interval() {
+    let body = serde_json::to_vec(&gigabyte_case()).unwrap();
+    assert!(body.len() < 4096, "{} bytes", body.len());
+    let answer = post_json("/v1/simulate", body).await;
+    let p = pointers(&answer);
+    assert!(p.contains(&"/simulation/time_step_s".to_string()), "{p:?}");
+    assert!(p.contains(&"/simulation/trajectory_interval_s".to_string()), "{p:?}");
+    // The CLI refuses it the same way, before simulating.
+    let (code, stdout, _) = crashfit_cli(&["check", "-"], &gigabyte_case().to_string());
+    assert_eq!(code, 1, "{stdout}");
+    assert!(check_pointers(&stdout).contains(&"/simulation/time_step_s".to_string()), "{stdout}");
+    let (code, _, stderr) = crashfit_cli(&["simulate", "-"], &gigabyte_case().to_string());
+    assert_eq!(code, 1);
+    assert!(stderr.contains("/simulation/time_step_s"), "{stderr}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_long_run_at_the_default_step_names_max_time_and_the_adaptive_integrator_is_budgeted_too() {
+    // 2 vehicles × 60 s at the default 1 ms step: 120,002 steps, within the budget; at 0.1 ms
+    // 1.2 million, over it, and the default step would fit: the step is named.
+    let mut case: Value = serde_json::from_str(&fixture_text("flagship.json")).unwrap();
+    case["simulation"] = json!({"max_time_s": 60, "time_step_s": 1e-4, "trajectory_interval_s": 0.01});
+    assert_eq!(pointers(&post_json("/v1/simulate", case.to_string()).await), ["/simulation/time_step_s"]);
+    // The adaptive integrator is budgeted at its smallest step (0.1 ms): 2 × 60 s is over it, and
+    // no step setting helps, so max_time_s is named.
+    case["simulation"] = json!({"max_time_s": 60, "integrator": "adaptive"});
+    assert_eq!(pointers(&post_json("/v1/simulate", case.to_string()).await), ["/simulation/max_time_s"]);
+    // 2 × 60 s sampled every 0.5 ms is 240,002 samples: the interval is named.
+    case["simulation"] = json!({"max_time_s": 60, "time_step_s": 5e-4, "trajectory_interval_s": 5e-4});
+    assert_eq!(pointers(&post_json("/v1/simulate", case.to_string()).await), ["/simulation/trajectory_interval_s"]);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn fits_and_studies_are_held_to_the_same_budget_and_the_limits_document_serves_it() {
+    let mut fit: Value = serde_json::from_str(&fixture_text("fit_paper_steering_free.json")).unwrap();
+    fit["simulation"] = json!({"time_step_s": 1e-5});
+    assert!(pointers(&post_json("/v1/fits", fit.to_string()).await).contains(&"/simulation/time_step_s".to_string()));
+    let mut study: Value = serde_json::from_str(&fixture_text("studies/figure3.json")).unwrap();
+    study["case"]["simulation"] = json!({"max_time_s": 60, "time_step_s": 1e-5});
+    assert!(pointers(&post_json("/v1/studies", study.to_string()).await)
+        .contains(&"/case/simulation/time_step_s".to_string()));
+    let dir = TempDir::new("limits");
+    let app = app(state(config(&dir)));
+    let limits = send(&app, request("GET", "/v1/limits", &[("host", "localhost")], Body::empty())).await.json();
+    assert_eq!(limits["simulation"]["max_simulated_steps"], json!(crashfit::case::MAX_SIMULATED_STEPS));
+    assert_eq!(limits["simulation"]["max_trajectory_samples"], json!(crashfit::case::MAX_TRAJECTORY_SAMPLES));
+    assert_eq!(limits["simulation"]["max_response_bytes"], json!(32 << 20));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_result_over_the_response_cap_is_a_422_naming_the_trajectory_interval() {
+    let dir = TempDir::new("response-cap");
+    let mut config = config(&dir);
+    config.limits.max_response_bytes = 10_000;
+    let app = app(state(config));
+    let answer = send(
+        &app,
+        request(
+            "POST",
+            "/v1/simulate",
+            &[("content-type", "application/json"), ("host", "localhost")],
+            fixture_text("flagship.json"),
+        ),
+    )
+    .await;
+    assert_eq!(pointers(&answer), ["/simulation/trajectory_interval_s"]);
+}
+
+// ---------------------------------------------------------------------------------------------
+// 7. One parser: duplicate keys and trailing characters
+// ---------------------------------------------------------------------------------------------
+
+fn duplicate_friction() -> String {
+    let text = fixture_text("flagship.json");
+    assert!(text.contains("\"friction\": 0.75"));
+    text.replacen("\"friction\": 0.75", "\"friction\": 0.75, \"friction\": 1.5", 1)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_duplicate_key_is_an_error_naming_it_in_the_cli_and_the_server() {
+    let answer = post_json("/v1/simulate", duplicate_friction()).await;
+    assert_eq!(pointers(&answer), ["/road/friction"]);
+    let detail = answer.json()["errors"][0]["detail"].as_str().unwrap().to_string();
+    assert!(detail.contains("duplicate key `friction`") && detail.contains("line 5"), "{detail}");
+    for command in ["check", "simulate"] {
+        let (code, stdout, stderr) = crashfit_cli(&[command, "-"], &duplicate_friction());
+        assert_eq!(code, 1, "{command}: {stdout}{stderr}");
+        assert!(
+            format!("{stdout}{stderr}").contains("/road/friction: duplicate key `friction`"),
+            "{command}: {stdout}{stderr}"
+        );
+    }
+    // Nested in an array, in a study and in an analysis request.
+    let study =
+        fixture_text("studies/figure3.json").replacen("\"mass_kg\": 1361.0", "\"mass_kg\": 1361.0, \"mass_kg\": 1", 1);
+    assert_eq!(pointers(&post_json("/v1/studies", study.clone()).await), ["/case/vehicles/0/mass_kg"]);
+    let (code, _, stderr) = crashfit_cli(&["study", "-"], &study);
+    assert_eq!(code, 1);
+    assert!(stderr.contains("/case/vehicles/0/mass_kg: duplicate key"), "{stderr}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn trailing_characters_are_an_error_with_their_position_in_the_cli_and_the_server() {
+    let text = format!("{}}} trailing", fixture_text("flagship.json").trim_end());
+    let lines = text.lines().count();
+    let answer = post_json("/v1/simulate", text.clone()).await;
+    assert_eq!(answer.status, StatusCode::BAD_REQUEST);
+    let problem = answer.json();
+    assert_eq!(problem["line"], json!(lines));
+    assert!(problem["detail"].as_str().unwrap().contains("trailing characters"), "{problem}");
+    for command in ["check", "simulate", "fit"] {
+        let (code, stdout, stderr) = crashfit_cli(&[command, "-"], &text);
+        assert_eq!(code, 1, "{command}: {stdout}{stderr}");
+        assert!(
+            format!("{stdout}{stderr}").contains(&format!("trailing characters at line {lines}")),
+            "{command}: {stdout}{stderr}"
+        );
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// 8. `check` runs every validation `simulate` runs, the collision geometry included
+// ---------------------------------------------------------------------------------------------
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_impulse_point_far_outside_both_vehicles_is_refused_by_check_and_simulate_naming_it() {
+    for point in [json!([500, 500]), json!([1e6, -1e6])] {
+        let mut case: Value = serde_json::from_str(&fixture_text("flagship.json")).unwrap();
+        case["collision"]["point_m"] = point.clone();
+        let answer = post_json("/v1/simulate", case.to_string()).await;
+        assert_eq!(pointers(&answer), ["/collision/point_m"], "{point}");
+        let (code, stdout, _) = crashfit_cli(&["check", "-"], &case.to_string());
+        assert_eq!(code, 1, "{point}: {stdout}");
+        assert_eq!(check_pointers(&stdout), ["/collision/point_m"], "{point}: {stdout}");
+        let (code, _, stderr) = crashfit_cli(&["simulate", "-"], &case.to_string());
+        assert_eq!(code, 1, "{point}: {stderr}");
+        assert!(stderr.contains("/collision/point_m"), "{point}: {stderr}");
+    }
+}
+
+#[test]
+fn every_shipped_case_passes_check() {
+    for name in [
+        "braked_steered.json",
+        "fit_paper_half_steering.json",
+        "fit_paper_no_steering.json",
+        "fit_paper_steering_free.json",
+        "flagship.json",
+        "flagship_no_steering.json",
+        "flagship_scene.json",
+        "flagship_tuned.json",
+        "spin_check.json",
+        "spin_check_cg_height.json",
+        "straight_skid.json",
+    ] {
+        let (code, stdout, stderr) = crashfit_cli(&["check", "-"], &fixture_text(name));
+        assert_eq!(code, 0, "{name}: {stdout}{stderr}");
+    }
+}
+
+#[test]
+fn a_collision_failure_names_the_most_specific_field() {
+    use crashfit::case::collision_error_pointer;
+    use crashfit::collision::{CollisionError, Invariant};
+    let case = Case::try_from(fixture_spec("flagship.json")).unwrap();
+    let invalid = |vehicle, field| CollisionError::InvalidInput { vehicle, field, reason: "test" };
+    assert_eq!(collision_error_pointer(&case, &invalid(Some(1), "mass_kg")), "/vehicles/1/mass_kg");
+    assert_eq!(collision_error_pointer(&case, &invalid(None, "restitution")), "/collision/restitution");
+    let energy_gain = CollisionError::Invalid(Invariant::EnergyGain.into());
+    assert_eq!(collision_error_pointer(&case, &energy_gain), "/collision/impulse_ratio");
+    let restitution = CollisionError::Invalid(Invariant::NormalRestitution.into());
+    assert_eq!(collision_error_pointer(&case, &restitution), "/collision/restitution");
+}
+
+// ---------------------------------------------------------------------------------------------
+// 9. `crashfit check` reports every problem, as the server does
+// ---------------------------------------------------------------------------------------------
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn check_lists_an_unknown_key_and_a_negative_mass_together_as_the_server_does() {
+    let mut case: Value = serde_json::from_str(&fixture_text("flagship.json")).unwrap();
+    case["bogus"] = json!(1);
+    case["vehicles"][0]["mass_kg"] = json!(-1);
+    case["vehicles"][1]["colour"] = json!("red");
+    let server = pointers(&post_json("/v1/simulate", case.to_string()).await);
+    let (code, stdout, stderr) = crashfit_cli(&["check", "-"], &case.to_string());
+    assert_eq!(code, 1, "{stdout}{stderr}");
+    let cli = check_pointers(&stdout);
+    for expected in ["/bogus", "/vehicles/0/mass_kg", "/vehicles/1/colour"] {
+        assert!(cli.contains(&expected.to_string()), "{expected} not in {cli:?}");
+    }
+    let (mut cli_sorted, mut server_sorted) = (cli.clone(), server.clone());
+    cli_sorted.sort();
+    server_sorted.sort();
+    assert_eq!(cli_sorted, server_sorted);
+    assert!(stderr.contains(&format!("{} problem(s) found", cli.len())), "{stderr}");
+}
