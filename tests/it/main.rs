@@ -7,6 +7,7 @@ mod collision;
 mod common;
 mod evidence;
 mod fit;
+mod fuzz;
 mod pipeline;
 mod recovery;
 mod reliability;
