@@ -637,9 +637,11 @@ async fn cancelling_a_running_fit_keeps_the_best_so_far() {
         assert_eq!(fit["status"], "cancelled");
         assert_eq!(fit["report"]["stopped"], "cancelled");
         assert!(fit["report"]["error_percent"].as_f64().unwrap().is_finite());
-        // Every evaluation a snapshot counted is in the report.
-        let reported = fit["report"]["evaluations"].as_u64().unwrap();
-        assert!(reported >= seen && seen > 0, "the report counts {reported} evaluations, a snapshot {seen}");
+        // Every evaluation a snapshot counted is in the report's stages (its `evaluations` counts
+        // the archived ones: a generation cut short by the cancel is not archived).
+        let reported: u64 =
+            fit["report"]["stages"].as_array().unwrap().iter().map(|s| s["evaluations"].as_u64().unwrap()).sum();
+        assert!(reported >= seen && seen > 0, "the report's stages count {reported} evaluations, a snapshot {seen}");
         // Cancelling again is a conflict; the fit stays as it was.
         send(&app, delete(&format!("/v1/fits/{id}"))).await.assert_problem(StatusCode::CONFLICT);
         assert_eq!(send(&app, get(&format!("/v1/fits/{id}"))).await.json()["status"], "cancelled");
