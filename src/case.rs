@@ -44,8 +44,9 @@ pub const BRAKE_FACTOR: Bounds = Bounds::closed(0.0, 1.0);
 pub const STEERING_TIME_S: Bounds = Bounds::closed(0.0, 120.0);
 
 /// Most integration steps one simulation of a case may plan, summed over its vehicles:
-/// `max_time_s / time_step_s` per vehicle for `rk4`, `max_time_s /` [`ADAPTIVE_MIN_STEP_S`] for
-/// `adaptive` (its smallest step). About 3 s of one core; the default settings plan 30,000 per
+/// `max_time_s / time_step_s` per vehicle for `rk4`, `max_time_s /`
+/// [`ADAPTIVE_MIN_STEP_S`](crate::motion::runout::ADAPTIVE_MIN_STEP_S) for `adaptive` (its smallest
+/// step). About 3 s of one core; the default settings plan 30,000 per
 /// vehicle. Every run of a fit or a study simulates with the case's settings, so the same budget
 /// bounds each of them.
 pub const MAX_SIMULATED_STEPS: u64 = 1_000_000;

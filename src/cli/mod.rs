@@ -133,7 +133,7 @@ pub struct ServeArgs {
     #[arg(long, default_value_t = crate::service::Limits::default().max_study_time.as_secs_f64())]
     pub max_study_time_s: f64,
     /// Also answer these host names (comma-separated; port ignored). Without a token only loopback
-    /// names (localhost, 127.0.0.0/8, [::1]) and these are answered.
+    /// names (localhost, 127.0.0.0/8, `[::1]`) and these are answered.
     #[arg(long = "allowed-host", env = "CRASHFIT_ALLOWED_HOSTS", value_delimiter = ',')]
     pub allowed_hosts: Vec<String>,
     /// Threads of each running job's own pool [default: the number of cores].
