@@ -279,8 +279,9 @@ fn a_progress_receiver_that_only_reads_snapshots_hears_from_the_polish_and_can_s
 #[test]
 fn a_time_limit_reached_in_the_polish_is_reported_as_the_time_limit() {
     // The polish budget is shortened by the evaluation limit (3,001 starts share what is left),
-    // but it is the clock that stops it.
-    let (problem, settings) = polish_problem(3.0);
+    // but it is the clock that stops it. The limit leaves the two-generation global stage room
+    // to finish on a loaded machine (it took over 3 s with four builds sharing two cores).
+    let (problem, settings) = polish_problem(8.0);
     let report = problem.run_with(&settings, &mut ()).unwrap();
     assert_eq!(report.stopped, Stopped::TimeLimit, "stages {:?}", report.stages);
     assert!(report.stages[1].evaluations > 0, "{:?}", report.stages);
