@@ -8,6 +8,20 @@ pub fn fixture_path(name: &str) -> std::path::PathBuf {
 }
 
 /// A fixture's text.
+/// The file names of every shipped case (`fixtures/*.json`; the study and analysis documents live
+/// in sub-folders), sorted, so a new fixture is covered without editing a list.
+pub fn case_fixture_names() -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(fixture_path(""))
+        .expect("fixtures folder")
+        .map(|e| e.expect("fixtures entry").path())
+        .filter(|p| p.is_file() && p.extension().is_some_and(|x| x == "json"))
+        .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    assert!(!names.is_empty(), "no case fixtures found");
+    names
+}
+
 pub fn fixture_text(name: &str) -> String {
     std::fs::read_to_string(fixture_path(name)).unwrap_or_else(|e| panic!("fixture {name}: {e}"))
 }

@@ -293,20 +293,8 @@ fn scale() -> usize {
 fn targets() -> Vec<(&'static str, Value, usize)> {
     let mut out = Vec::new();
     let doc = |name: &str| -> Value { serde_json::from_str(&fixture_text(name)).unwrap() };
-    for name in [
-        "braked_steered.json",
-        "fit_paper_half_steering.json",
-        "fit_paper_no_steering.json",
-        "fit_paper_steering_free.json",
-        "flagship.json",
-        "flagship_no_steering.json",
-        "flagship_scene.json",
-        "flagship_tuned.json",
-        "spin_check.json",
-        "spin_check_cg_height.json",
-        "straight_skid.json",
-    ] {
-        let case = doc(name);
+    for name in crate::common::case_fixture_names() {
+        let case = doc(&name);
         out.push(("/v1/simulate", case.clone(), 300));
         if case.get("fit").is_some() {
             out.push(("/v1/fits", case, 120));

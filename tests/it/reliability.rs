@@ -995,20 +995,8 @@ async fn an_impulse_point_far_outside_both_vehicles_is_refused_by_check_and_simu
 
 #[test]
 fn every_shipped_case_passes_check() {
-    for name in [
-        "braked_steered.json",
-        "fit_paper_half_steering.json",
-        "fit_paper_no_steering.json",
-        "fit_paper_steering_free.json",
-        "flagship.json",
-        "flagship_no_steering.json",
-        "flagship_scene.json",
-        "flagship_tuned.json",
-        "spin_check.json",
-        "spin_check_cg_height.json",
-        "straight_skid.json",
-    ] {
-        let (code, stdout, stderr) = crashfit_cli(&["check", "-"], &fixture_text(name));
+    for name in crate::common::case_fixture_names() {
+        let (code, stdout, stderr) = crashfit_cli(&["check", "-"], &fixture_text(&name));
         assert_eq!(code, 0, "{name}: {stdout}{stderr}");
     }
 }
