@@ -1,5 +1,5 @@
-//! Issue 14's regression tests, one section per item of the issue. Waits are bounded polling
-//! deadlines for correctness events, never thresholds on speed.
+//! Regression tests for the service's hostile-client findings, one section per finding. Waits
+//! are bounded polling deadlines for correctness events, never thresholds on speed.
 
 use std::io::{BufRead, Read, Write};
 use std::net::{SocketAddr, TcpStream};
@@ -30,9 +30,9 @@ const DEADLINE: Duration = Duration::from_secs(10);
 /// A bounded wait for a fit to reach a stage (the global stage takes seconds).
 const STAGE_DEADLINE: Duration = Duration::from_secs(90);
 
-/// The issue's fit: the paper's fit (c) with a budget of 1,000,000 evaluations and 3,000 extra
-/// starts, so its polish stage runs for the rest of its time limit (the issue's 20 s; 60 s here,
-/// so that a loaded machine still reaches the polish well inside it). The tests cancel it.
+/// A long-polishing fit: the paper's fit (c) with a budget of 1,000,000 evaluations and 3,000 extra
+/// starts, so its polish stage runs for the rest of its time limit (60 s, so that a loaded
+/// machine still reaches the polish well inside it). The tests cancel it.
 fn polishing_fit() -> CaseSpec {
     let mut spec = fixture_spec("fit_paper_steering_free.json");
     let fit = spec.fit.as_mut().expect("a fit case");
@@ -564,7 +564,7 @@ async fn without_a_token_only_loopback_and_allowed_hosts_are_answered() {
             let p = p.assert_problem(StatusCode::MISDIRECTED_REQUEST);
             assert_eq!(p["type"], "urn:crashfit:problem:misdirected-request");
         }
-        // The issue's cross-site POST: no content type, a foreign host and origin.
+        // A cross-site POST as a foreign web page would send it: no content type, a foreign host and origin.
         let post =
             request("POST", "/v1/fits", &[("host", host), ("origin", "http://evil.example")], case_body(&skid_fit(10)));
         assert_eq!(send(&app, post).await.status, StatusCode::MISDIRECTED_REQUEST);
@@ -843,7 +843,7 @@ fn check_pointers(stdout: &str) -> Vec<String> {
 // 1. Cost is bounded before work starts
 // ---------------------------------------------------------------------------------------------
 
-/// The issue's 1.6 kB request: the flagship with friction 1e-9 (nothing ever stops) simulated for
+/// A 1.6 kB request that once allocated gigabytes: the flagship with friction 1e-9 (nothing ever stops) simulated for
 /// 60 s at a 10 µs step, sampled every 10 µs: 12 million steps and samples.
 fn gigabyte_case() -> Value {
     let mut case: Value = serde_json::from_str(&fixture_text("flagship.json")).unwrap();
