@@ -42,6 +42,20 @@ pub const FRACTION_OF_CRITICAL: Bounds = Bounds::closed(0.0, 1.0);
 pub const BRAKE_FACTOR: Bounds = Bounds::closed(0.0, 1.0);
 /// Valid times of steering-programme points, s after impact.
 pub const STEERING_TIME_S: Bounds = Bounds::closed(0.0, 120.0);
+/// Most points of one steering programme (`motion[].after_impact.steering_wheel_deg`).
+pub const MAX_STEERING_POINTS: usize = 1000;
+/// Most vehicles of a case (a collision has two; a run-out case one).
+pub const MAX_VEHICLES: usize = 2;
+/// Valid `road.friction` (µ).
+pub const ROAD_FRICTION: Bounds = Bounds::above(0.0, 2.0);
+/// Valid `simulation.max_time_s`, s.
+pub const MAX_TIME_S: Bounds = Bounds::above(0.0, 120.0);
+/// Valid `simulation.time_step_s`, s.
+pub const TIME_STEP_S: Bounds = Bounds::closed(1e-5, 0.002);
+/// Valid `simulation.trajectory_interval_s`, s; it also cannot be below `time_step_s`.
+pub const TRAJECTORY_INTERVAL_S: Bounds = Bounds::closed(1e-5, 1.0);
+/// Valid `simulation.tolerance_m` (the adaptive integrator's error per step), m.
+pub const TOLERANCE_M: Bounds = Bounds::closed(1e-7, 1e-2);
 
 /// Most integration steps one simulation of a case may plan, summed over its vehicles:
 /// `max_time_s / time_step_s` per vehicle for `rk4`, `max_time_s /`
@@ -346,8 +360,8 @@ pub fn validate_spec_with(spec: &CaseSpec, problems: &mut Problems, later: impl 
     if spec.format != CASE_FORMAT {
         problems.push("/format", format!("must be \"{CASE_FORMAT}\""));
     }
-    problems.above("/road/friction", spec.road.friction, 0.0, 2.0, "");
-    if spec.vehicles.is_empty() || spec.vehicles.len() > 2 {
+    problems.within("/road/friction", spec.road.friction, ROAD_FRICTION, "");
+    if spec.vehicles.is_empty() || spec.vehicles.len() > MAX_VEHICLES {
         problems.push("/vehicles", "a case has one or two vehicles");
     }
     for (i, v) in spec.vehicles.iter().enumerate() {
@@ -378,8 +392,11 @@ pub fn validate_spec_with(spec: &CaseSpec, problems: &mut Problems, later: impl 
             problems.within(&format!("{base}/after_impact/brake_factors/{name}"), value, BRAKE_FACTOR, "");
         }
         let programme = &m.after_impact.steering_wheel_deg;
-        if programme.len() > 1000 {
-            problems.push(format!("{base}/after_impact/steering_wheel_deg"), "at most 1000 points");
+        if programme.len() > MAX_STEERING_POINTS {
+            problems.push(
+                format!("{base}/after_impact/steering_wheel_deg"),
+                format!("at most {MAX_STEERING_POINTS} points"),
+            );
         }
         for (j, p) in programme.iter().enumerate() {
             let pointer = format!("{base}/after_impact/steering_wheel_deg/{j}");
@@ -411,11 +428,18 @@ pub fn validate_spec_with(spec: &CaseSpec, problems: &mut Problems, later: impl 
         later(spec, problems);
     }
     let s = &spec.simulation;
-    problems.above("/simulation/max_time_s", s.max_time_s, 0.0, 120.0, "s");
-    problems.range("/simulation/time_step_s", s.time_step_s, 1e-5, 0.002, "s");
-    problems.range("/simulation/min_brake_factor", s.min_brake_factor, 0.0, 1.0, "");
-    problems.range("/simulation/trajectory_interval_s", s.trajectory_interval_s, s.time_step_s.max(1e-5), 1.0, "s");
-    problems.range("/simulation/tolerance_m", s.tolerance_m, 1e-7, 1e-2, "m");
+    problems.within("/simulation/max_time_s", s.max_time_s, MAX_TIME_S, "s");
+    problems.within("/simulation/time_step_s", s.time_step_s, TIME_STEP_S, "s");
+    problems.within("/simulation/min_brake_factor", s.min_brake_factor, BRAKE_FACTOR, "");
+    let interval_min = s.time_step_s.max(TRAJECTORY_INTERVAL_S.min);
+    problems.range(
+        "/simulation/trajectory_interval_s",
+        s.trajectory_interval_s,
+        interval_min,
+        TRAJECTORY_INTERVAL_S.max,
+        "s",
+    );
+    problems.within("/simulation/tolerance_m", s.tolerance_m, TOLERANCE_M, "m");
     check_cost_budget(spec, "", problems);
 }
 

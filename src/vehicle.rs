@@ -10,7 +10,26 @@ use strum::{EnumString, IntoStaticStr, VariantArray};
 use crate::geom::Vec2;
 use crate::tire::TireModel;
 use crate::units::G;
-use crate::validate::Problems;
+use crate::validate::{Bounds, Problems};
+
+/// Valid `mass_kg`, kg.
+pub const MASS_KG: Bounds = Bounds::above(0.0, 100_000.0);
+/// Valid `yaw_inertia_kgm2`, kg·m².
+pub const YAW_INERTIA_KGM2: Bounds = Bounds::above(0.0, 1e6);
+/// Valid `length_m` and `wheelbase_m`, m (the wheelbase also cannot exceed the length).
+pub const LENGTH_M: Bounds = Bounds::above(0.0, 30.0);
+/// Valid `width_m`, `front_track_m` and `rear_track_m`, m.
+pub const WIDTH_M: Bounds = Bounds::above(0.0, 5.0);
+/// Valid `height_m`, m.
+pub const HEIGHT_M: Bounds = Bounds::above(0.0, 6.0);
+/// Valid `cg_height_m`, m.
+pub const CG_HEIGHT_M: Bounds = Bounds::closed(0.0, 3.0);
+/// Valid `steering_ratio` (steering-wheel angle per road-wheel angle).
+pub const STEERING_RATIO: Bounds = Bounds::closed(1.0, 100.0);
+/// Valid `max_road_wheel_deg`, deg.
+pub const MAX_ROAD_WHEEL_DEG: Bounds = Bounds::above(0.0, 60.0);
+/// Valid `front_roll_share`.
+pub const FRONT_ROLL_SHARE: Bounds = Bounds::closed(0.0, 1.0);
 
 /// The four wheels, in the order every per-wheel array uses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, IntoStaticStr, EnumString, VariantArray)]
@@ -269,14 +288,14 @@ impl VehicleSpec {
         if self.id.trim().is_empty() {
             problems.push(p("id"), "must be a non-empty string");
         }
-        problems.above(&p("mass_kg"), self.mass_kg, 0.0, 100_000.0, "kg");
-        problems.above(&p("yaw_inertia_kgm2"), self.yaw_inertia_kgm2, 0.0, 1e6, "kg·m²");
-        problems.above(&p("length_m"), self.length_m, 0.0, 30.0, "m");
-        problems.above(&p("width_m"), self.width_m, 0.0, 5.0, "m");
+        problems.within(&p("mass_kg"), self.mass_kg, MASS_KG, "kg");
+        problems.within(&p("yaw_inertia_kgm2"), self.yaw_inertia_kgm2, YAW_INERTIA_KGM2, "kg·m²");
+        problems.within(&p("length_m"), self.length_m, LENGTH_M, "m");
+        problems.within(&p("width_m"), self.width_m, WIDTH_M, "m");
         if let Some(h) = self.height_m {
-            problems.above(&p("height_m"), h, 0.0, 6.0, "m");
+            problems.within(&p("height_m"), h, HEIGHT_M, "m");
         }
-        problems.above(&p("wheelbase_m"), self.wheelbase_m, 0.0, 30.0, "m");
+        problems.within(&p("wheelbase_m"), self.wheelbase_m, LENGTH_M, "m");
         if self.wheelbase_m.is_finite() && self.length_m.is_finite() && self.wheelbase_m > self.length_m {
             problems.push(p("wheelbase_m"), "the wheelbase cannot exceed the vehicle length");
         }
@@ -291,19 +310,19 @@ impl VehicleSpec {
         }
         let overhang_max = (self.length_m - self.wheelbase_m).max(0.0);
         problems.range(&p("front_overhang_m"), self.front_overhang_m, 0.0, overhang_max, "m");
-        problems.above(&p("front_track_m"), self.front_track_m, 0.0, 5.0, "m");
-        problems.above(&p("rear_track_m"), self.rear_track_m, 0.0, 5.0, "m");
+        problems.within(&p("front_track_m"), self.front_track_m, WIDTH_M, "m");
+        problems.within(&p("rear_track_m"), self.rear_track_m, WIDTH_M, "m");
         match (self.cg_height_m, self.height_m) {
-            (Some(h), _) => problems.range(&p("cg_height_m"), h, 0.0, 3.0, "m"),
+            (Some(h), _) => problems.within(&p("cg_height_m"), h, CG_HEIGHT_M, "m"),
             (None, Some(_)) => {}
             (None, None) => {
                 problems.push(p("cg_height_m"), "give cg_height_m, or height_m for the default 0.39 × height")
             }
         }
-        problems.range(&p("steering_ratio"), self.steering_ratio, 1.0, 100.0, "");
-        problems.above(&p("max_road_wheel_deg"), self.max_road_wheel_deg, 0.0, 60.0, "deg");
+        problems.within(&p("steering_ratio"), self.steering_ratio, STEERING_RATIO, "");
+        problems.within(&p("max_road_wheel_deg"), self.max_road_wheel_deg, MAX_ROAD_WHEEL_DEG, "deg");
         if let Some(k) = self.front_roll_share {
-            problems.range(&p("front_roll_share"), k, 0.0, 1.0, "");
+            problems.within(&p("front_roll_share"), k, FRONT_ROLL_SHARE, "");
         }
     }
 }

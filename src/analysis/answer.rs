@@ -14,7 +14,7 @@ use crate::analysis::equations::{
 use crate::units::{
     mps_to_kmh, mps_to_mph, G, J_PER_FTLBF, KGM2_PER_LBFFTS2, KG_PER_LB, MPS_PER_MPH, M_PER_FT, N_PER_LBF,
 };
-use crate::validate::{prefixed, Problems};
+use crate::validate::{prefixed, Bounds as VBounds, Problems};
 use crate::vehicle::Wheel;
 
 /// Most tyres accepted per request (duals on heavy vehicles included).
@@ -40,22 +40,40 @@ struct FrictionInputs {
 // Validation helpers
 // ---------------------------------------------------------------------------------------------
 
-/// Bounds on a quantity, checked on its SI value.
-#[derive(Clone, Copy)]
-struct Bounds {
-    min: f64,
-    /// True: strictly above `min`.
-    open_min: bool,
-    max: f64,
-    unit: &'static str,
+/// The valid range of a quantity, checked on its SI value, and the SI unit it is reported in.
+#[derive(Clone, Copy, Debug)]
+pub struct Quantity {
+    /// The range, SI.
+    pub bounds: VBounds,
+    /// The SI unit.
+    pub unit: &'static str,
 }
 
-const POSITIVE_MASS: Bounds = Bounds { min: 0.0, open_min: true, max: 1.0e6, unit: "kg" };
-const POSITIVE_INERTIA: Bounds = Bounds { min: 0.0, open_min: true, max: 1.0e7, unit: "kg·m²" };
-const DISTANCE: Bounds = Bounds { min: 0.0, open_min: false, max: MAX_DISTANCE_M, unit: "m" };
-const POSITIVE_DISTANCE: Bounds = Bounds { min: 0.0, open_min: true, max: MAX_DISTANCE_M, unit: "m" };
-const LOAD: Bounds = Bounds { min: 0.0, open_min: true, max: 1.0e7, unit: "N" };
-const SPEED: Bounds = Bounds { min: 0.0, open_min: false, max: 150.0, unit: "m/s" };
+impl Quantity {
+    /// The range in a unit of which one is `factor` SI units (a US unit). The top is pulled in
+    /// by one part in 10¹², so that the largest value in that unit converts to at most the SI top.
+    pub fn in_unit(self, factor: f64) -> VBounds {
+        let b = self.bounds;
+        VBounds { min: b.min / factor, max: b.max / factor * (1.0 - 1e-12), min_exclusive: b.min_exclusive }
+    }
+}
+
+/// Valid masses, kg.
+pub const POSITIVE_MASS: Quantity = Quantity { bounds: VBounds::above(0.0, 1.0e6), unit: "kg" };
+/// Valid yaw inertias, kg·m².
+pub const POSITIVE_INERTIA: Quantity = Quantity { bounds: VBounds::above(0.0, 1.0e7), unit: "kg·m²" };
+/// Valid tyre travel distances, m.
+pub const DISTANCE: Quantity = Quantity { bounds: VBounds::closed(0.0, MAX_DISTANCE_M), unit: "m" };
+/// Valid segment lengths and CG distances, m.
+pub const POSITIVE_DISTANCE: Quantity = Quantity { bounds: VBounds::above(0.0, MAX_DISTANCE_M), unit: "m" };
+/// Valid tyre loads, N.
+pub const LOAD: Quantity = Quantity { bounds: VBounds::above(0.0, 1.0e7), unit: "N" };
+/// Valid speeds, m/s.
+pub const SPEED: Quantity = Quantity { bounds: VBounds::closed(0.0, 150.0), unit: "m/s" };
+/// Valid friction coefficients (`friction`, `road_friction`).
+pub const FRICTION: VBounds = VBounds::above(0.0, 2.0);
+/// Valid slip angles of Eq. (1), deg.
+pub const SLIP_ANGLE_DEG: VBounds = VBounds::symmetric(180.0);
 
 /// The SI value of a quantity given by exactly one of an SI key and a US key (`factor` converts
 /// US to SI). Problems name the key that was given (or the SI key when neither was).
@@ -67,15 +85,17 @@ fn quantity(
     us: (&str, Option<f64>),
     factor: f64,
     required: bool,
-    bounds: Bounds,
+    valid: Quantity,
 ) -> Option<f64> {
-    let (key, value) = match (si.1, us.1) {
+    // A US value is checked in its own unit, so that a tiny positive value cannot round to an
+    // SI zero and be refused as "not above 0".
+    let (key, value, bounds, unit, to_si) = match (si.1, us.1) {
         (Some(_), Some(_)) => {
             problems.push(format!("{base}/{}", us.0), format!("give exactly one of {} and {}", si.0, us.0));
             return None;
         }
-        (Some(v), None) => (si.0, v),
-        (None, Some(v)) => (us.0, v * factor),
+        (Some(v), None) => (si.0, v, valid.bounds, valid.unit, 1.0),
+        (None, Some(v)) => (us.0, v, valid.in_unit(factor), us.0.rsplit('_').next().unwrap_or(""), factor),
         (None, None) => {
             if required {
                 problems.push(format!("{base}/{}", si.0), format!("required: give {} or {}", si.0, us.0));
@@ -83,25 +103,12 @@ fn quantity(
             return None;
         }
     };
-    let pointer = format!("{base}/{key}");
-    let low = if bounds.open_min { value <= bounds.min } else { value < bounds.min };
-    if !value.is_finite() {
-        problems.push(pointer, "must be a finite number");
-        None
-    } else if low || value > bounds.max {
-        let open = if bounds.open_min { "(" } else { "[" };
-        problems.push(
-            pointer,
-            format!(
-                "{value} {u} is outside the valid range {open}{}, {}] {u}",
-                bounds.min,
-                bounds.max,
-                u = bounds.unit
-            ),
-        );
+    let before = problems.0.len();
+    problems.within(&format!("{base}/{key}"), value, bounds, unit);
+    if problems.0.len() > before {
         None
     } else {
-        Some(value)
+        Some(value * to_si)
     }
 }
 
@@ -173,7 +180,7 @@ fn friction(
             None
         }
         (Some(mu), None) => {
-            problems.above(&format!("{base}/friction"), mu, 0.0, 2.0, "");
+            problems.within(&format!("{base}/friction"), mu, FRICTION, "");
             if vehicle_given {
                 let key = if f.slip_angle_deg.is_some() { "slip_angle_deg" } else { "braking_level" };
                 problems.push(format!("{base}/{key}"), "Eq. (1) inputs need road_friction instead of friction");
@@ -185,14 +192,14 @@ fn friction(
         }
         (None, Some(mu0)) => {
             let before = problems.0.len();
-            problems.above(&format!("{base}/road_friction"), mu0, 0.0, 2.0, "");
+            problems.within(&format!("{base}/road_friction"), mu0, FRICTION, "");
             if problems.0.len() > before {
                 return None;
             }
             let check = |problems: &mut Problems, b: &str, slip: Option<f64>, braking: Option<f64>| -> Option<f64> {
                 let slip = match slip {
                     Some(s) => {
-                        problems.range(&format!("{b}/slip_angle_deg"), s, -180.0, 180.0, "deg");
+                        problems.within(&format!("{b}/slip_angle_deg"), s, SLIP_ANGLE_DEG, "deg");
                         s
                     }
                     None => {

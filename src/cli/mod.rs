@@ -117,7 +117,8 @@ pub struct ServeArgs {
     /// Cap on `simulation.max_time_s`, s (422 above).
     #[arg(long, default_value_t = crate::service::Limits::default().max_simulation_time_s)]
     pub max_simulation_time_s: f64,
-    /// Largest answer of `POST /v1/simulate`, bytes (a larger result is a 422).
+    /// Largest answer of `POST /v1/simulate`, bytes (a larger result is a 422), and largest
+    /// stored result of a fit or a study (a larger one fails the job).
     #[arg(long, default_value_t = crate::service::Limits::default().max_response_bytes)]
     pub max_response_bytes: usize,
     /// Longest `POST /v1/fits?wait=true` waits for the fit before answering 202, s.

@@ -44,9 +44,12 @@ pub const MAX_WEIGHT: f64 = 1000.0;
 /// Weight of the heading term relative to the position term when matching intermediate poses (c_ψ).
 pub const INTERMEDIATE_HEADING_FACTOR: f64 = 1.0;
 
-const MAX_COORDINATE_M: f64 = 1.0e6;
-const MAX_HEADING_DEG: f64 = 7200.0;
-const MAX_EDR_MPS: f64 = 100.0;
+/// Largest |coordinate| of an evidence position or mark point, m.
+pub const MAX_COORDINATE_M: f64 = 1.0e6;
+/// Largest |heading| of an evidence pose, deg (unwrapped).
+pub const MAX_HEADING_DEG: f64 = 7200.0;
+/// Largest |value| and tolerance of an EDR target, m/s.
+pub const MAX_EDR_MPS: f64 = 100.0;
 // ---------------------------------------------------------------------------------------------
 // Validated evidence
 // ---------------------------------------------------------------------------------------------

@@ -28,6 +28,7 @@ pub use objective::Objective;
 pub use progress::{ChannelProgress, Progress, Snapshot, Stage};
 pub use search::{search, Evaluated, SearchOutcome, SearchSettings, StageSummary, Stopped};
 pub use space::ParameterSpace;
+pub use space::MAX_VARY;
 
 /// The fit report format identifier.
 pub const FIT_FORMAT: &str = "crashfit.fit/1";

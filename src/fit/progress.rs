@@ -33,7 +33,8 @@ pub struct Snapshot {
     /// Fit: simulations evaluated so far. Study: runs (or refits) finished so far.
     pub evaluations: u64,
     /// Best error so far, percent (penalties included); for a study the lowest evidence error
-    /// of its runs, null when the case has no evidence.
+    /// of its runs, null when the case has no evidence (or before the first run).
+    #[cfg_attr(feature = "openapi", schema(value_type = Option<f64>))]
     pub best_error_percent: f64,
     /// The best parameters so far, in physical units (each in its parameter's unit), in
     /// `fit.vary` order; for a study the parameter values of the run with the lowest error.

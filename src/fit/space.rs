@@ -108,6 +108,9 @@ impl Param {
     }
 }
 
+/// Most `fit.vary` entries of one fit.
+pub const MAX_VARY: usize = 64;
+
 /// The validated parameter space.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ParameterSpace {
@@ -122,8 +125,8 @@ impl ParameterSpace {
             problems.push(base, "a fit needs at least one vary entry");
             return None;
         }
-        if vary.len() > 64 {
-            problems.push(base, "at most 64 vary entries");
+        if vary.len() > MAX_VARY {
+            problems.push(base, format!("at most {MAX_VARY} vary entries"));
             return None;
         }
         let before = problems.0.len();

@@ -50,6 +50,15 @@ pub enum ApiError {
     /// No such resource (404).
     #[error("{0}")]
     NotFound(String),
+    /// The path exists but does not take this method (405, with `Allow` listing the methods it
+    /// takes).
+    #[error("{method} is not allowed here; allowed: {allow}")]
+    MethodNotAllowed {
+        /// The request's method.
+        method: String,
+        /// The methods the path takes, as in the `Allow` header.
+        allow: String,
+    },
     /// The request conflicts with the resource's state (409).
     #[error("{0}")]
     Conflict(String),
@@ -99,6 +108,7 @@ impl ApiError {
             ApiError::BodyTimeout { .. } => StatusCode::REQUEST_TIMEOUT,
             ApiError::MisdirectedRequest(_) => StatusCode::MISDIRECTED_REQUEST,
             ApiError::NotFound(_) => StatusCode::NOT_FOUND,
+            ApiError::MethodNotAllowed { .. } => StatusCode::METHOD_NOT_ALLOWED,
             ApiError::Conflict(_) => StatusCode::CONFLICT,
             ApiError::PayloadTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
@@ -133,6 +143,7 @@ impl ApiError {
                 "this server requires `Authorization: Bearer <token>` on /v1 routes".into(),
             ),
             ApiError::NotFound(d) => p("not-found", "Not found", d.clone()),
+            e @ ApiError::MethodNotAllowed { .. } => p("method-not-allowed", "Method not allowed", e.to_string()),
             ApiError::Conflict(d) => p("conflict", "Conflict", d.clone()),
             ApiError::PayloadTooLarge { limit } => {
                 p("payload-too-large", "Request body too large", format!("the body exceeds the limit of {limit} bytes"))
@@ -244,6 +255,11 @@ impl IntoResponse for ApiError {
             }
             ApiError::Unauthorized => {
                 res.headers_mut().insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+            }
+            ApiError::MethodNotAllowed { allow, .. } => {
+                if let Ok(v) = HeaderValue::from_str(allow) {
+                    res.headers_mut().insert(header::ALLOW, v);
+                }
             }
             _ => {}
         }

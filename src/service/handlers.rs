@@ -277,7 +277,10 @@ pub async fn create_fit(
     })
     .await??;
     let name = problem.case.spec.name.clone();
-    let work: Work = Box::new(move |progress| fit_work(&problem, progress));
+    let max_bytes = state.limits().max_response_bytes;
+    let work: Work = Box::new(move |progress| {
+        fit_work(&problem, progress)?.within(max_bytes, "raise simulation.trajectory_interval_s or shorten max_time_s")
+    });
     let (live, finished) = submit_job(&state, JobKind::Fit, work, case_json, name, params.wait).await?;
     let resource = resource(&state, live.id.clone()).await?;
     fit_response(if finished { StatusCode::OK } else { StatusCode::ACCEPTED }, &resource)

@@ -66,6 +66,28 @@ pub struct JobOutput {
     pub error_percent: Option<f64>,
 }
 
+impl JobOutput {
+    /// Bytes of the stored result: the document, the table and the plot.
+    pub fn size_bytes(&self) -> usize {
+        self.result_json.len()
+            + self.result_csv.as_ref().map_or(0, String::len)
+            + self.result_svg.as_ref().map_or(0, String::len)
+    }
+
+    /// This output if it fits in `max_bytes` (the server's `--max-response-bytes`), else a
+    /// failure the user sees: a result too large to store and serve is refused like a too-large
+    /// `POST /v1/simulate` answer. `what` names the fields that drive the size.
+    pub fn within(self, max_bytes: usize, what: &str) -> Result<Self, JobFailure> {
+        let size = self.size_bytes();
+        if size <= max_bytes {
+            return Ok(self);
+        }
+        Err(JobFailure::Input(format!(
+            "the result is {size} bytes, over this server's --max-response-bytes of {max_bytes}; {what}"
+        )))
+    }
+}
+
 /// Why a job's work produced no result.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum JobFailure {
@@ -334,7 +356,7 @@ impl Jobs {
         self: Arc<Self>,
         live: Arc<LiveJob>,
         work: Work,
-        _admission: OwnedSemaphorePermit,
+        admission: OwnedSemaphorePermit,
         span: tracing::Span,
     ) {
         let names = metrics_of(live.kind);
@@ -348,6 +370,9 @@ impl Jobs {
             let status = live.stopped_status();
             let detail = (status == JobStatus::Interrupted).then_some(SHUT_DOWN_QUEUED);
             self.persist_end(&live.id, status, detail, None).await;
+            // Its place in the queue is free before anyone can see it ended: a client that
+            // cancels a queued job and submits another at once is not refused.
+            drop(admission);
             self.end(&live, status, detail.map(String::from));
             return;
         };
@@ -377,6 +402,7 @@ impl Jobs {
                 (JobStatus::Failed, Some(detail.to_string()))
             }
         };
+        drop(admission);
         self.end(&live, status, detail);
     }
 

@@ -20,6 +20,7 @@
 pub mod analysis;
 pub mod body;
 pub mod conn;
+pub mod contract;
 pub mod error;
 pub mod guard;
 pub mod handlers;
@@ -38,7 +39,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use axum::extract::{DefaultBodyLimit, Request};
-use axum::http::{header, HeaderName, HeaderValue, Method};
+use axum::http::{header, HeaderName, HeaderValue, Method, StatusCode};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
@@ -79,7 +80,8 @@ pub struct Limits {
     /// Cap on `simulation.max_time_s`, s, for simulations and fits (422 above). Default 60.
     pub max_simulation_time_s: f64,
     /// Largest `POST /v1/simulate` answer, bytes: a larger result is a 422 naming
-    /// `/simulation/trajectory_interval_s` instead. Default 32 MiB.
+    /// `/simulation/trajectory_interval_s` instead. A fit's or a study's stored result (document,
+    /// table and plot together) over it fails the job with a message naming the cap. Default 32 MiB.
     pub max_response_bytes: usize,
     /// Simulations running at once; more requests wait. Default: twice the cores.
     pub simulate_concurrency: usize,
@@ -412,14 +414,24 @@ fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
-/// The OpenAPI document of the service.
-pub fn openapi() -> utoipa::openapi::OpenApi {
-    routes(None).1
+/// The OpenAPI document of a server with `limits`: the routes' generated document with the
+/// validation's contract written in ([`contract::tighten`]).
+fn contract_document(api: &utoipa::openapi::OpenApi, limits: &Limits) -> serde_json::Value {
+    let mut doc = serde_json::to_value(api).unwrap_or_default();
+    for target in contract::tighten(&mut doc, limits) {
+        tracing::warn!(target, "the OpenAPI contract names a field the document does not have");
+    }
+    doc
+}
+
+/// The OpenAPI document of a server with the default limits (`crashfit openapi`).
+pub fn openapi() -> serde_json::Value {
+    contract_document(&routes(None).1, &Limits::default())
 }
 
 /// The OpenAPI document as committed in `api/openapi.json` (pretty JSON, trailing newline).
 pub fn openapi_json() -> String {
-    let mut text = openapi().to_pretty_json().expect("the OpenAPI document serialises");
+    let mut text = serde_json::to_string_pretty(&openapi()).expect("the OpenAPI document serialises");
     text.push('\n');
     text
 }
@@ -491,6 +503,22 @@ async fn scalar_js(headers: axum::http::HeaderMap) -> Result<Response, ApiError>
     })
 }
 
+/// Answer 405 for a documented path that does not document the method (`Allow` lists the
+/// documented ones, so `DELETE /v1/studies/{id}.csv` is refused though `/v1/studies/{id}` takes
+/// it), and give every other 405 a problem body.
+async fn documented_methods_only(methods: &contract::MethodTable, req: Request, next: Next) -> Response {
+    let method = req.method().to_string();
+    if let Some(allow) = methods.refusal(&method, req.uri().path()) {
+        return ApiError::MethodNotAllowed { method, allow }.into_response();
+    }
+    let res = next.run(req).await;
+    if res.status() != StatusCode::METHOD_NOT_ALLOWED || res.headers().contains_key(header::CONTENT_TYPE) {
+        return res;
+    }
+    let allow = res.headers().get(header::ALLOW).and_then(|v| v.to_str().ok()).unwrap_or("").to_string();
+    ApiError::MethodNotAllowed { method, allow }.into_response()
+}
+
 async fn not_found() -> ApiError {
     ApiError::NotFound("no such route".into())
 }
@@ -503,7 +531,9 @@ pub fn app(state: AppState) -> Router {
         Arc::new(guard::GuardConfig::new(config.token.is_some(), &config.allowed_hosts, config.cors_origin.as_deref()));
     let token = state.inner.config.token.as_deref().map(Arc::from);
     let (router, api) = routes(token);
-    let api_json: Arc<str> = Arc::from(api.to_pretty_json().unwrap_or_else(|_| "{}".into()));
+    let api = contract_document(&api, state.limits());
+    let methods = Arc::new(contract::MethodTable::of(&api));
+    let api_json: Arc<str> = Arc::from(serde_json::to_string_pretty(&api).unwrap_or_else(|_| "{}".into()));
     let docs: Router<AppState> = Scalar::with_url("/docs", api).custom_html(DOCS_HTML).into();
     let mut router = router
         .route(
@@ -517,6 +547,10 @@ pub fn app(state: AppState) -> Router {
         .merge(docs)
         .merge(web::page_routes())
         .fallback(not_found)
+        .layer(axum::middleware::from_fn(move |req: Request, next: Next| {
+            let methods = methods.clone();
+            async move { documented_methods_only(&methods, req, next).await }
+        }))
         .layer(DefaultBodyLimit::max(state.limits().max_body_bytes))
         .layer(axum::middleware::from_fn(telemetry::track));
     if let Some(origin) = &state.inner.cors_origin {

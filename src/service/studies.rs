@@ -170,7 +170,10 @@ pub async fn create_study(
     .await??;
     let name = study.spec.name.clone();
     let time_cap = state.limits().max_study_time;
-    let work: Work = Box::new(move |progress| study_work(&study, time_cap, progress));
+    let max_bytes = state.limits().max_response_bytes;
+    let work: Work = Box::new(move |progress| {
+        study_work(&study, time_cap, progress)?.within(max_bytes, "ask for fewer runs or outputs")
+    });
     let (live, finished) = submit_job(&state, JobKind::Study, work, text, name, params.wait).await?;
     let resource = resource(&state, live.id.clone()).await?;
     study_response(if finished { StatusCode::OK } else { StatusCode::ACCEPTED }, &resource)

@@ -921,6 +921,26 @@ async fn a_result_over_the_response_cap_is_a_422_naming_the_trajectory_interval(
     assert_eq!(pointers(&answer), ["/simulation/trajectory_interval_s"]);
 }
 
+/// A fit's or a study's stored result is held to the same cap: over it, the job fails with a
+/// message naming the flag, instead of storing and serving an unbounded document.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_job_result_over_the_response_cap_fails_naming_the_cap() {
+    let dir = TempDir::new("job-response-cap");
+    let mut config = config(&dir);
+    config.limits.max_response_bytes = 2_000;
+    let app = app(state(config));
+    let headers = [("content-type", "application/json"), ("host", "localhost")];
+    let study =
+        send(&app, request("POST", "/v1/studies?wait=true", &headers, fixture_text("studies/figure3.json"))).await;
+    assert_eq!(study.status, StatusCode::OK);
+    let study = study.json();
+    assert_eq!(study["status"], "failed", "{study}");
+    assert!(study["detail"].as_str().unwrap().contains("--max-response-bytes of 2000"), "{study}");
+    let fit = send(&app, request("POST", "/v1/fits?wait=true", &headers, case_body(&skid_fit(200)))).await.json();
+    assert_eq!(fit["status"], "failed", "{fit}");
+    assert!(fit["detail"].as_str().unwrap().contains("--max-response-bytes"), "{fit}");
+}
+
 // ---------------------------------------------------------------------------------------------
 // 7. One parser: duplicate keys and trailing characters
 // ---------------------------------------------------------------------------------------------

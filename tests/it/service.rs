@@ -846,6 +846,72 @@ fn openapi_document_has_not_drifted() {
     }
 }
 
+/// The published contract states what the server enforces: each value a hostile-client run found
+/// the schema calling valid and the server refusing is now outside the schema, the schema carries
+/// this server's own caps, a created job links to its resource, and a 405 lists the documented
+/// methods with a problem body.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_published_contract_matches_what_the_server_enforces() {
+    let dir = TempDir::new("contract");
+    let mut config = config(&dir);
+    config.limits.max_fit_time_s = 7.0;
+    config.limits.max_simulation_time_s = 9.0;
+    let app = app(state(config));
+    let doc = send(&app, get("/openapi.json")).await.json();
+    let schemas = &doc["components"]["schemas"];
+    // Refused by the server, so outside the schema: an empty format, friction 0, no vehicles.
+    assert_eq!(schemas["CaseSpec"]["properties"]["format"]["const"], "crashfit.case/1");
+    assert_eq!(schemas["StudySpec"]["properties"]["format"]["const"], "crashfit.study/1");
+    assert_eq!(schemas["RoadSpec"]["properties"]["friction"]["exclusiveMinimum"], 0.0);
+    assert_eq!(schemas["CaseSpec"]["properties"]["vehicles"]["minItems"], 1);
+    assert_eq!(schemas["CaseSpec"]["properties"]["vehicles"]["maxItems"], 2);
+    for (key, value) in [("format", json!("")), ("road", json!({ "friction": 0.0 })), ("vehicles", json!([]))] {
+        let mut case: Value = serde_json::from_str(&fixture_text("flagship.json")).unwrap();
+        case[key] = value;
+        let answer = send(&app, post("/v1/simulate", case.to_string())).await;
+        answer.assert_problem(StatusCode::UNPROCESSABLE_ENTITY);
+    }
+    // limit=0 is refused, and the schema's range starts at 1.
+    for list in ["/v1/fits", "/v1/studies"] {
+        let params = doc["paths"][list]["get"]["parameters"].as_array().unwrap();
+        let limit = params.iter().find(|p| p["name"] == "limit").unwrap();
+        assert_eq!(limit["schema"]["minimum"], 1);
+        assert_eq!(limit["schema"]["maximum"], 100);
+        send(&app, get(&format!("{list}?limit=0"))).await.assert_problem(StatusCode::BAD_REQUEST);
+        send(&app, get(&format!("{list}?limit=1"))).await;
+    }
+    // This server's caps, not the library's wider ranges.
+    assert_eq!(schemas["FitSpec"]["properties"]["time_limit_s"]["maximum"], 7.0);
+    assert_eq!(schemas["SimulationSpec"]["properties"]["max_time_s"]["maximum"], 9.0);
+    // A created fit links to its resource by the answer's id, and the link works.
+    let links = &doc["paths"]["/v1/fits"]["post"]["responses"]["202"]["links"];
+    assert_eq!(links["get_fit"]["operationId"], "get_fit");
+    assert_eq!(links["get_fit"]["parameters"]["id"], "$response.body#/id");
+    assert_eq!(
+        doc["paths"]["/v1/studies"]["post"]["responses"]["202"]["links"]["study_csv"]["operationId"],
+        "study_csv"
+    );
+    let mut fit = skid_fit(200);
+    fit.fit.as_mut().unwrap().time_limit_s = 5.0;
+    fit.simulation.max_time_s = 8.0;
+    let created = send(&app, post("/v1/fits", case_body(&fit))).await;
+    assert_eq!(created.status, StatusCode::ACCEPTED, "{}", created.json());
+    let id = created.json()["id"].as_str().unwrap().to_string();
+    assert_eq!(send(&app, get(&format!("/v1/fits/{id}"))).await.status, StatusCode::OK);
+    // 405: `Allow` lists the documented methods, and the body is a problem.
+    for (method, uri, allow) in [
+        ("DELETE", "/v1/studies/abc.csv", "GET, HEAD"),
+        ("PUT", "/v1/fits", "GET, POST, HEAD"),
+        ("POST", "/healthz", "GET, HEAD"),
+    ] {
+        let req = Request::builder().method(method).uri(uri).body(Body::empty()).unwrap();
+        let answer = send(&app, req).await;
+        let problem = answer.assert_problem(StatusCode::METHOD_NOT_ALLOWED);
+        assert_eq!(answer.header("allow"), Some(allow), "{method} {uri}");
+        assert!(problem["detail"].as_str().unwrap().contains(allow), "{problem}");
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn metrics_openapi_and_docs_are_served() {
     let dir = TempDir::new("ops");

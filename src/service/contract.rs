@@ -1,0 +1,526 @@
+//! The published contract says what the validation enforces.
+//!
+//! utoipa's attributes take only literals, so the ranges, fixed strings, list lengths and
+//! alternatives that the validation checks are written into the generated OpenAPI document here,
+//! from the same constants the validation reads. A rule whose target is missing from the
+//! document (a renamed field) is reported by [`tighten`], and a test fails on it.
+//!
+//! Some rules relate two fields (a wheelbase no longer than the vehicle, a trajectory interval no
+//! shorter than the time step, a motion entry per vehicle id, the simulation's cost budget, a
+//! point of impact near both outlines). JSON Schema cannot state them; the schema states the
+//! static bound of each field, and the server answers 422 naming the field when the relation
+//! fails. `docs/service.md` lists them.
+
+use serde_json::{json, Map, Value};
+
+use crate::analysis::answer::{
+    Quantity, DISTANCE, FRICTION, LOAD, MAX_YAW_RATE_DPS, POSITIVE_DISTANCE, POSITIVE_INERTIA, POSITIVE_MASS,
+    SLIP_ANGLE_DEG, SPEED,
+};
+use crate::case::{
+    ANGLE_DEG, BRAKE_FACTOR, MAX_STEERING_POINTS, MAX_TIME_S, MAX_VEHICLES, RESTITUTION, ROAD_FRICTION, SPEED_MPS,
+    STEERING_TIME_S, TIME_STEP_S, TOLERANCE_M, TRAJECTORY_INTERVAL_S, YAW_RATE_DPS,
+};
+use crate::document::case::CASE_FORMAT;
+use crate::evidence::{MAX_COORDINATE_M, MAX_EDR_MPS, MAX_HEADING_DEG, MAX_WEIGHT};
+use crate::fit::{MIN_MAX_EVALUATIONS, TIME_LIMIT_S};
+use crate::study::STUDY_FORMAT;
+use crate::units::{KGM2_PER_LBFFTS2, KG_PER_LB, MPS_PER_MPH, M_PER_FT, N_PER_LBF};
+use crate::validate::Bounds;
+use crate::vehicle::{
+    CG_HEIGHT_M, FRONT_ROLL_SHARE, HEIGHT_M, LENGTH_M, MASS_KG, MAX_ROAD_WHEEL_DEG, STEERING_RATIO, WIDTH_M,
+    YAW_INERTIA_KGM2,
+};
+
+use super::handlers::MAX_PAGE;
+use super::Limits;
+
+/// What one rule adds to a schema.
+enum Rule {
+    /// A number in the range (`minimum`/`exclusiveMinimum`, `maximum`).
+    Number(Bounds),
+    /// An integer in `[min, max]`.
+    Integer { min: u64, max: u64 },
+    /// A string with exactly this value (`const`).
+    Const(&'static str),
+    /// A list of `min..=max` items.
+    Items { min: usize, max: usize },
+    /// A string matching this regular expression.
+    Pattern(&'static str),
+    /// A pair `[a, b]` with `a` in the first range and `b` in the second (`prefixItems`).
+    Pair(Bounds, Bounds),
+    /// These keys must be given.
+    Required(&'static [&'static str]),
+    /// At most one of these two keys carries a number.
+    AtMostOneOf(&'static str, &'static str),
+    /// Exactly one of these keys carries a value of its type (`(key, JSON type)`; a `null`
+    /// counts as absent).
+    ExactlyOne(&'static [(&'static str, &'static str)]),
+    /// At least one of these keys carries a number.
+    AnyNumberOf(&'static [&'static str]),
+    /// Exactly one of these keys carries a number (`oneOf` of one `required` each; a `null`
+    /// value counts as absent).
+    OneNumberOf(&'static [&'static str]),
+}
+
+/// Where a rule applies: a component schema and a path below it (`properties/…`, `items`).
+struct Target {
+    schema: &'static str,
+    path: &'static [&'static str],
+}
+
+const fn at(schema: &'static str, path: &'static [&'static str]) -> Target {
+    Target { schema, path }
+}
+
+/// A string with at least one character that is not white space (ids).
+const NON_BLANK: Rule = Rule::Pattern(r"\S");
+/// Positions and points are `[x, y]`.
+const XY: Rule = Rule::Items { min: 2, max: 2 };
+/// Coordinates of evidence, m.
+const COORDINATE_M: Bounds = Bounds::symmetric(MAX_COORDINATE_M);
+
+/// The range of a quantity given in US units, `factor` SI per US unit.
+fn in_us(valid: Quantity, factor: f64) -> Bounds {
+    valid.in_unit(factor)
+}
+
+/// Every rule of the contract, with the server's own caps from `limits`.
+fn rules(limits: &Limits) -> Vec<(Target, Rule)> {
+    use Rule::*;
+    let max_time_s = Bounds::above(MAX_TIME_S.min, MAX_TIME_S.max.min(limits.max_simulation_time_s));
+    let fit_time_s = Bounds::above(TIME_LIMIT_S.min, TIME_LIMIT_S.max.min(limits.max_fit_time_s));
+    vec![
+        // The case.
+        (at("CaseSpec", &["format"]), Const(CASE_FORMAT)),
+        (at("CaseSpec", &["vehicles"]), Items { min: 1, max: MAX_VEHICLES }),
+        (at("CaseSpec", &["motion"]), Items { min: 1, max: MAX_VEHICLES }),
+        (at("RoadSpec", &["friction"]), Number(ROAD_FRICTION)),
+        (at("VehicleSpec", &["id"]), NON_BLANK),
+        (at("VehicleSpec", &["mass_kg"]), Number(MASS_KG)),
+        (at("VehicleSpec", &["yaw_inertia_kgm2"]), Number(YAW_INERTIA_KGM2)),
+        (at("VehicleSpec", &["length_m"]), Number(LENGTH_M)),
+        (at("VehicleSpec", &["width_m"]), Number(WIDTH_M)),
+        (at("VehicleSpec", &["height_m"]), Number(HEIGHT_M)),
+        (at("VehicleSpec", &["wheelbase_m"]), Number(LENGTH_M)),
+        (at("VehicleSpec", &["cg_to_front_axle_m"]), Number(LENGTH_M)),
+        (at("VehicleSpec", &["front_overhang_m"]), Number(Bounds::closed(0.0, LENGTH_M.max))),
+        (at("VehicleSpec", &["front_track_m"]), Number(WIDTH_M)),
+        (at("VehicleSpec", &["rear_track_m"]), Number(WIDTH_M)),
+        (at("VehicleSpec", &["cg_height_m"]), Number(CG_HEIGHT_M)),
+        (at("VehicleSpec", &["steering_ratio"]), Number(STEERING_RATIO)),
+        (at("VehicleSpec", &["max_road_wheel_deg"]), Number(MAX_ROAD_WHEEL_DEG)),
+        (at("VehicleSpec", &["front_roll_share"]), Number(FRONT_ROLL_SHARE)),
+        (at("VehicleSpec", &[]), AnyNumberOf(&["cg_height_m", "height_m"])),
+        (at("MotionSpec", &["vehicle"]), NON_BLANK),
+        (at("AtImpactSpec", &["position_m"]), XY),
+        (at("AtImpactSpec", &["heading_deg"]), Number(ANGLE_DEG)),
+        (at("AtImpactSpec", &["course_deg"]), Number(ANGLE_DEG)),
+        (at("AtImpactSpec", &["speed_mps"]), Number(SPEED_MPS)),
+        (at("AtImpactSpec", &["yaw_rate_dps"]), Number(YAW_RATE_DPS)),
+        (at("BrakeFactorsSpec", &["front_left"]), Number(BRAKE_FACTOR)),
+        (at("BrakeFactorsSpec", &["front_right"]), Number(BRAKE_FACTOR)),
+        (at("BrakeFactorsSpec", &["rear_left"]), Number(BRAKE_FACTOR)),
+        (at("BrakeFactorsSpec", &["rear_right"]), Number(BRAKE_FACTOR)),
+        (at("AfterImpactSpec", &["steering_wheel_deg"]), Items { min: 0, max: MAX_STEERING_POINTS }),
+        (at("AfterImpactSpec", &["steering_wheel_deg", "items"]), XY),
+        (at("AfterImpactSpec", &["steering_wheel_deg", "items"]), Pair(STEERING_TIME_S, ANGLE_DEG)),
+        (at("CollisionSpec", &["point_m"]), XY),
+        (at("CollisionSpec", &["normal"]), XY),
+        (at("CollisionSpec", &["normal_deg"]), Number(ANGLE_DEG)),
+        (at("CollisionSpec", &["tangent_deg"]), Number(ANGLE_DEG)),
+        (at("CollisionSpec", &["restitution"]), Number(RESTITUTION)),
+        (
+            at("CollisionSpec", &[]),
+            ExactlyOne(&[("normal_deg", "number"), ("normal", "array"), ("tangent_deg", "number")]),
+        ),
+        (at("SimulationSpec", &["max_time_s"]), Number(max_time_s)),
+        (at("SimulationSpec", &["time_step_s"]), Number(TIME_STEP_S)),
+        (at("SimulationSpec", &["min_brake_factor"]), Number(BRAKE_FACTOR)),
+        (at("SimulationSpec", &["trajectory_interval_s"]), Number(TRAJECTORY_INTERVAL_S)),
+        (at("SimulationSpec", &["tolerance_m"]), Number(TOLERANCE_M)),
+        // Evidence.
+        (at("RestEvidence", &["vehicle"]), NON_BLANK),
+        (at("RestEvidence", &["position_m"]), XY),
+        (at("RestEvidence", &["position_m", "items"]), Number(COORDINATE_M)),
+        (at("RestEvidence", &["heading_deg"]), Number(Bounds::symmetric(MAX_HEADING_DEG))),
+        (at("RestEvidence", &["weight"]), Number(Bounds::closed(0.0, MAX_WEIGHT))),
+        (at("IntermediateEvidence", &["vehicle"]), NON_BLANK),
+        (at("IntermediateEvidence", &["position_m"]), XY),
+        (at("IntermediateEvidence", &["position_m", "items"]), Number(COORDINATE_M)),
+        (at("IntermediateEvidence", &["heading_deg"]), Number(Bounds::symmetric(MAX_HEADING_DEG))),
+        (at("IntermediateEvidence", &["weight"]), Number(Bounds::closed(0.0, MAX_WEIGHT))),
+        (at("TireMarkEvidence", &["points_m"]), Items { min: 2, max: usize::MAX }),
+        (at("TireMarkEvidence", &["points_m", "items"]), XY),
+        (at("TireMarkEvidence", &["points_m", "items", "items"]), Number(COORDINATE_M)),
+        (at("TireMarkEvidence", &["weight"]), Number(Bounds::closed(0.0, MAX_WEIGHT))),
+        (at("EdrEvidence", &["vehicle"]), NON_BLANK),
+        (at("EdrEvidence", &["value"]), Number(Bounds::symmetric(MAX_EDR_MPS))),
+        (at("EdrEvidence", &["tolerance"]), Number(Bounds::closed(0.0, MAX_EDR_MPS))),
+        (at("EdrEvidence", &["weight"]), Number(Bounds::closed(0.0, MAX_WEIGHT))),
+        // The fit.
+        (at("FitSpec", &["vary"]), Items { min: 1, max: crate::fit::MAX_VARY }),
+        (at("FitSpec", &["time_limit_s"]), Number(fit_time_s)),
+        (at("FitSpec", &["max_evaluations"]), Integer { min: MIN_MAX_EVALUATIONS, max: limits.max_fit_evaluations }),
+        (at("FitSpec", &["near_optimal_within_percent"]), Number(Bounds::above(0.0, 100.0))),
+        (at("VarySpec", &["min"]), Number(ANGLE_DEG)),
+        (at("VarySpec", &["max"]), Number(ANGLE_DEG)),
+        // Studies.
+        (at("StudySpec", &["format"]), Const(STUDY_FORMAT)),
+        (at("MonteCarloSpec", &["runs"]), Integer { min: 1, max: limits.max_study_runs }),
+        (at("EvidenceUncertaintySpec", &["refits"]), Integer { min: 1, max: limits.max_study_refits }),
+        // The paper's equations.
+        (at("DragFactorRequest", &["mass_kg"]), Number(POSITIVE_MASS.bounds)),
+        (at("DragFactorRequest", &["weight_lb"]), Number(in_us(POSITIVE_MASS, KG_PER_LB))),
+        (at("DragFactorRequest", &["yaw_inertia_kgm2"]), Number(POSITIVE_INERTIA.bounds)),
+        (at("DragFactorRequest", &["yaw_inertia_lbfts2"]), Number(in_us(POSITIVE_INERTIA, KGM2_PER_LBFFTS2))),
+        (at("DragFactorRequest", &["cg_distance_m"]), Number(POSITIVE_DISTANCE.bounds)),
+        (at("DragFactorRequest", &["cg_distance_ft"]), Number(in_us(POSITIVE_DISTANCE, M_PER_FT))),
+        (at("DragFactorRequest", &["friction"]), Number(FRICTION)),
+        (at("DragFactorRequest", &["road_friction"]), Number(FRICTION)),
+        (at("DragFactorRequest", &["slip_angle_deg"]), Number(SLIP_ANGLE_DEG)),
+        (at("DragFactorRequest", &["braking_level"]), Number(Bounds::closed(0.0, FRICTION.max))),
+        (at("DragFactorRequest", &["start_speed_mps"]), Number(SPEED.bounds)),
+        (at("DragFactorRequest", &["start_speed_mph"]), Number(in_us(SPEED, MPS_PER_MPH))),
+        (at("DragFactorRequest", &["end_speed_mps"]), Number(SPEED.bounds)),
+        (at("DragFactorRequest", &["end_speed_mph"]), Number(in_us(SPEED, MPS_PER_MPH))),
+        (at("DragFactorRequest", &["start_yaw_rate_dps"]), Number(Bounds::symmetric(MAX_YAW_RATE_DPS))),
+        (at("DragFactorRequest", &["end_yaw_rate_dps"]), Number(Bounds::symmetric(MAX_YAW_RATE_DPS))),
+        (at("SegmentSpeedsRequest", &["mass_kg"]), Number(POSITIVE_MASS.bounds)),
+        (at("SegmentSpeedsRequest", &["weight_lb"]), Number(in_us(POSITIVE_MASS, KG_PER_LB))),
+        (at("SegmentSpeedsRequest", &["yaw_inertia_kgm2"]), Number(POSITIVE_INERTIA.bounds)),
+        (at("SegmentSpeedsRequest", &["yaw_inertia_lbfts2"]), Number(in_us(POSITIVE_INERTIA, KGM2_PER_LBFFTS2))),
+        (at("SegmentSpeedsRequest", &["end_speed_mps"]), Number(SPEED.bounds)),
+        (at("SegmentSpeedsRequest", &["end_speed_mph"]), Number(in_us(SPEED, MPS_PER_MPH))),
+        (at("SegmentInput", &["distance_m"]), Number(DISTANCE.bounds)),
+        (at("SegmentInput", &["distance_ft"]), Number(in_us(DISTANCE, M_PER_FT))),
+        (at("SegmentInput", &["friction"]), Number(FRICTION)),
+        (at("SegmentInput", &["road_friction"]), Number(FRICTION)),
+        (at("SegmentInput", &["slip_angle_deg"]), Number(SLIP_ANGLE_DEG)),
+        (at("SegmentInput", &["braking_level"]), Number(Bounds::closed(0.0, FRICTION.max))),
+        (at("SegmentInput", &["start_yaw_rate_dps"]), Number(Bounds::symmetric(MAX_YAW_RATE_DPS))),
+        (at("SegmentInput", &["end_yaw_rate_dps"]), Number(Bounds::symmetric(MAX_YAW_RATE_DPS))),
+        (at("TireInput", &["distance_m"]), Number(DISTANCE.bounds)),
+        (at("TireInput", &["distance_ft"]), Number(in_us(DISTANCE, M_PER_FT))),
+        (at("TireInput", &["load_n"]), Number(LOAD.bounds)),
+        (at("TireInput", &["load_lb"]), Number(in_us(LOAD, N_PER_LBF))),
+        (at("TireInput", &["slip_angle_deg"]), Number(SLIP_ANGLE_DEG)),
+        (at("TireInput", &["braking_level"]), Number(Bounds::closed(0.0, FRICTION.max))),
+        (at("DragFactorRequest", &[]), OneNumberOf(&["mass_kg", "weight_lb"])),
+        (at("DragFactorRequest", &[]), OneNumberOf(&["yaw_inertia_kgm2", "yaw_inertia_lbfts2"])),
+        (at("DragFactorRequest", &[]), OneNumberOf(&["cg_distance_m", "cg_distance_ft"])),
+        (at("DragFactorRequest", &[]), OneNumberOf(&["friction", "road_friction"])),
+        (at("DragFactorRequest", &[]), OneNumberOf(&["start_yaw_rate_dps"])),
+        (at("DragFactorRequest", &["tires"]), Items { min: 1, max: crate::analysis::answer::MAX_TIRES }),
+        (at("DragFactorRequest", &[]), Required(&["tires"])),
+        (at("DragFactorRequest", &[]), AtMostOneOf("start_speed_mps", "start_speed_mph")),
+        (at("DragFactorRequest", &[]), AtMostOneOf("end_speed_mps", "end_speed_mph")),
+        (at("SegmentSpeedsRequest", &[]), Required(&["segments"])),
+        (at("SegmentSpeedsRequest", &[]), AtMostOneOf("mass_kg", "weight_lb")),
+        (at("SegmentSpeedsRequest", &[]), AtMostOneOf("yaw_inertia_kgm2", "yaw_inertia_lbfts2")),
+        (at("TireInput", &[]), AtMostOneOf("distance_m", "distance_ft")),
+        (at("SegmentSpeedsRequest", &["segments"]), Items { min: 1, max: crate::analysis::answer::MAX_SEGMENTS }),
+        (at("SegmentSpeedsRequest", &[]), AtMostOneOf("end_speed_mps", "end_speed_mph")),
+        (at("SegmentInput", &["tires"]), Items { min: 0, max: crate::analysis::answer::MAX_TIRES }),
+        (at("SegmentInput", &[]), OneNumberOf(&["distance_m", "distance_ft"])),
+        (at("SegmentInput", &[]), OneNumberOf(&["friction", "road_friction"])),
+        (at("TireInput", &[]), OneNumberOf(&["load_n", "load_lb"])),
+    ]
+}
+
+/// The page-size query parameter of the lists.
+const LIST_PATHS: [&str; 2] = ["/v1/fits", "/v1/studies"];
+
+/// Write the contract into `openapi` (the document as JSON) for a server with `limits`.
+/// Returns the targets that are not in the document (empty when every rule applied).
+pub fn tighten(openapi: &mut Value, limits: &Limits) -> Vec<String> {
+    let mut missing = Vec::new();
+    for (target, rule) in rules(limits) {
+        let node = openapi
+            .pointer_mut(&format!("/components/schemas/{}", target.schema))
+            .and_then(|schema| descend(schema, target.path));
+        match node {
+            Some(Value::Object(node)) => apply(node, &rule),
+            _ => missing.push(format!("{}/{}", target.schema, target.path.join("/"))),
+        }
+    }
+    for path in LIST_PATHS {
+        // A cursor is a positive sequence number (a decimal i64).
+        let cursor = ("cursor", Rule::Pattern("^[1-9][0-9]{0,17}$"));
+        for (name, rule) in [("limit", Rule::Integer { min: 1, max: MAX_PAGE as u64 }), cursor] {
+            let schema = openapi
+                .pointer_mut(&format!("/paths/{}/get/parameters", path.replace('/', "~1")))
+                .and_then(Value::as_array_mut)
+                .and_then(|params| params.iter_mut().find(|p| p["name"] == name))
+                .and_then(|p| p.get_mut("schema"))
+                .and_then(Value::as_object_mut);
+            match schema {
+                Some(schema) => apply(schema, &rule),
+                None => missing.push(format!("{path} ?{name}")),
+            }
+        }
+    }
+    for (create, ops) in LINKS {
+        for status in ["200", "202"] {
+            let response = openapi
+                .pointer_mut(&format!("/paths/{}/post/responses/{status}", create.replace('/', "~1")))
+                .and_then(Value::as_object_mut);
+            let Some(response) = response else {
+                missing.push(format!("{create} {status}"));
+                continue;
+            };
+            let links: Map<String, Value> = ops
+                .iter()
+                .map(|op| {
+                    ((*op).to_string(), json!({ "operationId": op, "parameters": { "id": "$response.body#/id" } }))
+                })
+                .collect();
+            response.insert("links".into(), Value::Object(links));
+        }
+    }
+    add_examples(openapi, &mut missing);
+    for path in EVENT_STREAMS {
+        let content = openapi
+            .pointer_mut(&format!("/paths/{}/get/responses/200/content/text~1event-stream", path.replace('/', "~1")))
+            .and_then(Value::as_object_mut);
+        match content {
+            Some(content) => {
+                content.insert("schema".into(), sse_event_schema());
+            }
+            None => missing.push(format!("{path} event stream")),
+        }
+    }
+    missing
+}
+
+/// The job event streams.
+const EVENT_STREAMS: [&str; 2] = ["/v1/fits/{id}/events", "/v1/studies/{id}/events"];
+
+/// One server-sent event of a job stream: its name, its optional `id` (progress and done events
+/// carry the sequence number), and its data, a `JobEvent` as JSON.
+fn sse_event_schema() -> Value {
+    json!({
+        "type": "object",
+        "required": ["event", "data"],
+        "properties": {
+            "event": { "type": "string", "enum": ["snapshot", "progress", "done"] },
+            "id": { "type": "string", "pattern": "^[0-9]+$" },
+            "data": {
+                "type": "string",
+                "contentMediaType": "application/json",
+                "contentSchema": { "$ref": "#/components/schemas/JobEvent" }
+            }
+        }
+    })
+}
+
+/// A shipped example body for each operation that takes one: the reference shows it, and a
+/// client (or a tester) has one valid request to start from. `(path, document, pointer of the
+/// body in the document)`.
+const EXAMPLES: [(&str, &str, &str); 5] = [
+    ("/v1/simulate", include_str!("../../fixtures/flagship.json"), ""),
+    ("/v1/fits", include_str!("../../fixtures/flagship_scene.json"), ""),
+    ("/v1/studies", include_str!("../../fixtures/studies/figure3.json"), ""),
+    ("/v1/analysis/drag-factor", include_str!("../../fixtures/analysis/spin_check_drag_factor.json"), "/drag_factor"),
+    (
+        "/v1/analysis/segment-speeds",
+        include_str!("../../fixtures/analysis/spin_check_segment_speeds.json"),
+        "/segment_speeds",
+    ),
+];
+
+/// Add the [`EXAMPLES`] to their request bodies.
+fn add_examples(openapi: &mut Value, missing: &mut Vec<String>) {
+    for (path, document, pointer) in EXAMPLES {
+        let example = serde_json::from_str::<Value>(document).ok().and_then(|d| d.pointer(pointer).cloned());
+        let media = openapi
+            .pointer_mut(&format!("/paths/{}/post/requestBody/content/application~1json", path.replace('/', "~1")))
+            .and_then(Value::as_object_mut);
+        match (media, example) {
+            (Some(media), Some(example)) => {
+                media.insert("example".into(), example);
+            }
+            _ => missing.push(format!("{path} example")),
+        }
+    }
+}
+
+/// OpenAPI links from each job-creating operation to the operations on the job it created,
+/// by the `id` of the answer's body: a client (or a stateful tester) follows them from a new
+/// fit to its resource, events, case and cancel.
+const LINKS: [(&str, &[&str]); 2] = [
+    ("/v1/fits", &["get_fit", "cancel_fit", "fit_events", "fit_case"]),
+    ("/v1/studies", &["get_study", "cancel_study", "study_events", "study_document", "study_csv", "study_plot"]),
+];
+
+/// The node `path` below a schema: each segment is a property name, or `items`.
+fn descend<'a>(schema: &'a mut Value, path: &[&str]) -> Option<&'a mut Value> {
+    let mut node = schema;
+    for (i, segment) in path.iter().enumerate() {
+        node = if *segment == "items" && i > 0 {
+            node.get_mut("items")?
+        } else {
+            node.get_mut("properties")?.get_mut(*segment)?
+        };
+    }
+    Some(node)
+}
+
+fn apply(node: &mut Map<String, Value>, rule: &Rule) {
+    match rule {
+        Rule::Number(b) => {
+            let key = if b.min_exclusive { "exclusiveMinimum" } else { "minimum" };
+            node.insert(key.into(), json!(b.min));
+            node.insert("maximum".into(), json!(b.max));
+        }
+        Rule::Integer { min, max } => {
+            node.insert("minimum".into(), json!(min));
+            node.insert("maximum".into(), json!(max));
+        }
+        Rule::Const(value) => {
+            node.insert("const".into(), json!(value));
+        }
+        Rule::Items { min, max } => {
+            node.insert("minItems".into(), json!(min));
+            if *max != usize::MAX {
+                node.insert("maxItems".into(), json!(max));
+            }
+        }
+        Rule::Pair(first, second) => {
+            let mut a = Map::from_iter([("type".to_string(), json!("number"))]);
+            let mut b = a.clone();
+            apply(&mut a, &Rule::Number(*first));
+            apply(&mut b, &Rule::Number(*second));
+            node.insert("prefixItems".into(), json!([a, b]));
+        }
+        Rule::Pattern(pattern) => {
+            node.insert("pattern".into(), json!(pattern));
+        }
+        Rule::Required(keys) => {
+            let required = node.entry("required").or_insert_with(|| json!([]));
+            if let Value::Array(required) = required {
+                required.extend(keys.iter().map(|k| json!(k)));
+            }
+        }
+        Rule::AtMostOneOf(a, b) => {
+            let both = json!({ "not": { "required": [a, b], "properties": { (*a): { "type": "number" }, (*b): { "type": "number" } } } });
+            push_all_of(node, both);
+        }
+        Rule::OneNumberOf(keys) => {
+            push_all_of(node, json!({ "oneOf": given(keys.iter().map(|k| (*k, "number"))) }));
+        }
+        Rule::ExactlyOne(keys) => {
+            push_all_of(node, json!({ "oneOf": given(keys.iter().copied()) }));
+        }
+        Rule::AnyNumberOf(keys) => {
+            push_all_of(node, json!({ "anyOf": given(keys.iter().map(|k| (*k, "number"))) }));
+        }
+    }
+}
+
+/// The documented methods of every documented path, for the `Allow` header of a 405.
+#[derive(Clone, Debug, Default)]
+pub struct MethodTable {
+    /// Path templates (`/v1/fits/{id}`, `/v1/studies/{id}.csv`) split at `/`, with their methods
+    /// in upper case.
+    paths: Vec<(Vec<String>, Vec<String>)>,
+}
+
+impl MethodTable {
+    /// The table of an OpenAPI document.
+    pub fn of(openapi: &Value) -> Self {
+        let mut paths = Vec::new();
+        for (template, ops) in openapi["paths"].as_object().into_iter().flatten() {
+            let methods: Vec<String> = ops.as_object().into_iter().flatten().map(|(m, _)| m.to_uppercase()).collect();
+            paths.push((template.split('/').map(str::to_string).collect(), methods));
+        }
+        Self { paths }
+    }
+
+    /// The `Allow` value of `path` when it is a documented path that does not take `method`
+    /// (`HEAD` is taken wherever `GET` is); `None` when the method is allowed or the path is not
+    /// documented.
+    pub fn refusal(&self, method: &str, path: &str) -> Option<String> {
+        let segments: Vec<&str> = path.split('/').collect();
+        let (_, methods) = self
+            .paths
+            .iter()
+            .filter(|(template, _)| {
+                template.len() == segments.len() && template.iter().zip(&segments).all(|(t, s)| segment_matches(t, s))
+            })
+            .max_by_key(|(template, _)| literal_len(template))?;
+        let mut allow: Vec<&str> = methods.iter().map(String::as_str).collect();
+        if allow.contains(&"GET") {
+            allow.push("HEAD");
+        }
+        (!allow.contains(&method)).then(|| allow.join(", "))
+    }
+}
+
+/// Characters of a template outside its `{…}` parameters: the more, the more specific.
+fn literal_len(template: &[String]) -> usize {
+    template
+        .iter()
+        .map(|t| match (t.find('{'), t.find('}')) {
+            (Some(open), Some(close)) if close > open => t.len() - (close + 1 - open),
+            _ => t.len(),
+        })
+        .sum()
+}
+
+/// Whether one path segment fits one template segment (`{id}` takes any non-empty segment,
+/// `{id}.csv` one that ends in `.csv`).
+fn segment_matches(template: &str, segment: &str) -> bool {
+    match template.split_once('{') {
+        None => template == segment,
+        Some((prefix, rest)) => {
+            let suffix = rest.split_once('}').map_or("", |(_, s)| s);
+            segment.len() > prefix.len() + suffix.len() && segment.starts_with(prefix) && segment.ends_with(suffix)
+        }
+    }
+}
+
+/// One schema per key, each requiring that key with a value of its type.
+fn given<'a>(keys: impl Iterator<Item = (&'a str, &'a str)>) -> Vec<Value> {
+    keys.map(|(k, kind)| json!({ "required": [k], "properties": { (k): { "type": kind } } })).collect()
+}
+
+/// Add `schema` to the node's `allOf`: several alternatives on one object each hold.
+fn push_all_of(node: &mut Map<String, Value>, schema: Value) {
+    if let Value::Array(all) = node.entry("allOf").or_insert_with(|| json!([])) {
+        all.push(schema);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_rule_finds_its_target() {
+        // The routes' own document, before the contract is written in.
+        let mut doc = serde_json::to_value(super::super::routes(None).1).expect("serialises");
+        let missing = tighten(&mut doc, &Limits::default());
+        assert!(missing.is_empty(), "rules without a target: {missing:?}");
+    }
+
+    #[test]
+    fn allow_lists_the_documented_methods_of_the_most_specific_path() {
+        let table = MethodTable::of(&super::super::openapi());
+        assert_eq!(table.refusal("DELETE", "/v1/studies/abc.csv").as_deref(), Some("GET, HEAD"));
+        assert_eq!(table.refusal("DELETE", "/v1/studies/abc"), None);
+        assert_eq!(table.refusal("PUT", "/v1/fits").as_deref(), Some("GET, POST, HEAD"));
+        assert_eq!(table.refusal("HEAD", "/v1/fits/x"), None);
+        assert_eq!(table.refusal("PUT", "/web/app.js"), None);
+    }
+
+    #[test]
+    fn ranges_come_from_the_validation_constants() {
+        let doc = serde_json::to_value(super::super::openapi()).expect("serialises");
+        let friction = &doc["components"]["schemas"]["RoadSpec"]["properties"]["friction"];
+        assert_eq!(friction["exclusiveMinimum"], json!(ROAD_FRICTION.min));
+        assert_eq!(friction["maximum"], json!(ROAD_FRICTION.max));
+        let format = &doc["components"]["schemas"]["CaseSpec"]["properties"]["format"];
+        assert_eq!(format["const"], json!(CASE_FORMAT));
+    }
+}
