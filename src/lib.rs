@@ -18,7 +18,7 @@
 //!
 //! ## Cargo features
 //!
-//! The physics, case, evidence, fit, study and analysis modules are the pure core and build with
+//! The physics, case, evidence, fit, uncertainty, study and analysis modules are the pure core and build with
 //! `--no-default-features` (no async runtime, HTTP, database, terminal or OpenAPI crates).
 //!
 //! - `openapi`: OpenAPI schemas (`utoipa::ToSchema`) of the documents and results.
@@ -65,6 +65,7 @@ pub mod service;
 pub mod store;
 pub mod study;
 pub mod tire;
+pub mod uncertainty;
 pub mod units;
 pub mod validate;
 pub mod vehicle;

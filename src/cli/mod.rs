@@ -3,6 +3,7 @@
 
 mod analysis;
 mod study;
+mod uncertainty;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -35,6 +36,16 @@ pub enum Command {
     Fit {
         /// Path to a `crashfit.case/1` JSON file with `evidence` and `fit` blocks (`-` for stdin).
         case: PathBuf,
+    },
+    /// Sample the posterior of a fit (its `fit.vary` parameters and the `uncertainty` block's
+    /// inputs) and print the `crashfit.uncertainty/1` report (or, with `--csv`, the thinned
+    /// sample table) on stdout and a text summary on stderr (progress bar when a terminal).
+    Uncertainty {
+        /// Path to a `crashfit.case/1` JSON file with `evidence` and `fit` blocks (`-` for stdin).
+        case: PathBuf,
+        /// Print the thinned sample table as CSV instead of the JSON report.
+        #[arg(long)]
+        csv: bool,
     },
     /// Validate a case and list every problem found (exit 1 if any).
     Check {
@@ -166,7 +177,7 @@ pub const EXIT_INVALID: u8 = 1;
 pub const EXIT_INTERNAL: u8 = 2;
 
 /// The text of `path` (`-`: stdin), or why it cannot be read.
-fn read_input(path: &Path) -> Result<String, String> {
+pub(crate) fn read_input(path: &Path) -> Result<String, String> {
     if path.as_os_str() == "-" {
         let mut s = String::new();
         std::io::Read::read_to_string(&mut std::io::stdin(), &mut s).map_err(|e| format!("cannot read stdin: {e}"))?;
@@ -262,6 +273,7 @@ pub fn run(cli: Cli) -> ExitCode {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => fail(EXIT_INVALID, &e),
         },
+        Command::Uncertainty { case, csv } => uncertainty::run(&case, csv),
         Command::Analyze { file } => analysis::run(&file),
         Command::Study { file, csv, plot } => study::run(&file, csv, plot.as_deref()),
         Command::Check { case } => {
@@ -290,7 +302,7 @@ pub fn run(cli: Cli) -> ExitCode {
 }
 
 /// Print `error: message` on stderr and return `code`.
-fn fail(code: u8, message: &str) -> ExitCode {
+pub(crate) fn fail(code: u8, message: &str) -> ExitCode {
     eprintln!("error: {message}");
     ExitCode::from(code)
 }

@@ -253,6 +253,9 @@ pub struct CaseSpec {
     /// What to fit (`crashfit fit`, `POST /v1/fits`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fit: Option<FitSpec>,
+    /// Uncertain inputs and sampler limits of the posterior (`crashfit uncertainty`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub uncertainty: Option<crate::document::UncertaintySpec>,
 }
 
 impl CaseSpec {

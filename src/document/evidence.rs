@@ -5,6 +5,16 @@ use serde::{Deserialize, Serialize};
 
 use crate::vehicle::Wheel;
 
+/// Measurement σ of each position coordinate of a pose when the item gives none, m: a rest or
+/// intermediate CG position located from a scene survey and the vehicle's outline.
+pub const DEFAULT_SIGMA_POSITION_M: f64 = 0.15;
+/// Measurement σ of a pose heading when the item gives none, degrees.
+pub const DEFAULT_SIGMA_HEADING_DEG: f64 = 1.5;
+/// Measurement σ of a tyre mark's RMS distance when the mark gives none, m.
+pub const DEFAULT_SIGMA_MARK_M: f64 = 0.15;
+/// Measurement σ of an EDR value when the target gives none, m/s (≈ 1.1 mph).
+pub const DEFAULT_SIGMA_EDR_MPS: f64 = 0.5;
+
 fn default_weight() -> f64 {
     1.0
 }
@@ -64,6 +74,14 @@ pub struct RestEvidence {
     /// Weight of each of the pose's terms, dimensionless. Default 1; valid [0, 1000].
     #[serde(default = "default_weight")]
     pub weight: f64,
+    /// Measurement standard deviation of each position coordinate, m (the posterior's Gaussian
+    /// likelihood, physics.md §12.1). Default [`DEFAULT_SIGMA_POSITION_M`]; valid (0, 100].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma_position_m: Option<f64>,
+    /// Measurement standard deviation of the heading, degrees. Default
+    /// [`DEFAULT_SIGMA_HEADING_DEG`]; valid (0, 180].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma_heading_deg: Option<f64>,
 }
 
 /// A pose the vehicle passed through, without a time.
@@ -82,6 +100,14 @@ pub struct IntermediateEvidence {
     /// Weight of each of the pose's terms, dimensionless. Default 1; valid [0, 1000].
     #[serde(default = "default_weight")]
     pub weight: f64,
+    /// Measurement standard deviation of each position coordinate, m. Default
+    /// [`DEFAULT_SIGMA_POSITION_M`]; valid (0, 100].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma_position_m: Option<f64>,
+    /// Measurement standard deviation of the heading, degrees. Default
+    /// [`DEFAULT_SIGMA_HEADING_DEG`]; valid (0, 180].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma_heading_deg: Option<f64>,
 }
 
 /// A tyre-mark polyline, with its vehicle and wheel if known.
@@ -101,6 +127,10 @@ pub struct TireMarkEvidence {
     /// Weight of the mark's term, dimensionless. Default 1; valid [0, 1000].
     #[serde(default = "default_weight")]
     pub weight: f64,
+    /// Measurement standard deviation of the mark's RMS distance to its wheel path, m. Default
+    /// [`DEFAULT_SIGMA_MARK_M`]; valid (0, 100].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma_m: Option<f64>,
 }
 
 /// Which recorded quantity an EDR target constrains.
@@ -152,4 +182,8 @@ pub struct EdrEvidence {
     /// Weight of the target's term, dimensionless. Default 1; valid [0, 1000].
     #[serde(default = "default_weight")]
     pub weight: f64,
+    /// Measurement standard deviation of the recorded value, in its unit (m/s). Default
+    /// [`DEFAULT_SIGMA_EDR_MPS`]; valid (0, 100].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma_mps: Option<f64>,
 }

@@ -67,11 +67,13 @@ pub enum ParamKind {
     SteeringRiseS,
     /// Brake factor of one wheel of a vehicle.
     BrakeFactor,
+    /// Road friction coefficient µ, dimensionless.
+    Friction,
 }
 
 impl ParamKind {
     /// Every kind, in declaration order.
-    pub const ALL: [ParamKind; 10] = [
+    pub const ALL: [ParamKind; 11] = [
         ParamKind::SpeedMps,
         ParamKind::CourseDeg,
         ParamKind::YawRateDps,
@@ -82,6 +84,7 @@ impl ParamKind {
         ParamKind::SteeringWheelDeg,
         ParamKind::SteeringRiseS,
         ParamKind::BrakeFactor,
+        ParamKind::Friction,
     ];
 
     /// The kind with this JSON name.
@@ -102,6 +105,7 @@ impl ParamKind {
             ParamKind::SteeringWheelDeg => "steering_wheel_deg",
             ParamKind::SteeringRiseS => "steering_rise_s",
             ParamKind::BrakeFactor => "brake_factor",
+            ParamKind::Friction => "friction",
         }
     }
 
@@ -138,6 +142,7 @@ impl ParamKind {
             ParamKind::SteeringWheelDeg => (-1080.0, 1080.0),
             ParamKind::SteeringRiseS => (0.01, 5.0),
             ParamKind::BrakeFactor => (0.0, 1.0),
+            ParamKind::Friction => (0.01, 2.0),
         }
     }
 }

@@ -11,6 +11,7 @@
 pub mod case;
 pub mod evidence;
 pub mod fit;
+pub mod uncertainty;
 
 pub use case::{
     AfterImpactSpec, AtImpactSpec, BrakeFactorsSpec, CaseSpec, CollisionModelName, CollisionSpec, ImpulseRatioSpec,
@@ -18,3 +19,4 @@ pub use case::{
 };
 pub use evidence::{EdrEvidence, EdrQuantity, EvidenceSpec, IntermediateEvidence, RestEvidence, TireMarkEvidence};
 pub use fit::{FitSpec, ParamKind, VarySpec};
+pub use uncertainty::{DistributionName, InputParam, UncertainInputSpec, UncertaintySpec};

@@ -11,16 +11,19 @@
 //! Here: the validated targets and their scales. Scoring (`score.rs`), the tyre-mark geometry
 //! (`marks.rs`) and the penalties (`penalty.rs`) are submodules whose items are re-exported here.
 
+mod likelihood;
 mod marks;
 mod penalty;
 mod score;
 
 pub use crate::document::evidence::{
     EdrEvidence, EdrQuantity, EvidenceSpec, IntermediateEvidence, RestEvidence, TireMarkEvidence,
+    DEFAULT_SIGMA_EDR_MPS, DEFAULT_SIGMA_HEADING_DEG, DEFAULT_SIGMA_MARK_M, DEFAULT_SIGMA_POSITION_M,
 };
 use crate::geom::{wrap_angle, Vec2};
 use crate::validate::Problems;
 use crate::vehicle::Wheel;
+pub use likelihood::{StandardResidual, LOG_LIKELIHOOD_NOT_AT_REST};
 pub use penalty::{
     penalty_not_at_rest, penalty_poi_outside, penalty_separating, PENALTY_DEGENERATE, PENALTY_INVALID_NUMERIC,
     POI_OUTSIDE_TOLERANCE_M,
@@ -47,6 +50,10 @@ pub const INTERMEDIATE_HEADING_FACTOR: f64 = 1.0;
 const MAX_COORDINATE_M: f64 = 1.0e6;
 const MAX_HEADING_DEG: f64 = 7200.0;
 const MAX_EDR_MPS: f64 = 100.0;
+/// Largest accepted position, mark or EDR σ, in its unit.
+const MAX_SIGMA: f64 = 100.0;
+/// Largest accepted heading σ, degrees.
+const MAX_SIGMA_HEADING_DEG: f64 = 180.0;
 // ---------------------------------------------------------------------------------------------
 // Validated evidence
 // ---------------------------------------------------------------------------------------------
@@ -58,6 +65,10 @@ struct PoseTarget {
     heading_rad: Option<f64>,
     wrap: bool,
     weight: f64,
+    /// Measurement σ per position coordinate, m.
+    sigma_position_m: f64,
+    /// Measurement σ of the heading, rad.
+    sigma_heading_rad: f64,
 }
 
 #[derive(Clone, Debug)]
@@ -67,6 +78,8 @@ struct MarkTarget {
     points_m: Vec<Vec2>,
     scale_m: f64,
     weight: f64,
+    /// Measurement σ of the RMS distance, m.
+    sigma_m: f64,
 }
 
 #[derive(Clone, Debug)]
@@ -76,6 +89,16 @@ struct EdrTarget {
     value: f64,
     tolerance: f64,
     weight: f64,
+    /// Measurement σ, m/s.
+    sigma_mps: f64,
+}
+
+/// A σ given or defaulted, checked in (0, `max`] at `pointer`.
+fn sigma(problems: &mut Problems, pointer: &str, given: Option<f64>, default: f64, max: f64, unit: &str) -> f64 {
+    if let Some(v) = given {
+        problems.above(pointer, v, 0.0, max, unit);
+    }
+    given.unwrap_or(default)
 }
 
 /// Validated evidence in SI form, with its normalisation scales (physics.md §9.1).
@@ -139,31 +162,53 @@ impl Evidence {
         let mut edr = Vec::new();
         let mut rest_seen: Vec<Option<usize>> = vec![None; n];
 
+        #[allow(clippy::too_many_arguments)]
         let pose = |problems: &mut Problems,
                     pointer: &str,
                     vehicle: &str,
                     position: [f64; 2],
                     heading_deg: Option<f64>,
                     wrap: bool,
-                    weight: f64| {
+                    weight: f64,
+                    sigmas: (Option<f64>, Option<f64>)| {
             let v = resolve(problems, &format!("{pointer}/vehicle"), vehicle, vehicle_ids);
             check_point(problems, &format!("{pointer}/position_m"), position);
             if let Some(h) = heading_deg {
                 problems.range(&format!("{pointer}/heading_deg"), h, -MAX_HEADING_DEG, MAX_HEADING_DEG, "deg");
             }
             problems.range(&format!("{pointer}/weight"), weight, 0.0, MAX_WEIGHT, "");
+            let sigma_position_m = sigma(
+                problems,
+                &format!("{pointer}/sigma_position_m"),
+                sigmas.0,
+                DEFAULT_SIGMA_POSITION_M,
+                MAX_SIGMA,
+                "m",
+            );
+            let sigma_heading_deg = sigma(
+                problems,
+                &format!("{pointer}/sigma_heading_deg"),
+                sigmas.1,
+                DEFAULT_SIGMA_HEADING_DEG,
+                MAX_SIGMA_HEADING_DEG,
+                "deg",
+            );
             v.map(|vehicle| PoseTarget {
                 vehicle,
                 position_m: vec(position),
                 heading_rad: heading_deg.map(f64::to_radians),
                 wrap,
                 weight,
+                sigma_position_m,
+                sigma_heading_rad: sigma_heading_deg.to_radians(),
             })
         };
 
         for (i, r) in spec.rest.iter().enumerate() {
             let pointer = format!("{base_pointer}/rest/{i}");
-            let target = pose(problems, &pointer, &r.vehicle, r.position_m, r.heading_deg, r.heading_wrap, r.weight);
+            let sigmas = (r.sigma_position_m, r.sigma_heading_deg);
+            let target =
+                pose(problems, &pointer, &r.vehicle, r.position_m, r.heading_deg, r.heading_wrap, r.weight, sigmas);
             if let Some(t) = target {
                 if let Some(first) = rest_seen[t.vehicle] {
                     problems.push(
@@ -177,7 +222,9 @@ impl Evidence {
         }
         for (i, r) in spec.intermediate.iter().enumerate() {
             let pointer = format!("{base_pointer}/intermediate/{i}");
-            if let Some(t) = pose(problems, &pointer, &r.vehicle, r.position_m, r.heading_deg, false, r.weight) {
+            let sigmas = (r.sigma_position_m, r.sigma_heading_deg);
+            if let Some(t) = pose(problems, &pointer, &r.vehicle, r.position_m, r.heading_deg, false, r.weight, sigmas)
+            {
                 intermediate.push(t);
             }
         }
@@ -187,6 +234,8 @@ impl Evidence {
             let vehicle =
                 m.vehicle.as_ref().and_then(|id| resolve(problems, &format!("{pointer}/vehicle"), id, vehicle_ids));
             problems.range(&format!("{pointer}/weight"), m.weight, 0.0, MAX_WEIGHT, "");
+            let sigma_m =
+                sigma(problems, &format!("{pointer}/sigma_m"), m.sigma_m, DEFAULT_SIGMA_MARK_M, MAX_SIGMA, "m");
             let count = problems.0.len();
             if m.points_m.len() < 2 {
                 problems
@@ -212,6 +261,7 @@ impl Evidence {
                         points_m: marks::resample(&points, MARK_RESAMPLE_SPACING_M),
                         scale_m: 0.0,
                         weight: m.weight,
+                        sigma_m,
                     });
                 }
             }
@@ -223,6 +273,8 @@ impl Evidence {
             problems.range(&format!("{pointer}/value"), e.value, lo, MAX_EDR_MPS, "m/s");
             problems.range(&format!("{pointer}/tolerance"), e.tolerance, 0.0, MAX_EDR_MPS, "m/s");
             problems.range(&format!("{pointer}/weight"), e.weight, 0.0, MAX_WEIGHT, "");
+            let sigma_mps =
+                sigma(problems, &format!("{pointer}/sigma_mps"), e.sigma_mps, DEFAULT_SIGMA_EDR_MPS, MAX_SIGMA, "m/s");
             if let Some(vehicle) = v {
                 edr.push(EdrTarget {
                     vehicle,
@@ -230,6 +282,7 @@ impl Evidence {
                     value: e.value,
                     tolerance: e.tolerance,
                     weight: e.weight,
+                    sigma_mps,
                 });
             }
         }
@@ -325,6 +378,16 @@ impl Evidence {
     /// Heading scale Ψ_v of vehicle `v`, rad.
     pub fn heading_scale_rad(&self, v: usize) -> f64 {
         self.heading_scale_rad[v]
+    }
+
+    /// The smallest position σ of any pose, m; `None` without poses.
+    pub fn smallest_position_sigma_m(&self) -> Option<f64> {
+        self.rest.iter().chain(&self.intermediate).map(|t| t.sigma_position_m).reduce(f64::min)
+    }
+
+    /// True when vehicle `v` has a rest pose.
+    pub fn has_rest(&self, v: usize) -> bool {
+        self.rest.iter().any(|r| r.vehicle == v)
     }
 
     /// The resampled points of tyre mark `index` (every 0.25 m, endpoints included), m.

@@ -37,11 +37,11 @@ pub struct EvidenceScratch {
     /// Ordered-matching DP table, K×N.
     dp: Vec<f64>,
     /// Matched trajectory sample per intermediate target (`usize::MAX`: empty trajectory).
-    matched: Vec<usize>,
+    pub(super) matched: Vec<usize>,
     /// Bounding boxes per (vehicle, wheel) path, index 4·v + k.
-    chunks: Vec<Vec<Chunk>>,
+    pub(super) chunks: Vec<Vec<Chunk>>,
     /// Whether `chunks[i]` has been built for the current call.
-    chunks_ready: Vec<bool>,
+    pub(super) chunks_ready: Vec<bool>,
 }
 
 /// What a residual row describes.
@@ -185,10 +185,10 @@ impl Term {
     }
 }
 
-struct MarkFit {
-    rms_m: f64,
-    matched: Option<(usize, Wheel)>,
-    share: f64,
+pub(super) struct MarkFit {
+    pub(super) rms_m: f64,
+    pub(super) matched: Option<(usize, Wheel)>,
+    pub(super) share: f64,
 }
 
 impl Evidence {
@@ -383,6 +383,17 @@ impl Evidence {
     /// or in ordered mode the monotone assignment of least total cost (DP, O(K·N) per vehicle).
     /// Ties go to the earliest sample.
     fn match_intermediate(&self, sims: &[SimulatedVehicle<'_>], done: Option<&[bool]>, scratch: &mut EvidenceScratch) {
+        self.match_intermediate_by(sims, done, scratch, |t, s| self.match_cost(t, s));
+    }
+
+    /// [`Self::match_intermediate`] with another matching cost (the likelihood's).
+    pub(super) fn match_intermediate_by(
+        &self,
+        sims: &[SimulatedVehicle<'_>],
+        done: Option<&[bool]>,
+        scratch: &mut EvidenceScratch,
+        cost: impl Fn(&PoseTarget, &TrajectorySample) -> f64,
+    ) {
         scratch.matched.clear();
         scratch.matched.resize(self.intermediate.len(), usize::MAX);
         for (v, targets) in self.intermediate_by_vehicle.iter().enumerate() {
@@ -397,7 +408,7 @@ impl Evidence {
             if !self.ordered || targets.len() == 1 {
                 for &i in targets {
                     let t = &self.intermediate[i];
-                    scratch.matched[i] = argmin((0..n).map(|j| self.match_cost(t, &traj[j])));
+                    scratch.matched[i] = argmin((0..n).map(|j| cost(t, &traj[j])));
                 }
                 continue;
             }
@@ -407,7 +418,7 @@ impl Evidence {
             let dp = &mut scratch.dp;
             let first = &self.intermediate[targets[0]];
             for (j, s) in traj.iter().enumerate() {
-                dp[j] = self.match_cost(first, s);
+                dp[j] = cost(first, s);
             }
             for k in 1..k_count {
                 let t = &self.intermediate[targets[k]];
@@ -415,7 +426,7 @@ impl Evidence {
                 let mut running = f64::INFINITY;
                 for (j, s) in traj.iter().enumerate() {
                     running = running.min(prev[j]);
-                    cur[j] = self.match_cost(t, s) + running;
+                    cur[j] = cost(t, s) + running;
                 }
             }
             // Backtrack: the last target's argmin, then each earlier one's argmin up to its successor.
@@ -429,7 +440,12 @@ impl Evidence {
     }
 
     /// Best wheel for a mark and its RMS distance, m.
-    fn fit_mark(&self, m: &MarkTarget, sims: &[SimulatedVehicle<'_>], scratch: &mut EvidenceScratch) -> MarkFit {
+    pub(super) fn fit_mark(
+        &self,
+        m: &MarkTarget,
+        sims: &[SimulatedVehicle<'_>],
+        scratch: &mut EvidenceScratch,
+    ) -> MarkFit {
         let vehicles = match m.vehicle {
             Some(v) => v..v + 1,
             None => 0..self.vehicle_ids.len(),
@@ -549,6 +565,8 @@ mod tests {
                     position_m: *p,
                     heading_deg: *h,
                     weight: 1.0,
+                    sigma_position_m: None,
+                    sigma_heading_deg: None,
                 })
                 .collect(),
             ordered,

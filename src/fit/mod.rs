@@ -93,10 +93,14 @@ pub fn validate_fit(fit: &FitSpec, spec: &CaseSpec, base: &str, problems: &mut P
     Some(space)
 }
 
-/// The `fit` block's checks, where [`crate::case::validate_spec_with`] places them.
+/// The `fit` and `uncertainty` blocks' checks, where [`crate::case::validate_spec_with`] places
+/// them.
 fn check_fit_block(spec: &CaseSpec, problems: &mut Problems) {
     if let Some(fit) = &spec.fit {
         validate_fit(fit, spec, "/fit", problems);
+    }
+    if let Some(u) = &spec.uncertainty {
+        crate::uncertainty::validate_uncertainty(u, spec, "/uncertainty", problems);
     }
 }
 

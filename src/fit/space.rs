@@ -193,6 +193,7 @@ impl ParameterSpace {
                     let m = &mut case.motions[p.vehicle.expect("resolved")];
                     m.controls.brake_factors.0[p.wheel.expect("validated").index()] = v;
                 }
+                ParamKind::Friction => case.friction = v,
             }
         }
         for (m, (speed, course)) in case.motions.iter_mut().zip(speed_course) {
@@ -225,6 +226,7 @@ impl ParameterSpace {
                         Wheel::RearRight => b.rear_right = v,
                     }
                 }
+                (ParamKind::Friction, _) => out.road.friction = v,
                 (ParamKind::Restitution, _) => out.collision.as_mut().expect("validated").restitution = v,
                 (ParamKind::ImpulseRatio, _) => {
                     let c = out.collision.as_mut().expect("validated");

@@ -2,7 +2,7 @@
 //! range, and setting a run's values on a copy of the case.
 //!
 //! Fit-named parameters go through [`ParameterSpace::apply`], so a study sets them exactly as a
-//! fit would; friction and the mass properties are set on the [`Case`] directly, rebuilding the
+//! fit would (road friction among them); the mass properties are set on the [`Case`] directly, rebuilding the
 //! [`VehicleModel`] so that the derived static loads follow.
 
 use std::sync::OnceLock;
@@ -19,14 +19,12 @@ use crate::vehicle::Wheel;
 
 impl StudyParam {
     /// The study's own parameters, beyond the fit's.
-    pub const CASE_PARAMS: [StudyParam; 4] =
-        [StudyParam::Friction, StudyParam::MassKg, StudyParam::YawInertiaKgm2, StudyParam::CgHeightM];
+    pub const CASE_PARAMS: [StudyParam; 3] = [StudyParam::MassKg, StudyParam::YawInertiaKgm2, StudyParam::CgHeightM];
 
     /// The JSON name (for a fit parameter, the fit's name).
     pub fn name(self) -> &'static str {
         match self {
             StudyParam::Fit(kind) => kind.name(),
-            StudyParam::Friction => "friction",
             StudyParam::MassKg => "mass_kg",
             StudyParam::YawInertiaKgm2 => "yaw_inertia_kgm2",
             StudyParam::CgHeightM => "cg_height_m",
@@ -68,7 +66,6 @@ impl StudyParam {
                 }
             }
             StudyParam::Fit(kind) => kind.limits(),
-            StudyParam::Friction => (0.01, 2.0),
             StudyParam::MassKg => (1.0, 100_000.0),
             StudyParam::YawInertiaKgm2 => (1.0, 1.0e6),
             StudyParam::CgHeightM => (0.0, 3.0),
@@ -83,7 +80,6 @@ impl ParamTarget for StudyParam {
     fn per_vehicle(self) -> bool {
         match self {
             StudyParam::Fit(kind) => kind.per_vehicle(),
-            StudyParam::Friction => false,
             StudyParam::MassKg | StudyParam::YawInertiaKgm2 | StudyParam::CgHeightM => true,
         }
     }
@@ -126,7 +122,7 @@ impl utoipa::PartialSchema for StudyParam {
             .description(Some(
                 "A fit parameter name (`speed_mps` m/s, `course_deg` deg, `yaw_rate_dps` deg/s, `restitution`, \
                  `impulse_ratio`, `collision_point_offset_m` m, `normal_deg` deg, `steering_wheel_deg` deg, \
-                 `steering_rise_s` s, `brake_factor` with a `wheel`), or `friction` (road µ), `mass_kg` kg, \
+                 `steering_rise_s` s, `brake_factor` with a `wheel`, `friction` (road µ)), or `mass_kg` kg, \
                  `yaw_inertia_kgm2` kg·m², `cg_height_m` m. Per-vehicle parameters need a `vehicle`.",
             ))
             .into()
@@ -220,7 +216,6 @@ impl Applier {
         let mut vehicles = None;
         for (p, &v) in self.params.iter().zip(values) {
             match p.param {
-                StudyParam::Friction => case.friction = v,
                 StudyParam::MassKg | StudyParam::YawInertiaKgm2 | StudyParam::CgHeightM => {
                     let specs =
                         vehicles.get_or_insert_with(|| (case.spec.vehicles.clone(), vec![false; base.motions.len()]));

@@ -10,14 +10,12 @@ pub const STUDY_FORMAT: &str = "crashfit.study/1";
 
 /// A parameter a study can set: any fit parameter (a `fit.vary` name, set exactly as a fit sets
 /// it), or one of the case's own quantities that a fit does not vary. In JSON it is its name
-/// (`speed_mps`, …, `friction`, `mass_kg`, `yaw_inertia_kgm2`, `cg_height_m`); see
+/// (`speed_mps`, …, `friction`, then `mass_kg`, `yaw_inertia_kgm2`, `cg_height_m`); see
 /// [`StudyParam::name`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum StudyParam {
     /// A fit parameter, in its unit (see [`ParamKind`]).
     Fit(ParamKind),
-    /// Road friction µ.
-    Friction,
     /// A vehicle's mass, kg (static loads follow; the yaw inertia does not).
     MassKg,
     /// A vehicle's yaw inertia, kg·m².

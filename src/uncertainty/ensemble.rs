@@ -1,0 +1,201 @@
+//! The affine-invariant ensemble sampler with the stretch move (Goodman & Weare, *Comm. App.
+//! Math. Comp. Sci.* 5, 2010; the parallel red–blue form of Foreman-Mackey et al., *PASP* 125,
+//! 2013), physics.md §12.3.
+//!
+//! The ensemble is split into two halves; each half is updated in turn against the other, which is
+//! fixed meanwhile, so the proposals of a half are independent and evaluated in parallel. Walker k
+//! proposes y = x_j + z·(x_k − x_j) with x_j drawn from the other half and z from
+//! g(z) ∝ 1/√z on [1/a, a], and accepts with probability min(1, z^(d−1)·p(y)/p(x_k)).
+//!
+//! Determinism: walker k's draws at half-step s come from its own stream (seed, s, k), the
+//! proposals are evaluated in parallel and applied in walker order, and the stopping rule reads
+//! only the chains (and the limits), so a run does not depend on the thread count.
+
+use rand::{Rng, SeedableRng};
+use rand_xoshiro::Xoshiro256PlusPlus;
+use rayon::prelude::*;
+
+use crate::fit::search::stream_rng;
+
+/// Random-stream tag of the sampler's draws.
+pub const SAMPLER_STREAM: u64 = 0x5354_5245;
+
+/// Stretch-scale a of the proposal, the usual 2.
+pub const STRETCH_SCALE: f64 = 2.0;
+
+/// The chains of an ensemble run.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Chains {
+    /// Walkers.
+    pub walkers: usize,
+    /// Coordinates per point.
+    pub dim: usize,
+    /// Positions, step-major: `positions[(t·walkers + k)·dim + i]`.
+    pub positions: Vec<f64>,
+    /// ln density of each stored position, `log_density[t·walkers + k]`.
+    pub log_density: Vec<f64>,
+    /// Accepted proposals.
+    pub accepted: u64,
+    /// Proposals made.
+    pub proposed: u64,
+}
+
+impl Chains {
+    /// Stored steps.
+    pub fn steps(&self) -> usize {
+        if self.walkers == 0 {
+            0
+        } else {
+            self.log_density.len() / self.walkers
+        }
+    }
+
+    /// Coordinate `i` of walker `k` at step `t`.
+    pub fn at(&self, t: usize, k: usize, i: usize) -> f64 {
+        self.positions[(t * self.walkers + k) * self.dim + i]
+    }
+
+    /// Coordinate `i` of walker `k` over steps `from..to`.
+    pub fn trace(&self, k: usize, i: usize, from: usize, to: usize) -> Vec<f64> {
+        (from..to).map(|t| self.at(t, k, i)).collect()
+    }
+
+    /// Share of proposals accepted (0 before any).
+    pub fn acceptance_rate(&self) -> f64 {
+        if self.proposed == 0 {
+            0.0
+        } else {
+            self.accepted as f64 / self.proposed as f64
+        }
+    }
+}
+
+/// An ensemble at its current positions.
+pub struct Ensemble {
+    positions: Vec<Vec<f64>>,
+    log_density: Vec<f64>,
+    seed: u64,
+    half_steps: u64,
+    /// Everything stored so far.
+    pub chains: Chains,
+}
+
+impl Ensemble {
+    /// An ensemble at `start` (one point per walker, an even count ≥ 4) with their ln densities.
+    pub fn new(start: Vec<Vec<f64>>, log_density: Vec<f64>, seed: u64) -> Self {
+        let walkers = start.len();
+        let dim = start.first().map_or(0, Vec::len);
+        let mut chains = Chains { walkers, dim, ..Chains::default() };
+        for (x, &lp) in start.iter().zip(&log_density) {
+            chains.positions.extend_from_slice(x);
+            chains.log_density.push(lp);
+        }
+        Self { positions: start, log_density, seed, half_steps: 0, chains }
+    }
+
+    /// One full step (both halves), storing the new positions; `log_density` is evaluated in
+    /// parallel. Returns the evaluations made.
+    pub fn step(&mut self, log_density: &(impl Fn(&[f64]) -> f64 + Sync)) -> u64 {
+        let walkers = self.positions.len();
+        let half = walkers / 2;
+        let dim = self.chains.dim;
+        for part in 0..2 {
+            let (moving, other) = if part == 0 { (0..half, half..walkers) } else { (half..walkers, 0..half) };
+            let stream = self.half_steps;
+            let positions = &self.positions;
+            let current = &self.log_density;
+            let seed = self.seed;
+            let proposals: Vec<(Vec<f64>, f64, bool)> = moving
+                .clone()
+                .into_par_iter()
+                .map(|k| {
+                    let mut rng = Xoshiro256PlusPlus::seed_from_u64(stream_rng(seed, SAMPLER_STREAM, stream, k as u64));
+                    let j = other.start + rng.random_range(0..other.len());
+                    let u: f64 = rng.random();
+                    let z = ((STRETCH_SCALE - 1.0) * u + 1.0).powi(2) / STRETCH_SCALE;
+                    let y: Vec<f64> =
+                        positions[k].iter().zip(&positions[j]).map(|(&xk, &xj)| xj + z * (xk - xj)).collect();
+                    let lp = log_density(&y);
+                    let log_ratio = (dim as f64 - 1.0) * z.ln() + lp - current[k];
+                    let accept = lp.is_finite() && rng.random::<f64>().ln() < log_ratio;
+                    (y, lp, accept)
+                })
+                .collect();
+            for (k, (y, lp, accept)) in moving.zip(proposals) {
+                self.chains.proposed += 1;
+                if accept {
+                    self.positions[k] = y;
+                    self.log_density[k] = lp;
+                    self.chains.accepted += 1;
+                }
+            }
+            self.half_steps += 1;
+        }
+        for (x, &lp) in self.positions.iter().zip(&self.log_density) {
+            self.chains.positions.extend_from_slice(x);
+            self.chains.log_density.push(lp);
+        }
+        walkers as u64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::uncertainty::diagnostics::quantile;
+    use crate::uncertainty::prior::standard_normal;
+
+    /// A correlated 2-D Gaussian (ρ = 0.95, sd 1 and 10) and a banana: the ensemble recovers the
+    /// Gaussian's central 90 % interval of x (±1.645) to 0.15 and sd of y to 10 %.
+    #[test]
+    fn stretch_move_samples_a_narrow_correlated_gaussian() {
+        let rho: f64 = 0.95;
+        let log_density = |x: &[f64]| {
+            let (a, b) = (x[0], x[1] / 10.0);
+            -0.5 * (a * a - 2.0 * rho * a * b + b * b) / (1.0 - rho * rho)
+        };
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(9);
+        let start: Vec<Vec<f64>> =
+            (0..32).map(|_| vec![0.01 * standard_normal(&mut rng), 0.01 * standard_normal(&mut rng)]).collect();
+        let lp: Vec<f64> = start.iter().map(|x| log_density(x)).collect();
+        let mut ensemble = Ensemble::new(start, lp, 4);
+        for _ in 0..3000 {
+            ensemble.step(&log_density);
+        }
+        let chains = &ensemble.chains;
+        let mut xs: Vec<f64> = (1000..chains.steps())
+            .flat_map(|t| (0..32).map(move |k| (t, k)))
+            .map(|(t, k)| chains.at(t, k, 0))
+            .collect();
+        xs.sort_by(f64::total_cmp);
+        assert!((quantile(&xs, 0.05) + 1.645).abs() < 0.15, "{}", quantile(&xs, 0.05));
+        assert!((quantile(&xs, 0.95) - 1.645).abs() < 0.15, "{}", quantile(&xs, 0.95));
+        let ys: Vec<f64> = (1000..chains.steps())
+            .flat_map(|t| (0..32).map(move |k| (t, k)))
+            .map(|(t, k)| chains.at(t, k, 1))
+            .collect();
+        let mean = ys.iter().sum::<f64>() / ys.len() as f64;
+        let sd = (ys.iter().map(|y| (y - mean).powi(2)).sum::<f64>() / ys.len() as f64).sqrt();
+        assert!((sd / 10.0 - 1.0).abs() < 0.1, "{sd}");
+        let rate = chains.acceptance_rate();
+        assert!(rate > 0.2 && rate < 0.9, "{rate}");
+    }
+
+    #[test]
+    fn same_seed_same_chains_at_any_thread_count() {
+        let log_density = |x: &[f64]| -0.5 * x.iter().map(|v| v * v).sum::<f64>();
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let start: Vec<Vec<f64>> = (0..8).map(|k| vec![0.1 * k as f64, -0.05 * k as f64, 0.0]).collect();
+                let lp = start.iter().map(|x| log_density(x)).collect();
+                let mut e = Ensemble::new(start, lp, 77);
+                for _ in 0..50 {
+                    e.step(&log_density);
+                }
+                e.chains
+            })
+        };
+        assert_eq!(run(1), run(3));
+    }
+}

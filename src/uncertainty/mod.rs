@@ -1,0 +1,460 @@
+//! The posterior of a fit (physics.md §12, `crashfit uncertainty`, `crashfit.uncertainty/1`): the
+//! joint distribution of the `fit.vary` parameters and the case's uncertain inputs given the
+//! evidence and its measurement σ.
+//!
+//! A run fits the case first ([`crate::fit`]), starts an affine-invariant ensemble
+//! ([`ensemble`]) at the fit's best point and its distinct near-optimal basins, samples until the
+//! convergence diagnostics ([`diagnostics`]) are met or a limit is reached, and summarises every
+//! parameter's median, mean, sd and central credible interval ([`report`]).
+//!
+//! Here: validating the `uncertainty` block and running. The priors are in [`prior`], the
+//! log-posterior in [`posterior`].
+
+pub mod calibration;
+pub mod diagnostics;
+pub mod ensemble;
+pub mod posterior;
+pub mod prior;
+pub mod report;
+
+use std::ops::ControlFlow;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use rand::SeedableRng;
+use rand_xoshiro::Xoshiro256PlusPlus;
+use serde::Serialize;
+
+use crate::case::Case;
+use crate::document::{CaseSpec, InputParam, ParamKind, UncertaintySpec};
+use crate::fit::search::stream_rng;
+use crate::fit::space::resolve_entry;
+use crate::fit::{FitError, FitProblem, Snapshot};
+use crate::motion::Integrator;
+use crate::study::params::{Applier, ResolvedParam};
+use crate::study::spec::StudyParam;
+use crate::validate::Problems;
+
+pub use crate::document::{DistributionName, UncertainInputSpec};
+pub use ensemble::{Chains, Ensemble};
+pub use posterior::Posterior;
+pub use prior::Prior;
+pub use report::{Diagnostics, ParamSummary, SampleTable, UncertaintyReport, UNCERTAINTY_FORMAT};
+
+/// Seed used when neither `uncertainty.seed` nor `fit.seed` is given.
+pub const DEFAULT_SEED: u64 = 1;
+/// Share of the run's time and evaluation limits the fit may use.
+pub const FIT_SHARE: f64 = 0.5;
+/// Valid `uncertainty.credible_percent`.
+pub const CREDIBLE_PERCENT: crate::validate::Bounds = crate::validate::Bounds::closed(50.0, 99.9);
+/// Smallest `uncertainty.max_evaluations` accepted.
+pub const MIN_MAX_EVALUATIONS: u64 = 1000;
+/// Largest `uncertainty.max_evaluations` accepted.
+pub const MAX_MAX_EVALUATIONS: u64 = 10_000_000;
+/// Most walkers accepted.
+pub const MAX_WALKERS: usize = 512;
+/// Largest split R̂ of a converged run.
+pub const RHAT_LIMIT: f64 = 1.05;
+/// Smallest effective sample size per parameter of a converged run.
+pub const MIN_ESS: f64 = 200.0;
+/// Acceptance rate below which the ensemble counts as stuck.
+pub const MIN_ACCEPTANCE: f64 = 0.05;
+/// Steps before convergence is first checked (the first half of every run is burn-in).
+pub const MIN_STEPS: usize = 200;
+/// Steps between convergence checks.
+pub const CHECK_EVERY: usize = 50;
+/// Local position error bound of the sampler's adaptive run-outs as a share of the smallest
+/// position σ of the evidence (a hundredth: far below what the likelihood resolves).
+pub const TOLERANCE_SHARE_OF_SIGMA: f64 = 0.01;
+/// Scale of the starting ball: a fraction of each `fit.vary` range, and of each input prior's
+/// spread.
+pub const START_BALL: f64 = 1e-3;
+/// Basins whose ln posterior lies within this of the best point's get walkers of their own.
+pub const BASIN_LOG_DENSITY_MARGIN: f64 = 5.0;
+/// Rows of the thinned sample table at most.
+pub const MAX_SAMPLE_ROWS: usize = 2000;
+
+/// Why sampling stopped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum SamplingStopped {
+    /// The diagnostics were met.
+    Converged,
+    /// `uncertainty.time_limit_s` ran out.
+    TimeLimit,
+    /// `uncertainty.max_evaluations` was reached.
+    EvaluationLimit,
+    /// The run was cancelled.
+    Cancelled,
+}
+
+/// Which phase a progress report comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    /// The fit that finds the starting points.
+    Fit,
+    /// The ensemble sampler.
+    Sampling,
+    /// Finished.
+    Done,
+}
+
+/// A progress report of an uncertainty run.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct UncertaintySnapshot {
+    /// The running phase.
+    pub phase: Phase,
+    /// Simulations evaluated so far (fit and sampler).
+    pub evaluations: u64,
+    /// Ensemble steps so far.
+    pub steps: usize,
+    /// Acceptance rate so far.
+    pub acceptance_rate: f64,
+    /// Wall time since the run started, s.
+    pub elapsed_s: f64,
+    /// The fit's snapshot, during the fit.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fit: Option<Snapshot>,
+}
+
+/// Why an uncertainty run could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum UncertaintyError {
+    /// The case, its fit block or its uncertainty block is invalid.
+    #[error("invalid uncertainty run:\n{0}")]
+    Invalid(Problems),
+    /// The fit failed.
+    #[error(transparent)]
+    Fit(#[from] FitError),
+}
+
+/// One resolved uncertain input.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Input {
+    /// Where it is set.
+    pub param: ResolvedParam,
+    /// Its prior.
+    pub prior: Prior,
+}
+
+/// The study parameter an uncertain input sets.
+fn study_param(p: InputParam) -> StudyParam {
+    match p {
+        InputParam::Friction => StudyParam::Fit(ParamKind::Friction),
+        InputParam::MassKg => StudyParam::MassKg,
+        InputParam::YawInertiaKgm2 => StudyParam::YawInertiaKgm2,
+        InputParam::CgHeightM => StudyParam::CgHeightM,
+        InputParam::BrakeFactor => StudyParam::Fit(ParamKind::BrakeFactor),
+    }
+}
+
+/// A resolved parameter of the sampled point (a `fit.vary` entry or an input).
+fn resolved(
+    param: StudyParam,
+    vehicle: Option<usize>,
+    wheel: Option<crate::vehicle::Wheel>,
+    spec: &CaseSpec,
+) -> ResolvedParam {
+    let mut column = param.name().to_string();
+    if let Some(i) = vehicle {
+        column.push(':');
+        column.push_str(&spec.vehicles[i].id);
+    }
+    if let Some(w) = wheel {
+        column.push(':');
+        column.push_str(w.name());
+    }
+    let (min, max) = param.limits(spec);
+    ResolvedParam { param, vehicle, wheel, min, max, column }
+}
+
+/// Check the `uncertainty` block against its case (`base` is its pointer, `/uncertainty`);
+/// returns the inputs when it is valid.
+pub fn validate_uncertainty(
+    u: &UncertaintySpec,
+    spec: &CaseSpec,
+    base: &str,
+    problems: &mut Problems,
+) -> Option<Vec<Input>> {
+    let before = problems.0.len();
+    problems.within(&format!("{base}/credible_percent"), u.credible_percent, CREDIBLE_PERCENT, "%");
+    problems.within(&format!("{base}/time_limit_s"), u.time_limit_s, crate::fit::TIME_LIMIT_S, "s");
+    if !(MIN_MAX_EVALUATIONS..=MAX_MAX_EVALUATIONS).contains(&u.max_evaluations) {
+        problems.push(
+            format!("{base}/max_evaluations"),
+            format!("must lie in [{MIN_MAX_EVALUATIONS}, {MAX_MAX_EVALUATIONS}]"),
+        );
+    }
+    if u.inputs.len() > 64 {
+        problems.push(format!("{base}/inputs"), "at most 64 inputs");
+        return None;
+    }
+    let mut inputs = Vec::new();
+    for (i, input) in u.inputs.iter().enumerate() {
+        let pointer = format!("{base}/inputs/{i}");
+        let param = study_param(input.param);
+        let Some(vehicle) =
+            resolve_entry(param, input.vehicle.as_deref(), input.wheel, spec, &pointer, "/vehicles", problems)
+        else {
+            continue;
+        };
+        let r = resolved(param, vehicle, input.wheel, spec);
+        if inputs.iter().any(|q: &Input| q.param.column == r.column) {
+            problems.push(format!("{pointer}/param"), format!("{} is uncertain twice", r.column));
+        }
+        if let Some(fit) = &spec.fit {
+            let varied = fit.vary.iter().any(|v| {
+                let index = v.vehicle.as_ref().and_then(|id| spec.vehicles.iter().position(|veh| &veh.id == id));
+                StudyParam::Fit(v.param) == param && index == vehicle && v.wheel == input.wheel
+            });
+            if varied {
+                problems.push(format!("{pointer}/param"), format!("{} is also in /fit/vary; give it once", r.column));
+            }
+        }
+        if let Some(prior) = prior::input_prior(input, r.min, r.max, &pointer, problems) {
+            inputs.push(Input { param: r, prior });
+        }
+    }
+    if let Some(w) = u.walkers {
+        let dim = spec.fit.as_ref().map_or(0, |f| f.vary.len()) + u.inputs.len();
+        let least = 2 * dim + 2;
+        if w < least || w > MAX_WALKERS || w % 2 != 0 {
+            problems.push(
+                format!("{base}/walkers"),
+                format!(
+                    "{w} walkers: give an even number in [{least}, {MAX_WALKERS}] (at least 2·d + 2 for d = {dim})"
+                ),
+            );
+        }
+    }
+    (problems.0.len() == before).then_some(inputs)
+}
+
+/// A case prepared for an uncertainty run: the fit problem, the uncertainty block and its inputs.
+#[derive(Clone, Debug)]
+pub struct UncertaintyProblem {
+    /// The fit that finds the starting points (its evidence is the likelihood's).
+    pub fit: FitProblem,
+    /// The uncertainty block (defaults when the case has none).
+    pub spec: UncertaintySpec,
+    /// The uncertain inputs.
+    pub inputs: Vec<Input>,
+}
+
+impl UncertaintyProblem {
+    /// Validate a case for an uncertainty run: a fit block, evidence and a valid uncertainty block
+    /// (optional: without one, the defaults and no uncertain inputs).
+    pub fn new(case: Case) -> Result<Self, Problems> {
+        let spec = case.spec.uncertainty.clone().unwrap_or_default();
+        let mut problems = Problems::default();
+        let inputs = validate_uncertainty(&spec, &case.spec, "/uncertainty", &mut problems);
+        let fit = FitProblem::new(case);
+        match (fit, inputs) {
+            (Ok(fit), Some(inputs)) if problems.is_empty() => Ok(Self { fit, spec, inputs }),
+            (fit, _) => {
+                if let Err(p) = fit {
+                    problems.0.extend(p.0);
+                }
+                Err(problems)
+            }
+        }
+    }
+
+    /// The seed: `uncertainty.seed`, else `fit.seed`, else [`DEFAULT_SEED`].
+    pub fn seed(&self) -> u64 {
+        self.spec.seed.or(self.fit.fit.seed).unwrap_or(DEFAULT_SEED)
+    }
+
+    /// The sampled coordinates: the `fit.vary` entries, then the inputs.
+    fn parameters(&self) -> Vec<ResolvedParam> {
+        let spec = &self.fit.case.spec;
+        self.fit
+            .space
+            .params
+            .iter()
+            .map(|p| resolved(StudyParam::Fit(p.kind), p.vehicle, p.wheel, spec))
+            .chain(self.inputs.iter().map(|i| i.param.clone()))
+            .collect()
+    }
+
+    /// The posterior: uniform priors on the `fit.vary` bounds, the inputs' priors, and adaptive
+    /// run-outs at a hundredth of the smallest position σ (never tighter than the fit's).
+    pub fn posterior(&self) -> Posterior<'_> {
+        let params = self.parameters();
+        let pointers: Vec<String> = (0..params.len()).map(|i| format!("/{i}")).collect();
+        let applier = Applier::new(params, &pointers, &mut Problems::default());
+        let priors = self
+            .fit
+            .space
+            .params
+            .iter()
+            .map(|p| Prior::uniform(p.min, p.max))
+            .chain(self.inputs.iter().map(|i| i.prior))
+            .collect();
+        let mut settings = crate::fit::search_settings(&self.fit.case);
+        if let Integrator::Adaptive { tolerance_m } = settings.integrator {
+            let sigma = self.fit.evidence.smallest_position_sigma_m().unwrap_or(f64::INFINITY);
+            let loose = (TOLERANCE_SHARE_OF_SIGMA * sigma).min(1e-2);
+            settings.integrator = Integrator::Adaptive { tolerance_m: tolerance_m.max(loose) };
+        }
+        Posterior { base: &self.fit.case, applier, priors, evidence: &self.fit.evidence, settings }
+    }
+
+    /// Ensemble size: `uncertainty.walkers`, else max(4·d, 24) rounded up to even.
+    pub fn walkers(&self, dim: usize) -> usize {
+        self.spec.walkers.unwrap_or_else(|| {
+            let w = (4 * dim).max(24);
+            w + w % 2
+        })
+    }
+
+    /// Fit, sample and report. `progress` receives a snapshot after every ensemble step (and the
+    /// fit's snapshots); setting `cancel` (or `progress` returning `Break`) stops the run, which
+    /// then reports what it has.
+    pub fn run(
+        &self,
+        progress: &mut (dyn FnMut(&UncertaintySnapshot) -> ControlFlow<()> + Send),
+        cancel: &AtomicBool,
+    ) -> Result<UncertaintyReport, UncertaintyError> {
+        let started = Instant::now();
+        let seed = self.seed();
+        // 1. The fit, on a share of the limits.
+        let mut settings = self.fit.settings();
+        settings.seed = seed;
+        settings.time_limit_s = settings.time_limit_s.min(FIT_SHARE * self.spec.time_limit_s);
+        settings.max_evaluations =
+            settings.max_evaluations.min((FIT_SHARE * self.spec.max_evaluations as f64) as u64).max(10);
+        let mut fit_progress = |s: &Snapshot| {
+            if cancel.load(Ordering::Relaxed) {
+                return ControlFlow::Break(());
+            }
+            progress(&UncertaintySnapshot {
+                phase: Phase::Fit,
+                evaluations: s.evaluations,
+                steps: 0,
+                acceptance_rate: 0.0,
+                elapsed_s: started.elapsed().as_secs_f64(),
+                fit: Some(s.clone()),
+            })
+        };
+        let best = self.fit.run_with(&settings, &mut fit_progress)?;
+        let fit_evaluations = best.evaluations;
+
+        // 2. Starting points: the best point and the basins of comparable density.
+        let posterior = self.posterior();
+        let dim = posterior.dim();
+        let walkers = self.walkers(dim);
+        let centre: Vec<f64> = self.inputs.iter().map(|i| i.prior.centre()).collect();
+        let best_theta: Vec<f64> = best.params.iter().map(|p| p.value).chain(centre.iter().copied()).collect();
+        let best_log_density = posterior.log_density(&best_theta);
+        let mut anchors = vec![best_theta.clone()];
+        for basin in best.near_optimal.basins.iter().skip(1) {
+            let theta: Vec<f64> = basin.values.iter().copied().chain(centre.iter().copied()).collect();
+            let lp = posterior.log_density(&theta);
+            if lp.is_finite() && lp >= best_log_density - BASIN_LOG_DENSITY_MARGIN {
+                anchors.push(theta);
+            }
+        }
+        let scales: Vec<f64> = self
+            .fit
+            .space
+            .params
+            .iter()
+            .map(|p| START_BALL * (p.max - p.min))
+            .chain(self.inputs.iter().map(|i| START_BALL * i.prior.spread()))
+            .collect();
+        let start: Vec<Vec<f64>> = (0..walkers)
+            .map(|k| {
+                let anchor = &anchors[k % anchors.len()];
+                let mut rng =
+                    Xoshiro256PlusPlus::seed_from_u64(stream_rng(seed, ensemble::SAMPLER_STREAM, u64::MAX, k as u64));
+                anchor
+                    .iter()
+                    .zip(&scales)
+                    .zip(&posterior.priors)
+                    .map(|((&a, &s), p)| (a + s * prior::standard_normal(&mut rng)).clamp(p.lo, p.hi))
+                    .collect()
+            })
+            .collect();
+        let start_density: Vec<f64> = {
+            use rayon::prelude::*;
+            start.par_iter().map(|x| posterior.log_density(x)).collect()
+        };
+        let mut evaluations = fit_evaluations + anchors.len() as u64 + walkers as u64;
+
+        // 3. Sample until converged or a limit is reached.
+        let mut ensemble = Ensemble::new(start, start_density, seed);
+        let log_density = |x: &[f64]| posterior.log_density(x);
+        let mut diagnostics = None;
+        let stopped = loop {
+            if cancel.load(Ordering::Relaxed) {
+                break SamplingStopped::Cancelled;
+            }
+            if started.elapsed().as_secs_f64() >= self.spec.time_limit_s {
+                break SamplingStopped::TimeLimit;
+            }
+            if evaluations + walkers as u64 > self.spec.max_evaluations {
+                break SamplingStopped::EvaluationLimit;
+            }
+            evaluations += ensemble.step(&log_density);
+            let steps = ensemble.chains.steps() - 1;
+            let snapshot = UncertaintySnapshot {
+                phase: Phase::Sampling,
+                evaluations,
+                steps,
+                acceptance_rate: ensemble.chains.acceptance_rate(),
+                elapsed_s: started.elapsed().as_secs_f64(),
+                fit: None,
+            };
+            if progress(&snapshot).is_break() {
+                break SamplingStopped::Cancelled;
+            }
+            if steps >= MIN_STEPS && steps % CHECK_EVERY == 0 {
+                let d = report::diagnose(&ensemble.chains);
+                let met = d.met;
+                diagnostics = Some(d);
+                if met {
+                    break SamplingStopped::Converged;
+                }
+            }
+        };
+        let chains = ensemble.chains;
+        let diagnostics = match diagnostics {
+            Some(d) if stopped == SamplingStopped::Converged => d,
+            _ => report::diagnose(&chains),
+        };
+        let elapsed_s = started.elapsed().as_secs_f64();
+        let unexplained = posterior
+            .standard_residuals(&best_theta, &self.fit.case.settings)
+            .into_iter()
+            .filter(|r| r.z > 3.0)
+            .collect();
+        let report = report::build(report::Parts {
+            problem: self,
+            posterior: &posterior,
+            chains: &chains,
+            diagnostics,
+            best,
+            unexplained,
+            stopped,
+            seed,
+            walkers,
+            evaluations,
+            fit_evaluations,
+            elapsed_s,
+        });
+        let _ = progress(&UncertaintySnapshot {
+            phase: Phase::Done,
+            evaluations,
+            steps: chains.steps().saturating_sub(1),
+            acceptance_rate: chains.acceptance_rate(),
+            elapsed_s,
+            fit: None,
+        });
+        Ok(report)
+    }
+}

@@ -1,0 +1,102 @@
+//! The log-posterior of a point θ (the `fit.vary` values, then the uncertain inputs, each in its
+//! unit): the priors plus the evidence's Gaussian log-likelihood (physics.md §12.1–12.2) of the
+//! simulated collision and run-outs.
+//!
+//! A point has zero posterior density when a prior excludes it, when the collision is degenerate
+//! or separating, when the impulse point lies more than [`POI_OUTSIDE_TOLERANCE_M`] outside an
+//! outline (the fit's hard penalties, §9.2), when a run-out fails numerically, or when a vehicle
+//! with a rest pose does not come to rest.
+
+use std::cell::RefCell;
+
+use crate::case::Case;
+use crate::collision::Regime;
+use crate::evidence::{Evidence, EvidenceScratch, StandardResidual, POI_OUTSIDE_TOLERANCE_M};
+use crate::motion::RunoutSettings;
+use crate::pipeline::{poi_outside_outlines_m, simulate_trial, TrialBuffers};
+use crate::study::params::Applier;
+use crate::uncertainty::prior::Prior;
+
+#[derive(Default)]
+struct Scratch {
+    trial: TrialBuffers,
+    evidence: EvidenceScratch,
+    at_rest: Vec<bool>,
+}
+
+thread_local! {
+    static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
+}
+
+/// The posterior of one case.
+#[derive(Clone, Debug)]
+pub struct Posterior<'a> {
+    /// The case as submitted.
+    pub base: &'a Case,
+    /// Sets θ on a copy of the case.
+    pub applier: Applier,
+    /// One prior per coordinate of θ.
+    pub priors: Vec<Prior>,
+    /// The evidence and its measurement σ.
+    pub evidence: &'a Evidence,
+    /// How run-outs are simulated while sampling.
+    pub settings: RunoutSettings,
+}
+
+impl Posterior<'_> {
+    /// Number of coordinates of θ.
+    pub fn dim(&self) -> usize {
+        self.priors.len()
+    }
+
+    /// ln prior density of θ up to a constant (−∞ outside a support).
+    pub fn log_prior(&self, theta: &[f64]) -> f64 {
+        self.priors.iter().zip(theta).map(|(p, &v)| p.log_density(v)).sum()
+    }
+
+    /// ln posterior density of θ up to a constant; −∞ where it is zero (see the module docs).
+    pub fn log_density(&self, theta: &[f64]) -> f64 {
+        let prior = self.log_prior(theta);
+        if !prior.is_finite() {
+            return f64::NEG_INFINITY;
+        }
+        let case = self.applier.apply(self.base, theta);
+        let likelihood = SCRATCH.with(|cell| {
+            let Scratch { trial: buffers, evidence: scratch, at_rest } = &mut *cell.borrow_mut();
+            let Ok(trial) = simulate_trial(&case, &self.settings, buffers) else {
+                return f64::NEG_INFINITY;
+            };
+            if let (Some(setup), Some(outcome)) = (&case.collision, &trial.collision) {
+                if outcome.regime == Regime::Separating
+                    || poi_outside_outlines_m(&case, setup).any(|d| d > POI_OUTSIDE_TOLERANCE_M)
+                {
+                    return f64::NEG_INFINITY;
+                }
+            }
+            at_rest.clear();
+            at_rest.extend(trial.runouts.iter().map(|r| r.rest_reached));
+            let sims = trial.simulated_vehicles(&case, buffers);
+            self.evidence.log_likelihood(&sims, at_rest, scratch)
+        });
+        let total = prior + likelihood;
+        if total.is_nan() {
+            f64::NEG_INFINITY
+        } else {
+            total
+        }
+    }
+
+    /// Every evidence term's residual in σ units at θ, simulated with `settings`; empty when the
+    /// case cannot be simulated there.
+    pub fn standard_residuals(&self, theta: &[f64], settings: &RunoutSettings) -> Vec<StandardResidual> {
+        let case = self.applier.apply(self.base, theta);
+        let mut buffers = TrialBuffers::default();
+        match simulate_trial(&case, settings, &mut buffers) {
+            Ok(trial) => {
+                let sims = trial.simulated_vehicles(&case, &buffers);
+                self.evidence.standard_residuals(&sims, &mut EvidenceScratch::default())
+            }
+            Err(_) => Vec::new(),
+        }
+    }
+}
