@@ -63,11 +63,26 @@ impl Evidence {
         at_rest: &[bool],
         scratch: &mut EvidenceScratch,
     ) -> f64 {
-        if self.rest.iter().any(|r| r.weight > 0.0 && !at_rest[r.vehicle]) {
+        self.partial_log_likelihood(sims, at_rest, None, scratch)
+    }
+
+    /// [`Self::log_likelihood`] from the vehicles already simulated (`done[v]`; `None`: all):
+    /// the terms of those vehicles alone, an upper bound on the whole (every term is ≤ 0). Tyre
+    /// marks of unknown vehicle are left out of a partial sum; `sims` and `at_rest` entries of
+    /// vehicles not done are not read.
+    pub fn partial_log_likelihood(
+        &self,
+        sims: &[SimulatedVehicle<'_>],
+        at_rest: &[bool],
+        done: Option<&[bool]>,
+        scratch: &mut EvidenceScratch,
+    ) -> f64 {
+        let is_done = |v: usize| done.is_none_or(|d| d[v]);
+        if self.rest.iter().any(|r| r.weight > 0.0 && is_done(r.vehicle) && !at_rest[r.vehicle]) {
             return LOG_LIKELIHOOD_NOT_AT_REST;
         }
         let mut chi2 = 0.0;
-        self.likelihood_terms(sims, scratch, |t| chi2 += t.chi2);
+        self.likelihood_terms(sims, done, scratch, |t| chi2 += t.chi2);
         -0.5 * chi2
     }
 
@@ -79,7 +94,7 @@ impl Evidence {
         scratch: &mut EvidenceScratch,
     ) -> Vec<StandardResidual> {
         let mut out = Vec::new();
-        self.likelihood_terms(sims, scratch, |t| {
+        self.likelihood_terms(sims, None, scratch, |t| {
             let degrees = t.component == ResidualComponent::Heading;
             let unit = |x: f64| if degrees { x.to_degrees() } else { x };
             out.push(StandardResidual {
@@ -98,17 +113,19 @@ impl Evidence {
     fn likelihood_terms(
         &self,
         sims: &[SimulatedVehicle<'_>],
+        done: Option<&[bool]>,
         scratch: &mut EvidenceScratch,
         mut sink: impl FnMut(&Term),
     ) {
         assert!(sims.len() >= self.vehicle_ids.len(), "one simulated vehicle per case vehicle");
-        for (i, r) in self.rest.iter().enumerate().filter(|(_, r)| r.weight > 0.0) {
+        let is_done = |v: usize| done.is_none_or(|d| d[v]);
+        for (i, r) in self.rest.iter().enumerate().filter(|(_, r)| r.weight > 0.0 && is_done(r.vehicle)) {
             let sim = &sims[r.vehicle];
             pose_terms(ResidualKind::Rest, i, r, sim.rest_position_m, sim.rest_heading_rad, &mut sink);
         }
         if !self.intermediate.is_empty() {
-            self.match_intermediate_by(sims, None, scratch, chi2_of_sample);
-            for (i, t) in self.intermediate.iter().enumerate().filter(|(_, t)| t.weight > 0.0) {
+            self.match_intermediate_by(sims, done, scratch, chi2_of_sample);
+            for (i, t) in self.intermediate.iter().enumerate().filter(|(_, t)| t.weight > 0.0 && is_done(t.vehicle)) {
                 let sim = &sims[t.vehicle];
                 let (p, h) = closest_approach(t, sim, scratch.matched[i]);
                 pose_terms(ResidualKind::Intermediate, i, t, p, h, &mut sink);
@@ -119,7 +136,8 @@ impl Evidence {
             scratch.chunks.resize_with(paths, Vec::new);
             scratch.chunks_ready.clear();
             scratch.chunks_ready.resize(paths, false);
-            for (i, m) in self.marks.iter().enumerate().filter(|(_, m)| m.weight > 0.0) {
+            let counted = |m: &&super::MarkTarget| m.weight > 0.0 && (done.is_none() || m.vehicle.is_some_and(is_done));
+            for (i, m) in self.marks.iter().enumerate().filter(|(_, m)| counted(m)) {
                 let fit = self.fit_mark(m, sims, scratch);
                 sink(&Term {
                     kind: ResidualKind::TireMark,
@@ -132,7 +150,7 @@ impl Evidence {
                 });
             }
         }
-        for (i, e) in self.edr.iter().enumerate().filter(|(_, e)| e.weight > 0.0) {
+        for (i, e) in self.edr.iter().enumerate().filter(|(_, e)| e.weight > 0.0 && is_done(e.vehicle)) {
             let sim = &sims[e.vehicle];
             let x = match e.quantity {
                 EdrQuantity::ImpactSpeedMps => sim.impact_speed_mps,

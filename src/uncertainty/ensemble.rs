@@ -93,9 +93,10 @@ impl Ensemble {
         Self { positions: start, log_density, seed, half_steps: 0, chains }
     }
 
-    /// One full step (both halves), storing the new positions; `log_density` is evaluated in
-    /// parallel. Returns the evaluations made.
-    pub fn step(&mut self, log_density: &(impl Fn(&[f64]) -> f64 + Sync)) -> u64 {
+    /// One full step (both halves), storing the new positions; `log_density(y, threshold)` is
+    /// evaluated in parallel and may return any value below `threshold` once it knows the density
+    /// is below it (the proposal is rejected exactly then). Returns the evaluations made.
+    pub fn step(&mut self, log_density: &(impl Fn(&[f64], f64) -> f64 + Sync)) -> u64 {
         let walkers = self.positions.len();
         let half = walkers / 2;
         let dim = self.chains.dim;
@@ -115,9 +116,10 @@ impl Ensemble {
                     let z = ((STRETCH_SCALE - 1.0) * u + 1.0).powi(2) / STRETCH_SCALE;
                     let y: Vec<f64> =
                         positions[k].iter().zip(&positions[j]).map(|(&xk, &xj)| xj + z * (xk - xj)).collect();
-                    let lp = log_density(&y);
-                    let log_ratio = (dim as f64 - 1.0) * z.ln() + lp - current[k];
-                    let accept = lp.is_finite() && rng.random::<f64>().ln() < log_ratio;
+                    // Accept when ln u < (d − 1)·ln z + ln p(y) − ln p(x_k), i.e. ln p(y) > threshold.
+                    let threshold = rng.random::<f64>().ln() - (dim as f64 - 1.0) * z.ln() + current[k];
+                    let lp = log_density(&y, threshold);
+                    let accept = lp.is_finite() && lp > threshold;
                     (y, lp, accept)
                 })
                 .collect();
@@ -150,14 +152,14 @@ mod tests {
     #[test]
     fn stretch_move_samples_a_narrow_correlated_gaussian() {
         let rho: f64 = 0.95;
-        let log_density = |x: &[f64]| {
+        let log_density = |x: &[f64], _: f64| {
             let (a, b) = (x[0], x[1] / 10.0);
             -0.5 * (a * a - 2.0 * rho * a * b + b * b) / (1.0 - rho * rho)
         };
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(9);
         let start: Vec<Vec<f64>> =
             (0..32).map(|_| vec![0.01 * standard_normal(&mut rng), 0.01 * standard_normal(&mut rng)]).collect();
-        let lp: Vec<f64> = start.iter().map(|x| log_density(x)).collect();
+        let lp: Vec<f64> = start.iter().map(|x| log_density(x, f64::NEG_INFINITY)).collect();
         let mut ensemble = Ensemble::new(start, lp, 4);
         for _ in 0..3000 {
             ensemble.step(&log_density);
@@ -183,12 +185,12 @@ mod tests {
 
     #[test]
     fn same_seed_same_chains_at_any_thread_count() {
-        let log_density = |x: &[f64]| -0.5 * x.iter().map(|v| v * v).sum::<f64>();
+        let log_density = |x: &[f64], _: f64| -0.5 * x.iter().map(|v| v * v).sum::<f64>();
         let run = |threads: usize| {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
             pool.install(|| {
                 let start: Vec<Vec<f64>> = (0..8).map(|k| vec![0.1 * k as f64, -0.05 * k as f64, 0.0]).collect();
-                let lp = start.iter().map(|x| log_density(x)).collect();
+                let lp = start.iter().map(|x| log_density(x, f64::NEG_INFINITY)).collect();
                 let mut e = Ensemble::new(start, lp, 77);
                 for _ in 0..50 {
                     e.step(&log_density);

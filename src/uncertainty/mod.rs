@@ -44,7 +44,7 @@ pub use report::{Diagnostics, ParamSummary, SampleTable, UncertaintyReport, UNCE
 /// Seed used when neither `uncertainty.seed` nor `fit.seed` is given.
 pub const DEFAULT_SEED: u64 = 1;
 /// Share of the run's time and evaluation limits the fit may use.
-pub const FIT_SHARE: f64 = 0.5;
+pub const FIT_SHARE: f64 = 0.35;
 /// Valid `uncertainty.credible_percent`.
 pub const CREDIBLE_PERCENT: crate::validate::Bounds = crate::validate::Bounds::closed(50.0, 99.9);
 /// Smallest `uncertainty.max_evaluations` accepted.
@@ -56,7 +56,7 @@ pub const MAX_WALKERS: usize = 512;
 /// Largest split R̂ of a converged run.
 pub const RHAT_LIMIT: f64 = 1.05;
 /// Smallest effective sample size per parameter of a converged run.
-pub const MIN_ESS: f64 = 200.0;
+pub const MIN_ESS: f64 = 100.0;
 /// Acceptance rate below which the ensemble counts as stuck.
 pub const MIN_ACCEPTANCE: f64 = 0.05;
 /// Steps before convergence is first checked (the first half of every run is burn-in).
@@ -66,9 +66,11 @@ pub const CHECK_EVERY: usize = 50;
 /// Local position error bound of the sampler's adaptive run-outs as a share of the smallest
 /// position σ of the evidence (a hundredth: far below what the likelihood resolves).
 pub const TOLERANCE_SHARE_OF_SIGMA: f64 = 0.01;
-/// Scale of the starting ball: a fraction of each `fit.vary` range, and of each input prior's
-/// spread.
+/// First step of the starting scan along each coordinate: a fraction of each `fit.vary` range, and
+/// of each input prior's spread.
 pub const START_BALL: f64 = 1e-3;
+/// Doublings of the starting scan at most (from [`START_BALL`] to a quarter of the range).
+pub const SCAN_DOUBLINGS: usize = 8;
 /// Basins whose ln posterior lies within this of the best point's get walkers of their own.
 pub const BASIN_LOG_DENSITY_MARGIN: f64 = 5.0;
 /// Rows of the thinned sample table at most.
@@ -359,14 +361,15 @@ impl UncertaintyProblem {
                 anchors.push(theta);
             }
         }
-        let scales: Vec<f64> = self
+        let widths: Vec<f64> = self
             .fit
             .space
             .params
             .iter()
-            .map(|p| START_BALL * (p.max - p.min))
-            .chain(self.inputs.iter().map(|i| START_BALL * i.prior.spread()))
+            .map(|p| p.max - p.min)
+            .chain(self.inputs.iter().map(|i| i.prior.spread()))
             .collect();
+        let (scales, scan_evaluations) = start_scales(&posterior, &best_theta, best_log_density, &widths);
         let start: Vec<Vec<f64>> = (0..walkers)
             .map(|k| {
                 let anchor = &anchors[k % anchors.len()];
@@ -376,7 +379,7 @@ impl UncertaintyProblem {
                     .iter()
                     .zip(&scales)
                     .zip(&posterior.priors)
-                    .map(|((&a, &s), p)| (a + s * prior::standard_normal(&mut rng)).clamp(p.lo, p.hi))
+                    .map(|((&a, &s), p)| (a + 0.5 * s * prior::standard_normal(&mut rng)).clamp(p.lo, p.hi))
                     .collect()
             })
             .collect();
@@ -384,11 +387,11 @@ impl UncertaintyProblem {
             use rayon::prelude::*;
             start.par_iter().map(|x| posterior.log_density(x)).collect()
         };
-        let mut evaluations = fit_evaluations + anchors.len() as u64 + walkers as u64;
+        let mut evaluations = fit_evaluations + anchors.len() as u64 + walkers as u64 + scan_evaluations;
 
         // 3. Sample until converged or a limit is reached.
         let mut ensemble = Ensemble::new(start, start_density, seed);
-        let log_density = |x: &[f64]| posterior.log_density(x);
+        let log_density = |x: &[f64], threshold: f64| posterior.log_density_above(x, threshold);
         let mut diagnostics = None;
         let stopped = loop {
             if cancel.load(Ordering::Relaxed) {
@@ -457,4 +460,39 @@ impl UncertaintyProblem {
         });
         Ok(report)
     }
+}
+
+/// Per coordinate, the step from the best point along that axis after which the ln posterior has
+/// fallen by ½ on the worse side (a conditional standard deviation), found by doubling from
+/// [`START_BALL`] of its width for at most [`SCAN_DOUBLINGS`]; and the evaluations spent. The walkers
+/// start in a ball of half these steps, so that burn-in begins near the posterior's scale.
+fn start_scales(posterior: &Posterior<'_>, best: &[f64], best_log_density: f64, widths: &[f64]) -> (Vec<f64>, u64) {
+    use rayon::prelude::*;
+    let scans: Vec<(f64, u64)> = (0..best.len())
+        .into_par_iter()
+        .map(|i| {
+            let mut h = START_BALL * widths[i];
+            let mut evaluations = 0;
+            if !best_log_density.is_finite() {
+                return (h, evaluations);
+            }
+            for _ in 0..SCAN_DOUBLINGS {
+                let drop = [-1.0, 1.0]
+                    .iter()
+                    .map(|side| {
+                        let mut x = best.to_vec();
+                        x[i] += side * 2.0 * h;
+                        evaluations += 1;
+                        best_log_density - posterior.log_density(&x)
+                    })
+                    .fold(f64::NEG_INFINITY, f64::max);
+                if !(drop < 0.5) {
+                    break;
+                }
+                h *= 2.0;
+            }
+            (h, evaluations)
+        })
+        .collect();
+    (scans.iter().map(|s| s.0).collect(), scans.iter().map(|s| s.1).sum())
 }

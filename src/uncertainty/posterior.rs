@@ -8,12 +8,13 @@
 //! with a rest pose does not come to rest.
 
 use std::cell::RefCell;
+use std::ops::ControlFlow;
 
 use crate::case::Case;
 use crate::collision::Regime;
 use crate::evidence::{Evidence, EvidenceScratch, StandardResidual, POI_OUTSIDE_TOLERANCE_M};
 use crate::motion::RunoutSettings;
-use crate::pipeline::{poi_outside_outlines_m, simulate_trial, TrialBuffers};
+use crate::pipeline::{poi_outside_outlines_m, simulate_trial, simulate_trial_observed, TrialBuffers};
 use crate::study::params::Applier;
 use crate::uncertainty::prior::Prior;
 
@@ -56,16 +57,46 @@ impl Posterior<'_> {
 
     /// ln posterior density of θ up to a constant; −∞ where it is zero (see the module docs).
     pub fn log_density(&self, theta: &[f64]) -> f64 {
+        self.log_density_above(theta, f64::NEG_INFINITY)
+    }
+
+    /// As [`Self::log_density`], but once the prior and the vehicles simulated so far already put
+    /// the density below `threshold`, the remaining run-outs are skipped and that upper bound
+    /// (itself below `threshold`) is returned: a sampler that rejects every point below the
+    /// threshold decides exactly as with the full density, for less work.
+    pub fn log_density_above(&self, theta: &[f64], threshold: f64) -> f64 {
         let prior = self.log_prior(theta);
         if !prior.is_finite() {
             return f64::NEG_INFINITY;
         }
+        if prior < threshold {
+            return prior;
+        }
         let case = self.applier.apply(self.base, theta);
         let likelihood = SCRATCH.with(|cell| {
             let Scratch { trial: buffers, evidence: scratch, at_rest } = &mut *cell.borrow_mut();
-            let Ok(trial) = simulate_trial(&case, &self.settings, buffers) else {
+            let n = case.motions.len();
+            let mut partial = None;
+            let observed = simulate_trial_observed(&case, &self.settings, buffers, |trial, buffers| {
+                if threshold == f64::NEG_INFINITY {
+                    return ControlFlow::Continue(());
+                }
+                let done: Vec<bool> = (0..n).map(|i| i < trial.runouts.len()).collect();
+                let rest: Vec<bool> = (0..n).map(|i| trial.runouts.get(i).is_some_and(|r| r.rest_reached)).collect();
+                let sims = trial.simulated_vehicles(&case, buffers);
+                let bound = prior + self.evidence.partial_log_likelihood(&sims, &rest, Some(&done), scratch);
+                if bound < threshold {
+                    partial = Some(bound - prior);
+                    return ControlFlow::Break(());
+                }
+                ControlFlow::Continue(())
+            });
+            let Ok(trial) = observed else {
                 return f64::NEG_INFINITY;
             };
+            if let Some(bound) = partial {
+                return bound;
+            }
             if let (Some(setup), Some(outcome)) = (&case.collision, &trial.collision) {
                 if outcome.regime == Regime::Separating
                     || poi_outside_outlines_m(&case, setup).any(|d| d > POI_OUTSIDE_TOLERANCE_M)

@@ -497,12 +497,15 @@ fn invalid_evidence_names_its_json_pointers() {
         heading_deg: Some(f64::INFINITY),
         heading_wrap: false,
         weight: 1.0,
+        sigma_position_m: None,
+        sigma_heading_deg: None,
     });
     spec.tire_marks.push(TireMarkEvidence {
         vehicle: None,
         wheel: None,
         points_m: vec![[0.0, 0.0], [f64::NAN, 1.0]],
         weight: 1.0,
+        sigma_m: None,
     });
     let problems = problems_of(&spec);
     let named = |pointer: &str, word: &str| {

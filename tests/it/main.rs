@@ -14,4 +14,5 @@ mod service;
 mod service_studies;
 mod study;
 mod tire;
+mod uncertainty;
 mod web;

@@ -1,0 +1,202 @@
+//! The posterior (physics.md §12): the Gaussian likelihood against closed forms, validation
+//! pointers, a one-parameter posterior against its linear-Gaussian width, determinism, and a
+//! small seeded calibration.
+
+use std::ops::ControlFlow;
+use std::sync::atomic::AtomicBool;
+
+use crashfit::case::{Case, CaseSpec};
+use crashfit::evidence::EvidenceScratch;
+use crashfit::fit::validate_document;
+use crashfit::pipeline::{simulate_trial, TrialBuffers};
+use crashfit::uncertainty::calibration::calibration_case;
+use crashfit::uncertainty::{UncertaintyProblem, UncertaintyReport, UncertaintySnapshot};
+use crashfit::units::mps_to_mph;
+use crashfit::validate::Problems;
+use serde_json::json;
+
+use crate::common::{fixture_spec, run};
+
+/// The straight skid with `evidence` set.
+fn skid_with(evidence: serde_json::Value) -> CaseSpec {
+    let mut spec = fixture_spec("straight_skid.json");
+    spec.evidence = Some(serde_json::from_value(evidence).unwrap());
+    spec
+}
+
+/// ln L of a case's own simulation against its evidence.
+fn log_likelihood(spec: CaseSpec) -> f64 {
+    let case = Case::try_from(spec).unwrap();
+    let mut buffers = TrialBuffers::default();
+    let trial = simulate_trial(&case, &case.settings, &mut buffers).unwrap();
+    let at_rest: Vec<bool> = trial.runouts.iter().map(|r| r.rest_reached).collect();
+    let sims = trial.simulated_vehicles(&case, &buffers);
+    case.evidence.as_ref().unwrap().log_likelihood(&sims, &at_rest, &mut EvidenceScratch::default())
+}
+
+#[test]
+fn rest_likelihood_is_the_gaussian_closed_form_with_wrapped_heading() {
+    let rest = run(fixture_spec("straight_skid.json")).vehicles[0].rest.clone();
+    let [x, y] = rest.position_m;
+    // Offset (0.3, 0.4) m = 0.5 m at σ 0.25 m: χ² 4; heading 3° off at σ 1.5°: χ² 4; ln L = −4.
+    // The heading given a turn away (363°) is the same measurement: headings wrap.
+    for turn in [0.0, 360.0] {
+        let ll = log_likelihood(skid_with(json!({ "rest": [{
+            "vehicle": "car", "position_m": [x + 0.3, y + 0.4], "heading_deg": rest.heading_deg + 3.0 + turn,
+            "sigma_position_m": 0.25, "sigma_heading_deg": 1.5 }] })));
+        assert!((ll + 4.0).abs() < 1e-9, "turn {turn}: {ll}");
+    }
+    // Defaults (0.15 m, 1.5°): 0.15 m off in x alone is χ² 1.
+    let ll = log_likelihood(skid_with(json!({ "rest": [{ "vehicle": "car", "position_m": [x + 0.15, y] }] })));
+    assert!((ll + 0.5).abs() < 1e-9, "{ll}");
+    // EDR at its σ: a 1 m/s miss at σ 0.5 m/s is χ² 4.
+    let ll = log_likelihood(skid_with(json!({ "edr": [{
+        "vehicle": "car", "quantity": "impact_speed_mps", "value": 8.9408 + 1.0, "sigma_mps": 0.5 }] })));
+    assert!((ll + 2.0).abs() < 1e-9, "{ll}");
+}
+
+#[test]
+fn a_vehicle_short_of_rest_has_no_likelihood_from_its_rest_pose() {
+    let mut spec = skid_with(json!({ "rest": [{ "vehicle": "car", "position_m": [5.4, 0.0] }] }));
+    spec.simulation.max_time_s = 0.2;
+    assert_eq!(log_likelihood(spec), f64::NEG_INFINITY);
+}
+
+#[test]
+fn intermediate_poses_match_at_the_closest_approach_between_samples() {
+    // A straight skid: a target on the path between two 0.01 s samples. The nearest sample is up
+    // to 0.045 m away (χ² 0.8 at σ 0.05 m); the closest approach on the segment is on the path.
+    let result = run(fixture_spec("straight_skid.json"));
+    let t = &result.vehicles[0].trajectory;
+    let mid = [0.5 * (t[10].position_m[0] + t[11].position_m[0]), 0.5 * (t[10].position_m[1] + t[11].position_m[1])];
+    let gap = (t[11].position_m[0] - t[10].position_m[0]).abs();
+    assert!(gap > 0.05, "samples {gap} m apart");
+    let ll = log_likelihood(skid_with(json!({ "intermediate": [{
+        "vehicle": "car", "position_m": mid, "heading_deg": 0.0, "sigma_position_m": 0.05 }] })));
+    assert!(ll > -1e-4, "{ll}");
+}
+
+fn problems_of(spec: &CaseSpec) -> Problems {
+    let mut problems = Problems::default();
+    validate_document(spec, &mut problems);
+    problems
+}
+
+#[test]
+fn invalid_uncertainty_blocks_name_their_fields() {
+    let mut spec =
+        skid_with(json!({ "rest": [{ "vehicle": "car", "position_m": [5.4, 0.0], "sigma_position_m": -1.0 }] }));
+    spec.fit = Some(
+        serde_json::from_value(json!({ "vary": [
+            { "param": "speed_mps", "vehicle": "car", "min": 2, "max": 20 },
+            { "param": "friction", "min": 0.5, "max": 0.9 } ] }))
+        .unwrap(),
+    );
+    spec.uncertainty = Some(
+        serde_json::from_value(json!({
+            "credible_percent": 120,
+            "inputs": [
+                { "param": "mass_kg", "distribution": "normal", "mean": 1500 },
+                { "param": "friction", "distribution": "uniform", "min": 0.7, "max": 0.8 },
+                { "param": "cg_height_m", "vehicle": "car", "distribution": "truncated_normal",
+                  "mean": 0.5, "sd": 0.05, "min": 0.6, "max": 0.4 }
+            ] }))
+        .unwrap(),
+    );
+    let problems = problems_of(&spec);
+    let pointers: Vec<&str> = problems.0.iter().map(|p| p.pointer.as_str()).collect();
+    for expected in [
+        "/evidence/rest/0/sigma_position_m",
+        "/uncertainty/credible_percent",
+        "/uncertainty/inputs/0/vehicle",
+        "/uncertainty/inputs/1/param",
+        "/uncertainty/inputs/2/max",
+    ] {
+        assert!(pointers.contains(&expected), "{expected} missing from {pointers:?}");
+    }
+}
+
+/// The straight skid fitted for its speed from a rest position measured with σ, friction known.
+fn skid_posterior_case(sigma_m: f64, max_evaluations: u64) -> (CaseSpec, f64) {
+    let rest = run(fixture_spec("straight_skid.json")).vehicles[0].rest.clone();
+    let mut spec = skid_with(json!({ "rest": [{ "vehicle": "car", "position_m": rest.position_m,
+                                                "sigma_position_m": sigma_m }] }));
+    spec.simulation.integrator = crashfit::case::IntegratorName::Adaptive;
+    spec.motion[0].at_impact.speed_mps = 6.0;
+    spec.fit = Some(
+        serde_json::from_value(json!({ "vary": [{ "param": "speed_mps", "vehicle": "car", "min": 4, "max": 14 }],
+                                       "seed": 3, "max_evaluations": 600 }))
+        .unwrap(),
+    );
+    spec.uncertainty = Some(
+        serde_json::from_value(json!({ "seed": 5, "max_evaluations": max_evaluations, "time_limit_s": 600 })).unwrap(),
+    );
+    (spec, rest.position_m[0])
+}
+
+fn sample(spec: CaseSpec) -> UncertaintyReport {
+    let problem = UncertaintyProblem::new(Case::try_from(spec).unwrap()).unwrap();
+    problem.run(&mut |_: &UncertaintySnapshot| ControlFlow::Continue(()), &AtomicBool::new(false)).unwrap()
+}
+
+#[test]
+fn one_parameter_posterior_has_the_linear_gaussian_width() {
+    // Rest distance d(v) ≈ d₀ + d′·(v − v₀): with the rest x measured at σ the posterior of v is
+    // Gaussian with sd σ/d′, d′ from two simulations at v₀ ± 0.1 m/s. The sampled 90 % interval's
+    // half-width must be within 15 % of 1.645·σ/d′ and the median within 0.02 m/s of v₀ = 8.9408.
+    let sigma = 0.1;
+    let distance = |v: f64| {
+        let mut s = fixture_spec("straight_skid.json");
+        s.motion[0].at_impact.speed_mps = v;
+        run(s).vehicles[0].rest.position_m[0]
+    };
+    let slope = (distance(9.0408) - distance(8.8408)) / 0.2;
+    let expected_half = 1.645 * sigma / slope;
+    let (spec, _) = skid_posterior_case(sigma, 40_000);
+    let report = sample(spec);
+    assert!(report.diagnostics.met, "{:?}", report.diagnostics.unmet);
+    let p = &report.params[0];
+    let half = 0.5 * (p.high - p.low);
+    assert!((half / expected_half - 1.0).abs() < 0.15, "half-width {half} vs {expected_half}");
+    assert!((p.median - 8.9408).abs() < 0.02, "median {}", p.median);
+}
+
+#[test]
+fn same_seed_gives_the_same_samples_on_one_and_two_threads() {
+    let run_on = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        let mut spec = skid_posterior_case(0.1, 3000).0;
+        spec.uncertainty = Some(
+            serde_json::from_value(json!({ "seed": 9, "max_evaluations": 3000, "time_limit_s": 600,
+                "inputs": [{ "param": "friction", "distribution": "truncated_normal", "mean": 0.75, "sd": 0.02,
+                             "min": 0.7, "max": 0.8 }] }))
+            .unwrap(),
+        );
+        let mut report = pool.install(|| sample(spec));
+        report.elapsed_s = 0.0;
+        report.evaluations_per_second = 0.0;
+        report.best.elapsed_s = 0.0;
+        serde_json::to_string(&report).unwrap()
+    };
+    assert_eq!(run_on(1), run_on(2));
+}
+
+#[test]
+fn small_seeded_calibration_holds_most_true_speeds() {
+    // Three synthetic collisions (friction uniform ±7 %, poses at σ 0.15 m and 1.5°): at least 4
+    // of the 6 true speeds inside their 90 % intervals and every median within 3 mph of the
+    // truth. Loose on purpose (a few cases cannot measure coverage), but a biased or
+    // over-confident posterior fails it.
+    let mut covered = 0;
+    for index in 0..3 {
+        let c = calibration_case(2026, index).expect("a usable truth");
+        let report = sample(c.submitted.clone());
+        for (v, truth) in c.true_speeds_mps.iter().enumerate() {
+            let p = &report.params[v];
+            covered += usize::from(p.low <= *truth && *truth <= p.high);
+            let error = mps_to_mph((p.median - truth).abs());
+            assert!(error < 3.0, "case {index} v{}: median off by {error:.2} mph", v + 1);
+        }
+    }
+    assert!(covered >= 4, "{covered} of 6 true speeds covered");
+}
