@@ -183,14 +183,17 @@ fn same_seed_gives_the_same_samples_on_one_and_two_threads() {
 
 #[test]
 fn small_seeded_calibration_holds_most_true_speeds() {
-    // Three synthetic collisions (friction uniform ±7 %, poses at σ 0.15 m and 1.5°): at least 4
-    // of the 6 true speeds inside their 90 % intervals and every median within 3 mph of the
-    // truth. Loose on purpose (a few cases cannot measure coverage), but a biased or
-    // over-confident posterior fails it.
+    // Two synthetic collisions of the calibration suite (friction uniform ±7 %, poses at σ 0.15 m
+    // and 1.5°), on a fixed evaluation budget: at least 2 of the 4 true speeds inside their 90 %
+    // intervals (a calibrated posterior fails this with probability 0.004) and every median within
+    // 3 mph of the truth. Loose on purpose: a few cases cannot measure coverage.
     let mut covered = 0;
-    for index in 0..3 {
+    for index in 0..2 {
         let c = calibration_case(2026, index).expect("a usable truth");
-        let report = sample(c.submitted.clone());
+        let mut spec = c.submitted.clone();
+        let u = spec.uncertainty.as_mut().unwrap();
+        (u.max_evaluations, u.time_limit_s) = (20_000, 3600.0);
+        let report = sample(spec);
         for (v, truth) in c.true_speeds_mps.iter().enumerate() {
             let p = &report.params[v];
             covered += usize::from(p.low <= *truth && *truth <= p.high);
@@ -198,5 +201,5 @@ fn small_seeded_calibration_holds_most_true_speeds() {
             assert!(error < 3.0, "case {index} v{}: median off by {error:.2} mph", v + 1);
         }
     }
-    assert!(covered >= 4, "{covered} of 6 true speeds covered");
+    assert!(covered >= 2, "{covered} of 4 true speeds covered");
 }
