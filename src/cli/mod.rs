@@ -2,6 +2,7 @@
 //! only a terminal needs lives here: reading files, exit codes and progress bars.
 
 mod analysis;
+pub mod output;
 mod study;
 mod uncertainty;
 
@@ -10,8 +11,8 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
-use crate::case::{parse_case, simulate_case, Case, CaseError};
-use crate::fit::{validate_document, FitProblem};
+use crate::case::{case_from_json, check_collision, simulate_case, CaseError};
+use crate::fit::FitProblem;
 use crate::validate::Problems;
 
 /// crashfit: traffic-collision reconstruction.
@@ -25,6 +26,8 @@ pub struct Cli {
 
 /// The subcommands.
 #[derive(Debug, Subcommand)]
+// Parsed once per process: the size of `Serve`'s options does not matter.
+#[allow(clippy::large_enum_variant)]
 pub enum Command {
     /// Simulate a case and print its `crashfit.result/1` JSON on stdout.
     Simulate {
@@ -125,6 +128,9 @@ pub struct ServeArgs {
     /// Cap on `simulation.max_time_s`, s (422 above).
     #[arg(long, default_value_t = crate::service::Limits::default().max_simulation_time_s)]
     pub max_simulation_time_s: f64,
+    /// Largest answer of `POST /v1/simulate`, bytes (a larger result is a 422).
+    #[arg(long, default_value_t = crate::service::Limits::default().max_response_bytes)]
+    pub max_response_bytes: usize,
     /// Longest `POST /v1/fits?wait=true` waits for the fit before answering 202, s.
     #[arg(long, default_value_t = crate::service::Limits::default().wait_timeout.as_secs_f64())]
     pub wait_timeout_s: f64,
@@ -137,6 +143,25 @@ pub struct ServeArgs {
     /// Longest a study runs, s; it then ends with `stopped: time_limit` and the runs finished.
     #[arg(long, default_value_t = crate::service::Limits::default().max_study_time.as_secs_f64())]
     pub max_study_time_s: f64,
+    /// Also answer these host names (comma-separated; port ignored). Without a token only loopback
+    /// names (localhost, 127.0.0.0/8, `[::1]`) and these are answered.
+    #[arg(long = "allowed-host", env = "CRASHFIT_ALLOWED_HOSTS", value_delimiter = ',')]
+    pub allowed_hosts: Vec<String>,
+    /// Threads of each running job's own pool [default: the number of cores].
+    #[arg(long)]
+    pub job_threads: Option<usize>,
+    /// Time a connection has to deliver a complete request head, s.
+    #[arg(long, default_value_t = crate::service::Limits::default().header_read_timeout.as_secs_f64())]
+    pub header_read_timeout_s: f64,
+    /// Time a kept-alive connection may wait for its next request, s.
+    #[arg(long, default_value_t = crate::service::Limits::default().keep_alive_timeout.as_secs_f64())]
+    pub keep_alive_timeout_s: f64,
+    /// Time a request body has to arrive, s (408 after).
+    #[arg(long, default_value_t = crate::service::Limits::default().body_read_timeout.as_secs_f64())]
+    pub body_read_timeout_s: f64,
+    /// Connections open at once; beyond, new ones get 503 and are closed.
+    #[arg(long, default_value_t = crate::service::Limits::default().max_connections)]
+    pub max_connections: usize,
 }
 
 #[cfg(feature = "service")]
@@ -156,12 +181,24 @@ impl ServeArgs {
         l.max_fit_time_s = self.max_fit_time_s;
         l.max_fit_evaluations = self.max_fit_evaluations;
         l.max_simulation_time_s = self.max_simulation_time_s;
+        l.max_response_bytes = self.max_response_bytes;
         l.wait_timeout = std::time::Duration::try_from_secs_f64(self.wait_timeout_s)
             .map_err(|_| "--wait-timeout-s must be a non-negative number of seconds".to_string())?;
         l.max_study_runs = self.max_study_runs;
         l.max_study_refits = self.max_study_refits;
         l.max_study_time = std::time::Duration::try_from_secs_f64(self.max_study_time_s)
             .map_err(|_| "--max-study-time-s must be a non-negative number of seconds".to_string())?;
+        crate::service::apply_serve_limits(
+            l,
+            self.job_threads,
+            [
+                ("--header-read-timeout-s", self.header_read_timeout_s),
+                ("--keep-alive-timeout-s", self.keep_alive_timeout_s),
+                ("--body-read-timeout-s", self.body_read_timeout_s),
+            ],
+            self.max_connections,
+        )?;
+        config.allowed_hosts = self.allowed_hosts.clone();
         if self.token.as_deref() == Some("") {
             return Err("the token (--token / CRASHFIT_TOKEN) is empty".into());
         }
@@ -195,15 +232,10 @@ pub fn run(cli: Cli) -> ExitCode {
                 Ok(t) => t,
                 Err(e) => return fail(EXIT_INVALID, &e),
             };
-            let result = parse_case(&text)
-                .and_then(|spec| Case::try_from(spec).map_err(CaseError::Invalid))
-                .and_then(|case| simulate_case(&case));
+            let result = case_from_json(&text).map_err(CaseError::Invalid).and_then(|case| simulate_case(&case));
             match result {
                 Ok(result) => match serde_json::to_string_pretty(&result) {
-                    Ok(json) => {
-                        println!("{json}");
-                        ExitCode::SUCCESS
-                    }
+                    Ok(json) => crate::cli::output::emit_line(&json),
                     Err(e) => fail(EXIT_INTERNAL, &format!("cannot serialise the result: {e}")),
                 },
                 Err(e @ CaseError::Numeric { .. }) => fail(EXIT_INTERNAL, &e.to_string()),
@@ -215,10 +247,7 @@ pub fn run(cli: Cli) -> ExitCode {
                 Ok(t) => t,
                 Err(e) => return fail(EXIT_INVALID, &e),
             };
-            let problem = match parse_case(&text)
-                .and_then(|spec| Case::try_from(spec).map_err(CaseError::Invalid))
-                .and_then(|case| FitProblem::new(case).map_err(CaseError::Invalid))
-            {
+            let problem = match case_from_json(&text).and_then(FitProblem::new).map_err(CaseError::Invalid) {
                 Ok(p) => p,
                 Err(e) => return fail(EXIT_INVALID, &e.to_string()),
             };
@@ -243,10 +272,7 @@ pub fn run(cli: Cli) -> ExitCode {
                 problem.run(&mut ())
             };
             match report.map(|r| serde_json::to_string_pretty(&r)) {
-                Ok(Ok(json)) => {
-                    println!("{json}");
-                    ExitCode::SUCCESS
-                }
+                Ok(Ok(json)) => crate::cli::output::emit_line(&json),
                 Ok(Err(e)) => fail(EXIT_INTERNAL, &format!("cannot serialise the report: {e}")),
                 Err(e) => fail(EXIT_INTERNAL, &e.to_string()),
             }
@@ -264,10 +290,7 @@ pub fn run(cli: Cli) -> ExitCode {
             }
         }
         #[cfg(feature = "service")]
-        Command::Openapi => {
-            print!("{}", crate::service::openapi_json());
-            ExitCode::SUCCESS
-        }
+        Command::Openapi => crate::cli::output::emit(&crate::service::openapi_json()),
         #[cfg(feature = "service")]
         Command::Healthcheck { addr } => match crate::service::healthcheck(addr, std::time::Duration::from_secs(3)) {
             Ok(()) => ExitCode::SUCCESS,
@@ -281,19 +304,21 @@ pub fn run(cli: Cli) -> ExitCode {
                 Ok(t) => t,
                 Err(e) => return fail(EXIT_INVALID, &e),
             };
-            let spec = match parse_case(&text) {
-                Ok(spec) => spec,
-                Err(e) => return fail(EXIT_INVALID, &e.to_string()),
-            };
-            let mut problems = Problems::default();
-            validate_document(&spec, &mut problems);
-            if problems.is_empty() {
-                println!("ok: {} vehicle(s), no problems found", spec.vehicles.len());
-                ExitCode::SUCCESS
-            } else {
-                for p in &problems.0 {
-                    println!("{p}");
+            // Every check `simulate` makes before it runs the vehicles out: the schema (all unknown
+            // keys with the value problems of the rest), the values, and the collision.
+            let (vehicles, problems) = match case_from_json(&text) {
+                Ok(case) => {
+                    let mut problems = Problems::default();
+                    check_collision(&case, &mut problems);
+                    (case.spec.vehicles.len(), problems)
                 }
+                Err(problems) => (0, problems),
+            };
+            if problems.is_empty() {
+                crate::cli::output::emit_line(&format!("ok: {vehicles} vehicle(s), no problems found"))
+            } else {
+                let lines: String = problems.0.iter().map(|p| format!("{p}\n")).collect();
+                let _ = crate::cli::output::emit(&lines);
                 eprintln!("{} problem(s) found", problems.0.len());
                 ExitCode::from(EXIT_INVALID)
             }

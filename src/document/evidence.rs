@@ -2,6 +2,7 @@
 //! [`crate::evidence::Evidence::new`] validates it into SI form.
 
 use serde::{Deserialize, Serialize};
+use strum::{EnumString, IntoStaticStr, VariantArray};
 
 use crate::vehicle::Wheel;
 
@@ -75,7 +76,7 @@ pub struct RestEvidence {
     #[serde(default = "default_weight")]
     pub weight: f64,
     /// Measurement standard deviation of each position coordinate, m (the posterior's Gaussian
-    /// likelihood, physics.md §12.1). Default [`DEFAULT_SIGMA_POSITION_M`]; valid (0, 100].
+    /// likelihood, physics.md §13.1). Default [`DEFAULT_SIGMA_POSITION_M`]; valid (0, 100].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sigma_position_m: Option<f64>,
     /// Measurement standard deviation of the heading, degrees. Default
@@ -134,9 +135,10 @@ pub struct TireMarkEvidence {
 }
 
 /// Which recorded quantity an EDR target constrains.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, IntoStaticStr, EnumString, VariantArray)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case")]
 pub enum EdrQuantity {
     /// Pre-impact CG speed, m/s.
     ImpactSpeedMps,
@@ -151,12 +153,7 @@ pub enum EdrQuantity {
 impl EdrQuantity {
     /// The JSON name (`impact_speed_mps`, …).
     pub fn name(self) -> &'static str {
-        match self {
-            EdrQuantity::ImpactSpeedMps => "impact_speed_mps",
-            EdrQuantity::DeltaVMps => "delta_v_mps",
-            EdrQuantity::DeltaVLongitudinalMps => "delta_v_longitudinal_mps",
-            EdrQuantity::DeltaVLateralMps => "delta_v_lateral_mps",
-        }
+        self.into()
     }
 
     /// True for the signed ΔV components (valid [−100, 100] m/s rather than [0, 100]).

@@ -1,4 +1,4 @@
-//! The Gaussian measurement model of the evidence (physics.md §12.1): the log-likelihood of a
+//! The Gaussian measurement model of the evidence (physics.md §13.1): the log-likelihood of a
 //! simulation given each item's measurement σ, and each term's residual in σ units.
 //!
 //! Every term is an independent Gaussian in physical units: a pose position is two coordinates of

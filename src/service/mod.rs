@@ -1,11 +1,16 @@
 //! The HTTP service (`crashfit serve`): a thin axum shell over the core.
 //!
 //! [`app`] is the one constructor of the router, used by `crashfit serve` and by the tests
-//! (in-process with `tower::ServiceExt::oneshot`, and over a real socket on port 0). Fits are jobs
-//! ([`jobs`]): persisted in the [`crate::store`], run on a worker pool sized to the cores, followed
-//! over server-sent events ([`sse`]) and cancelled through the core's
-//! [`Progress`](crate::fit::Progress) adapter. Every error is one [`ApiError`] rendered as RFC 9457
+//! (in-process with `tower::ServiceExt::oneshot`, and over a real socket on port 0). Fits and
+//! studies are jobs ([`jobs`], [`studies`]): persisted in the [`crate::store`], run on a worker
+//! pool sized to the cores, followed over server-sent events ([`sse`]) and cancelled through the
+//! core's [`Progress`](crate::fit::Progress) adapter. Every error is one [`ApiError`] rendered as RFC 9457
 //! `application/problem+json`.
+//!
+//! Requests pass the cross-site [`guard`] (loopback `Host` names only when no token is set, no
+//! foreign-origin writes, JSON bodies only) and are served by the bounded connection loop of
+//! [`conn`] (header-read and keep-alive timeouts, a connection cap). The data directory is
+//! locked for the life of the [`Store`]: a second server on it refuses to start.
 //!
 //! On startup, fits that were queued or running when the previous process stopped are marked
 //! `interrupted` and not re-run: a fit's result depends on its wall-clock limit and the machine's
@@ -14,7 +19,9 @@
 
 pub mod analysis;
 pub mod body;
+pub mod conn;
 pub mod error;
+pub mod guard;
 pub mod handlers;
 pub mod jobs;
 pub mod limits;
@@ -24,11 +31,11 @@ pub mod studies;
 pub mod telemetry;
 pub mod web;
 
-use std::future::{Future, IntoFuture};
+use std::future::Future;
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::time::Duration;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use axum::extract::{DefaultBodyLimit, Request};
 use axum::http::{header, HeaderName, HeaderValue, Method};
@@ -58,6 +65,8 @@ pub use telemetry::{init_tracing, LogFormat};
 pub struct Limits {
     /// Jobs (fits and studies) running at once. Default: the number of cores.
     pub workers: usize,
+    /// Threads of each running job's own rayon pool. Default: the number of cores.
+    pub job_threads: usize,
     /// Jobs waiting beyond the running ones before `POST /v1/fits` or `POST /v1/studies` answers
     /// 503. Default 16.
     pub queue_capacity: usize,
@@ -69,6 +78,9 @@ pub struct Limits {
     pub max_fit_evaluations: u64,
     /// Cap on `simulation.max_time_s`, s, for simulations and fits (422 above). Default 60.
     pub max_simulation_time_s: f64,
+    /// Largest `POST /v1/simulate` answer, bytes: a larger result is a 422 naming
+    /// `/simulation/trajectory_interval_s` instead. Default 32 MiB.
+    pub max_response_bytes: usize,
     /// Simulations running at once; more requests wait. Default: twice the cores.
     pub simulate_concurrency: usize,
     /// Longest `POST /v1/fits?wait=true` waits before answering 202 instead. Default 30 s.
@@ -84,6 +96,56 @@ pub struct Limits {
     /// Longest a study runs; it then ends `done` with `stopped: time_limit` and the runs finished
     /// by then. Default 600 s.
     pub max_study_time: Duration,
+    /// Time a new connection (or a kept-alive one, from the first byte of its next request) has
+    /// to deliver a complete request head. Default 10 s.
+    pub header_read_timeout: Duration,
+    /// Time a kept-alive connection may wait for its next request. Default 30 s.
+    pub keep_alive_timeout: Duration,
+    /// Time a request body has to arrive, once its head has (408 after). Default 30 s.
+    pub body_read_timeout: Duration,
+    /// Connections open at once; beyond, a new one gets `503` and is closed. Default 512.
+    pub max_connections: usize,
+}
+
+impl Limits {
+    /// The limits of the connection loop.
+    pub fn conn_limits(&self) -> conn::ConnLimits {
+        conn::ConnLimits {
+            header_read_timeout: self.header_read_timeout,
+            keep_alive_timeout: self.keep_alive_timeout,
+            max_connections: self.max_connections,
+        }
+    }
+}
+
+/// Apply `crashfit serve`'s connection and thread options to `limits`: the job threads (when
+/// given), the header-read, keep-alive and body-read timeouts (flag name and seconds, in that
+/// order; each must be positive) and the connection cap (at least 1).
+pub fn apply_serve_limits(
+    limits: &mut Limits,
+    job_threads: Option<usize>,
+    timeouts: [(&str, f64); 3],
+    max_connections: usize,
+) -> Result<(), String> {
+    if let Some(n) = job_threads {
+        if n == 0 {
+            return Err("--job-threads must be at least 1".into());
+        }
+        limits.job_threads = n;
+    }
+    let mut parsed = [Duration::ZERO; 3];
+    for ((flag, secs), out) in timeouts.into_iter().zip(&mut parsed) {
+        *out = Duration::try_from_secs_f64(secs)
+            .ok()
+            .filter(|d| !d.is_zero())
+            .ok_or_else(|| format!("{flag} must be a positive number of seconds"))?;
+    }
+    [limits.header_read_timeout, limits.keep_alive_timeout, limits.body_read_timeout] = parsed;
+    if max_connections == 0 {
+        return Err("--max-connections must be at least 1".into());
+    }
+    limits.max_connections = max_connections;
+    Ok(())
 }
 
 /// The number of cores (1 when unknown).
@@ -95,11 +157,13 @@ impl Default for Limits {
     fn default() -> Self {
         Self {
             workers: cores(),
+            job_threads: cores(),
             queue_capacity: 16,
             max_body_bytes: 1 << 20,
             max_fit_time_s: 120.0,
             max_fit_evaluations: 1_000_000,
             max_simulation_time_s: 60.0,
+            max_response_bytes: 32 << 20,
             simulate_concurrency: 2 * cores(),
             wait_timeout: Duration::from_secs(30),
             cancel_wait: handlers::DEFAULT_CANCEL_WAIT,
@@ -107,6 +171,10 @@ impl Default for Limits {
             max_study_runs: crate::study::DEFAULT_MAX_RUNS,
             max_study_refits: 100,
             max_study_time: Duration::from_secs(600),
+            header_read_timeout: conn::ConnLimits::default().header_read_timeout,
+            keep_alive_timeout: conn::ConnLimits::default().keep_alive_timeout,
+            body_read_timeout: Duration::from_secs(30),
+            max_connections: conn::ConnLimits::default().max_connections,
         }
     }
 }
@@ -122,12 +190,21 @@ pub struct Config {
     pub token: Option<String>,
     /// The one origin CORS allows (e.g. `https://crashfit.example`); `None` disables CORS.
     pub cors_origin: Option<String>,
+    /// Host names answered besides the loopback ones (port ignored). Without a token only these
+    /// and loopback names are answered; with a token, when any are given, too.
+    pub allowed_hosts: Vec<String>,
 }
 
 impl Config {
     /// Defaults with the store in `data_dir`.
     pub fn new(data_dir: impl Into<PathBuf>) -> Self {
-        Self { data_dir: data_dir.into(), limits: Limits::default(), token: None, cors_origin: None }
+        Self {
+            data_dir: data_dir.into(),
+            limits: Limits::default(),
+            token: None,
+            cors_origin: None,
+            allowed_hosts: Vec::new(),
+        }
     }
 }
 
@@ -166,10 +243,18 @@ struct Inner {
     store: Arc<Store>,
     jobs: Arc<jobs::Jobs>,
     simulate_permits: Semaphore,
+    /// The last store health check: when, and its failure if it failed.
+    health: Mutex<Option<(Instant, Option<String>)>>,
 }
 
-/// How long shutdown waits for cancelled fits to persist their best so far.
+/// How long shutdown waits for cancelled jobs to persist their best so far; jobs still running
+/// then are recorded as they stand.
 pub const FIT_SHUTDOWN_GRACE: Duration = Duration::from_secs(3);
+
+/// How long `/healthz` reuses a store health check (a flood of probes makes no flood of writes).
+const HEALTH_CACHE: Duration = Duration::from_secs(1);
+/// How long a store health check may take before it counts as failed.
+const HEALTH_TIMEOUT: Duration = Duration::from_secs(2);
 
 impl AppState {
     /// Open the store in `config.data_dir` (marking fits left unfinished by a previous process
@@ -185,10 +270,35 @@ impl AppState {
         }
         let store = Arc::new(store);
         let l = &config.limits;
-        let jobs = Arc::new(jobs::Jobs::new(store.clone(), l.workers, l.queue_capacity, l.retry_after_s));
+        let jobs =
+            Arc::new(jobs::Jobs::new(store.clone(), l.workers, l.queue_capacity, l.retry_after_s, l.job_threads));
         let simulate_permits = Semaphore::new(l.simulate_concurrency.max(1));
         telemetry::prometheus();
-        Ok(Self { inner: Arc::new(Inner { config, cors_origin, store, jobs, simulate_permits }) })
+        let health = Mutex::new(None);
+        Ok(Self { inner: Arc::new(Inner { config, cors_origin, store, jobs, simulate_permits, health }) })
+    }
+
+    /// Check that the store takes a write and reads it back (at most once per second; later
+    /// calls within that reuse the answer). `Err` says what failed.
+    pub async fn store_health(&self) -> Result<(), String> {
+        if let Some((at, failure)) = self.inner.health.lock().unwrap_or_else(|p| p.into_inner()).clone() {
+            if at.elapsed() < HEALTH_CACHE {
+                return failure.map_or(Ok(()), Err);
+            }
+        }
+        let store = self.inner.store.clone();
+        let check = tokio::task::spawn_blocking(move || store.check_health());
+        let failure = match tokio::time::timeout(HEALTH_TIMEOUT, check).await {
+            Ok(Ok(Ok(()))) => None,
+            Ok(Ok(Err(e))) => Some(error::cause_chain(&e)),
+            Ok(Err(e)) => Some(error::cause_chain(&e)),
+            Err(_) => Some(format!("the store did not answer within {HEALTH_TIMEOUT:?}")),
+        };
+        if let Some(f) = &failure {
+            tracing::error!(error = %f, "the job store failed its health check");
+        }
+        *self.inner.health.lock().unwrap_or_else(|p| p.into_inner()) = Some((Instant::now(), failure.clone()));
+        failure.map_or(Ok(()), Err)
     }
 
     /// The limits in force.
@@ -385,9 +495,12 @@ async fn not_found() -> ApiError {
     ApiError::NotFound("no such route".into())
 }
 
-/// The service's router: every route, with request ids, tracing, metrics, the body limit and,
-/// when configured, CORS and the bearer check.
+/// The service's router: every route, with request ids, tracing, metrics, the cross-site guard,
+/// the body limit and, when configured, CORS and the bearer check.
 pub fn app(state: AppState) -> Router {
+    let config = &state.inner.config;
+    let guard_config =
+        Arc::new(guard::GuardConfig::new(config.token.is_some(), &config.allowed_hosts, config.cors_origin.as_deref()));
     let token = state.inner.config.token.as_deref().map(Arc::from);
     let (router, api) = routes(token);
     let api_json: Arc<str> = Arc::from(api.to_pretty_json().unwrap_or_else(|_| "{}".into()));
@@ -417,6 +530,7 @@ pub fn app(state: AppState) -> Router {
         );
     }
     router
+        .layer(axum::middleware::from_fn_with_state(guard_config, guard::guard))
         .layer(PropagateRequestIdLayer::x_request_id())
         .layer(
             TraceLayer::new_for_http()
@@ -431,18 +545,16 @@ pub fn app(state: AppState) -> Router {
 }
 
 /// Serve `state` on `listener` until `signal` resolves, then shut down gracefully: stop
-/// accepting, cancel fits (their best so far is persisted), end SSE streams, and return within
-/// about 5 s whatever the clients do.
+/// accepting, cancel jobs (each stores its best so far; one still running after
+/// [`FIT_SHUTDOWN_GRACE`] is recorded as it stands), end SSE streams with `done`, and return
+/// within about 5 s whatever the clients do.
 pub async fn serve_until(
     listener: tokio::net::TcpListener,
     state: AppState,
     signal: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServiceError> {
-    let token = state.shutdown_token();
-    let stop_accepting = token.clone();
-    let server = axum::serve(listener, app(state.clone()))
-        .with_graceful_shutdown(async move { stop_accepting.cancelled().await })
-        .into_future();
+    let limits = state.limits().conn_limits();
+    let server = conn::serve(listener, app(state.clone()), limits, state.shutdown_token());
     let server = tokio::spawn(server);
     signal.await;
     tracing::info!("shutting down");
@@ -495,6 +607,14 @@ pub fn run(addr: SocketAddr, config: Config) -> Result<(), ServiceError> {
             store = %state.store().path().display(),
             "listening"
         );
+        if state.inner.config.token.is_none() && !guard::is_loopback_addr(local.ip()) {
+            tracing::warn!(
+                addr = %local,
+                "listening on a non-loopback address without a token: anyone who can reach it may submit and \
+                 cancel jobs; set --token (CRASHFIT_TOKEN). Until then only Host headers naming a loopback \
+                 address or an --allowed-host are answered"
+            );
+        }
         let upkeep = state.shutdown_token();
         tokio::spawn(async move {
             // Histograms and counters are aggregated lazily; keep them bounded between scrapes.

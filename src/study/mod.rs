@@ -32,16 +32,14 @@ pub mod result;
 pub mod sample;
 pub mod spec;
 
-use std::cell::RefCell;
 use std::time::Instant;
 
 use rayon::prelude::*;
 
 use crate::case::Case;
-use crate::evidence::EvidenceScratch;
 use crate::fit::progress::{Progress, Snapshot, Stage};
 use crate::motion::{RunoutSummary, VehicleModel};
-use crate::pipeline::{simulate_trial, TrialBuffers, TrialError};
+use crate::pipeline::{simulate_trial, with_thread_scratch, TrialError, TrialScratch};
 use crate::validate::{parse_json, prefixed, Problems};
 
 pub use params::{Applier, ResolvedParam};
@@ -255,7 +253,14 @@ impl Study {
             let start = records.len();
             let end = (start + batch).min(total);
             let t0 = Instant::now();
-            let done: Vec<RunRecord> = (start..end).into_par_iter().map(|i| self.run_one(i)).collect();
+            // A cancel or deadline seen before a run starts skips it and the rest of the batch:
+            // only the finished prefix is kept, so rows stay runs 0 … completed − 1.
+            let asked = std::sync::Mutex::new(&mut *progress);
+            let stop = || asked.lock().is_ok_and(|p| p.cancel_requested());
+            let done: Vec<Option<RunRecord>> =
+                (start..end).into_par_iter().map(|i| (!stop()).then(|| self.run_one(i))).collect();
+            let done: Vec<RunRecord> = done.into_iter().map_while(|r| r).collect();
+            let cut_short = done.len() < end - start;
             for (k, r) in done.iter().enumerate() {
                 if let Some(e) = r.error_percent {
                     if best.is_none_or(|(b, _)| e < b) {
@@ -275,7 +280,8 @@ impl Study {
                 best_params: best.map(|(_, i)| records[i].values.clone()).unwrap_or_default(),
                 elapsed_s: started.elapsed().as_secs_f64(),
             };
-            if progress.report(&snapshot).is_break() && records.len() < total {
+            let flow = progress.report(&snapshot);
+            if (cut_short || flow.is_break()) && records.len() < total {
                 stopped = StudyStopped::Cancelled;
                 break;
             }
@@ -366,13 +372,11 @@ impl Study {
     fn run_one(&self, index: usize) -> RunRecord {
         let (values, clamped) = self.run_values(index);
         let case = self.applier.apply(&self.case, &values);
-        let (outcome, error_percent) = SCRATCH.with(|cell| {
-            let scratch = &mut *cell.borrow_mut();
-            match simulate_outputs(&case, &self.outputs, scratch) {
+        let (outcome, error_percent) =
+            with_thread_scratch(|scratch| match simulate_outputs(&case, &self.outputs, scratch) {
                 Ok((v, e)) => (Ok(v), e),
                 Err(m) => (Err(m), None),
-            }
-        });
+            });
         RunRecord { values, clamped, outcome, error_percent }
     }
 }
@@ -386,24 +390,13 @@ struct RunRecord {
     error_percent: Option<f64>,
 }
 
-/// Per-thread working storage reused across runs.
-#[derive(Default)]
-struct Scratch {
-    trial: TrialBuffers,
-    evidence: EvidenceScratch,
-}
-
-thread_local! {
-    static SCRATCH: RefCell<Scratch> = RefCell::new(Scratch::default());
-}
-
 /// Simulate a run through the pipeline and read the outputs (and the evidence error when the
 /// case has evidence) straight off the run-out summaries, without assembling a full
 /// `crashfit.result/1`.
 fn simulate_outputs(
     case: &Case,
     outputs: &[OutputName],
-    scratch: &mut Scratch,
+    scratch: &mut TrialScratch,
 ) -> Result<(Vec<f64>, Option<f64>), String> {
     let trial = simulate_trial(case, &case.scoring_settings(), &mut scratch.trial).map_err(|e| match e {
         TrialError::Collision(e) => format!("collision: {e}"),

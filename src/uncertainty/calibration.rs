@@ -1,4 +1,4 @@
-//! Synthetic collisions for calibrating the posterior (physics.md §12.5): a truth case of random
+//! Synthetic collisions for calibrating the posterior (physics.md §13.5): a truth case of random
 //! geometry, vehicles, brake and steering pattern and road friction, its surveyed evidence with
 //! Gaussian measurement noise of the stated σ, and the case a user would submit (nominal
 //! friction, friction uncertain, speeds unknown). Used by `cargo run --release --example

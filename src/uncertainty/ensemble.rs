@@ -1,6 +1,6 @@
 //! The affine-invariant ensemble sampler with the stretch move (Goodman & Weare, *Comm. App.
 //! Math. Comp. Sci.* 5, 2010; the parallel red–blue form of Foreman-Mackey et al., *PASP* 125,
-//! 2013), physics.md §12.3.
+//! 2013), physics.md §13.3.
 //!
 //! The ensemble is split into two halves; each half is updated in turn against the other, which is
 //! fixed meanwhile, so the proposals of a half are independent and evaluated in parallel. Walker k

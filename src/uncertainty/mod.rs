@@ -1,4 +1,4 @@
-//! The posterior of a fit (physics.md §12, `crashfit uncertainty`, `crashfit.uncertainty/1`): the
+//! The posterior of a fit (physics.md §13, `crashfit uncertainty`, `crashfit.uncertainty/1`): the
 //! joint distribution of the `fit.vary` parameters and the case's uncertain inputs given the
 //! evidence and its measurement σ.
 //!

@@ -1,5 +1,5 @@
 //! The log-posterior of a point θ (the `fit.vary` values, then the uncertain inputs, each in its
-//! unit): the priors plus the evidence's Gaussian log-likelihood (physics.md §12.1–12.2) of the
+//! unit): the priors plus the evidence's Gaussian log-likelihood (physics.md §13.1–13.2) of the
 //! simulated collision and run-outs.
 //!
 //! A point has zero posterior density when a prior excludes it, when the collision is degenerate

@@ -1,4 +1,4 @@
-//! The posterior (physics.md §12): the Gaussian likelihood against closed forms, validation
+//! The posterior (physics.md §13): the Gaussian likelihood against closed forms, validation
 //! pointers, a one-parameter posterior against its linear-Gaussian width, determinism, and a
 //! small seeded calibration.
 
