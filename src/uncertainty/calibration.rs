@@ -170,7 +170,7 @@ fn draw_truth(rng: &mut Xoshiro256PlusPlus) -> (String, [Side; 2], f64, f64, f64
             steering: s2,
         },
     ];
-    (name, sides, normal_deg + if side_impact { 0.0 } else { 0.0 }, restitution, impulse_ratio)
+    (name, sides, normal_deg, restitution, impulse_ratio)
 }
 
 fn truth_spec(sides: &[Side; 2], friction: f64, normal_deg: f64, restitution: f64, impulse_ratio: f64) -> CaseSpec {

@@ -1,11 +1,17 @@
-//! The affine-invariant ensemble sampler with the stretch move (Goodman & Weare, *Comm. App.
-//! Math. Comp. Sci.* 5, 2010; the parallel red–blue form of Foreman-Mackey et al., *PASP* 125,
-//! 2013), physics.md §13.3.
+//! Differential-evolution Markov chain Monte Carlo (ter Braak, *Stat. Comput.* 16, 2006; ter Braak &
+//! Vrugt, *Stat. Comput.* 18, 2008) over a population of walkers, in the parallel red–blue form
+//! (physics.md §13.3).
 //!
-//! The ensemble is split into two halves; each half is updated in turn against the other, which is
-//! fixed meanwhile, so the proposals of a half are independent and evaluated in parallel. Walker k
-//! proposes y = x_j + z·(x_k − x_j) with x_j drawn from the other half and z from
-//! g(z) ∝ 1/√z on [1/a, a], and accepts with probability min(1, z^(d−1)·p(y)/p(x_k)).
+//! The population is split into two halves; each half is updated in turn against the other, which
+//! is fixed meanwhile, so the proposals of a half are independent and evaluated in parallel. Walker
+//! k proposes y = x_k + γ·(1 + b)·(x_i − x_j) + ε with x_i ≠ x_j drawn from the other half,
+//! γ = 2.38/√(2d) (the optimal scale for a Gaussian target), b uniform on ±[`GAMMA_JITTER`],
+//! ε a tiny Gaussian of [`NOISE_SHARE`] of each coordinate's Laplace standard deviation, and, on a
+//! share [`MODE_JUMP_SHARE`] of proposals, γ = 1, which moves a walker by the full difference of
+//! two others: from one basin to another when the population spans both. The proposal is
+//! symmetric given the other half, so it is accepted with probability min(1, p(y)/p(x_k)).
+//! The difference vectors come from the population itself, so the proposal takes the posterior's
+//! scales and correlations as the population finds them, in every unit at once.
 //!
 //! Determinism: walker k's draws at half-step s come from its own stream (seed, s, k), the
 //! proposals are evaluated in parallel and applied in walker order, and the stopping rule reads
@@ -16,12 +22,24 @@ use rand_xoshiro::Xoshiro256PlusPlus;
 use rayon::prelude::*;
 
 use crate::fit::search::stream_rng;
+use crate::uncertainty::prior::standard_normal;
 
 /// Random-stream tag of the sampler's draws.
 pub const SAMPLER_STREAM: u64 = 0x5354_5245;
 
-/// Stretch-scale a of the proposal, the usual 2.
-pub const STRETCH_SCALE: f64 = 2.0;
+/// Share of proposals that use γ = 1 (a jump between basins).
+pub const MODE_JUMP_SHARE: f64 = 0.1;
+
+/// Half-width of the uniform jitter b of γ·(1 + b), which keeps the move set irreducible.
+pub const GAMMA_JITTER: f64 = 0.1;
+
+/// Standard deviation of the additive noise ε, as a share of each coordinate's scale.
+pub const NOISE_SHARE: f64 = 1e-3;
+
+/// The differential-evolution scale γ = 2.38/√(2d) for `dim` coordinates.
+pub fn de_gamma(dim: usize) -> f64 {
+    2.38 / (2.0 * dim.max(1) as f64).sqrt()
+}
 
 /// The chains of an ensemble run.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -43,11 +61,7 @@ pub struct Chains {
 impl Chains {
     /// Stored steps.
     pub fn steps(&self) -> usize {
-        if self.walkers == 0 {
-            0
-        } else {
-            self.log_density.len() / self.walkers
-        }
+        self.log_density.len().checked_div(self.walkers).unwrap_or(0)
     }
 
     /// Coordinate `i` of walker `k` at step `t`.
@@ -76,13 +90,15 @@ pub struct Ensemble {
     log_density: Vec<f64>,
     seed: u64,
     half_steps: u64,
+    noise: Vec<f64>,
     /// Everything stored so far.
     pub chains: Chains,
 }
 
 impl Ensemble {
-    /// An ensemble at `start` (one point per walker, an even count ≥ 4) with their ln densities.
-    pub fn new(start: Vec<Vec<f64>>, log_density: Vec<f64>, seed: u64) -> Self {
+    /// An ensemble at `start` (one point per walker, an even count ≥ 6) with their ln densities;
+    /// `scales` holds a standard deviation per coordinate (the noise ε is [`NOISE_SHARE`] of it).
+    pub fn new(start: Vec<Vec<f64>>, log_density: Vec<f64>, scales: &[f64], seed: u64) -> Self {
         let walkers = start.len();
         let dim = start.first().map_or(0, Vec::len);
         let mut chains = Chains { walkers, dim, ..Chains::default() };
@@ -90,7 +106,8 @@ impl Ensemble {
             chains.positions.extend_from_slice(x);
             chains.log_density.push(lp);
         }
-        Self { positions: start, log_density, seed, half_steps: 0, chains }
+        let noise = scales.iter().map(|s| NOISE_SHARE * s).collect();
+        Self { positions: start, log_density, seed, half_steps: 0, noise, chains }
     }
 
     /// One full step (both halves), storing the new positions; `log_density(y, threshold)` is
@@ -106,18 +123,25 @@ impl Ensemble {
             let positions = &self.positions;
             let current = &self.log_density;
             let seed = self.seed;
+            let noise = &self.noise;
+            let gamma = de_gamma(dim);
             let proposals: Vec<(Vec<f64>, f64, bool)> = moving
                 .clone()
                 .into_par_iter()
                 .map(|k| {
                     let mut rng = Xoshiro256PlusPlus::seed_from_u64(stream_rng(seed, SAMPLER_STREAM, stream, k as u64));
-                    let j = other.start + rng.random_range(0..other.len());
-                    let u: f64 = rng.random();
-                    let z = ((STRETCH_SCALE - 1.0) * u + 1.0).powi(2) / STRETCH_SCALE;
-                    let y: Vec<f64> =
-                        positions[k].iter().zip(&positions[j]).map(|(&xk, &xj)| xj + z * (xk - xj)).collect();
-                    // Accept when ln u < (d − 1)·ln z + ln p(y) − ln p(x_k), i.e. ln p(y) > threshold.
-                    let threshold = rng.random::<f64>().ln() - (dim as f64 - 1.0) * z.ln() + current[k];
+                    let n = other.len();
+                    let i = rng.random_range(0..n);
+                    let j = (i + 1 + rng.random_range(0..n - 1)) % n;
+                    let (xi, xj) = (&positions[other.start + i], &positions[other.start + j]);
+                    let jump = rng.random::<f64>() < MODE_JUMP_SHARE;
+                    let b = GAMMA_JITTER * (2.0 * rng.random::<f64>() - 1.0);
+                    let g = if jump { 1.0 } else { gamma * (1.0 + b) };
+                    let y: Vec<f64> = (0..dim)
+                        .map(|c| positions[k][c] + g * (xi[c] - xj[c]) + noise[c] * standard_normal(&mut rng))
+                        .collect();
+                    // Accept when ln u < ln p(y) − ln p(x_k), i.e. ln p(y) > threshold.
+                    let threshold = rng.random::<f64>().ln() + current[k];
                     let lp = log_density(&y, threshold);
                     let accept = lp.is_finite() && lp > threshold;
                     (y, lp, accept)
@@ -145,12 +169,11 @@ impl Ensemble {
 mod tests {
     use super::*;
     use crate::uncertainty::diagnostics::quantile;
-    use crate::uncertainty::prior::standard_normal;
 
-    /// A correlated 2-D Gaussian (ρ = 0.95, sd 1 and 10) and a banana: the ensemble recovers the
-    /// Gaussian's central 90 % interval of x (±1.645) to 0.15 and sd of y to 10 %.
+    /// A correlated 2-D Gaussian (ρ = 0.95, sd 1 and 10) from a start 100 times too narrow: the
+    /// population recovers the central 90 % interval of x (±1.645) to 0.15 and the sd of y to 10 %.
     #[test]
-    fn stretch_move_samples_a_narrow_correlated_gaussian() {
+    fn differential_evolution_samples_a_narrow_correlated_gaussian() {
         let rho: f64 = 0.95;
         let log_density = |x: &[f64], _: f64| {
             let (a, b) = (x[0], x[1] / 10.0);
@@ -160,7 +183,7 @@ mod tests {
         let start: Vec<Vec<f64>> =
             (0..32).map(|_| vec![0.01 * standard_normal(&mut rng), 0.01 * standard_normal(&mut rng)]).collect();
         let lp: Vec<f64> = start.iter().map(|x| log_density(x, f64::NEG_INFINITY)).collect();
-        let mut ensemble = Ensemble::new(start, lp, 4);
+        let mut ensemble = Ensemble::new(start, lp, &[1.0, 10.0], 4);
         for _ in 0..3000 {
             ensemble.step(&log_density);
         }
@@ -191,7 +214,7 @@ mod tests {
             pool.install(|| {
                 let start: Vec<Vec<f64>> = (0..8).map(|k| vec![0.1 * k as f64, -0.05 * k as f64, 0.0]).collect();
                 let lp = start.iter().map(|x| log_density(x, f64::NEG_INFINITY)).collect();
-                let mut e = Ensemble::new(start, lp, 77);
+                let mut e = Ensemble::new(start, lp, &[1.0; 3], 77);
                 for _ in 0..50 {
                     e.step(&log_density);
                 }

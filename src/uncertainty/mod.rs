@@ -66,11 +66,16 @@ pub const CHECK_EVERY: usize = 50;
 /// Local position error bound of the sampler's adaptive run-outs as a share of the smallest
 /// position σ of the evidence (a hundredth: far below what the likelihood resolves).
 pub const TOLERANCE_SHARE_OF_SIGMA: f64 = 0.01;
-/// First step of the starting scan along each coordinate: a fraction of each `fit.vary` range, and
+/// First step of the scan along each coordinate: a fraction of each `fit.vary` range, and
 /// of each input prior's spread.
 pub const START_BALL: f64 = 1e-3;
 /// Doublings of the starting scan at most (from [`START_BALL`] to a quarter of the range).
 pub const SCAN_DOUBLINGS: usize = 8;
+/// Rounds in which a start the posterior excludes is redrawn (the last puts it on its anchor).
+pub const START_REDRAWS: u64 = 3;
+/// Smallest eigenvalue of the Laplace precision kept, relative to the largest (in the coordinates
+/// scaled by the scan's steps): a flatter direction is capped at this curvature.
+pub const LAPLACE_EIGEN_FLOOR: f64 = 1e-6;
 /// Basins whose ln posterior lies within this of the best point's get walkers of their own.
 pub const BASIN_LOG_DENSITY_MARGIN: f64 = 5.0;
 /// Rows of the thinned sample table at most.
@@ -322,12 +327,27 @@ impl UncertaintyProblem {
         progress: &mut (dyn FnMut(&UncertaintySnapshot) -> ControlFlow<()> + Send),
         cancel: &AtomicBool,
     ) -> Result<UncertaintyReport, UncertaintyError> {
+        self.run_until(progress, cancel, None)
+    }
+
+    /// [`Self::run`] that also stops at `deadline` (a job runner's wall-clock limit), whichever
+    /// of it and `uncertainty.time_limit_s` comes first; a run stopped by either reports
+    /// `stopped: time_limit`.
+    pub fn run_until(
+        &self,
+        progress: &mut (dyn FnMut(&UncertaintySnapshot) -> ControlFlow<()> + Send),
+        cancel: &AtomicBool,
+        deadline: Option<Instant>,
+    ) -> Result<UncertaintyReport, UncertaintyError> {
         let started = Instant::now();
+        let time_limit_s = deadline.map_or(self.spec.time_limit_s, |d| {
+            self.spec.time_limit_s.min(d.saturating_duration_since(started).as_secs_f64())
+        });
         let seed = self.seed();
         // 1. The fit, on a share of the limits.
         let mut settings = self.fit.settings();
         settings.seed = seed;
-        settings.time_limit_s = settings.time_limit_s.min(FIT_SHARE * self.spec.time_limit_s);
+        settings.time_limit_s = settings.time_limit_s.min(FIT_SHARE * time_limit_s);
         settings.max_evaluations =
             settings.max_evaluations.min((FIT_SHARE * self.spec.max_evaluations as f64) as u64).max(10);
         let mut fit_progress = |s: &Snapshot| {
@@ -369,35 +389,73 @@ impl UncertaintyProblem {
             .map(|p| p.max - p.min)
             .chain(self.inputs.iter().map(|i| i.prior.spread()))
             .collect();
-        let (scales, scan_evaluations) = start_scales(&posterior, &best_theta, best_log_density, &widths);
-        let start: Vec<Vec<f64>> = (0..walkers)
-            .map(|k| {
-                let anchor = &anchors[k % anchors.len()];
-                let mut rng =
-                    Xoshiro256PlusPlus::seed_from_u64(stream_rng(seed, ensemble::SAMPLER_STREAM, u64::MAX, k as u64));
-                anchor
-                    .iter()
-                    .zip(&scales)
-                    .zip(&posterior.priors)
-                    .map(|((&a, &s), p)| (a + 0.5 * s * prior::standard_normal(&mut rng)).clamp(p.lo, p.hi))
-                    .collect()
-            })
-            .collect();
-        let start_density: Vec<f64> = {
+        let (steps, scan_evaluations) = start_scales(&posterior, &best_theta, best_log_density, &widths);
+        let (laplace, laplace_evaluations) = laplace_factor(&posterior, &best_theta, best_log_density, &steps, &widths);
+        let scales: Vec<f64> = (0..dim).map(|i| laplace.row(i).norm()).collect();
+        let draw = |k: usize, round: u64, shrink: f64| -> Vec<f64> {
+            let anchor = &anchors[k % anchors.len()];
+            let mut rng = Xoshiro256PlusPlus::seed_from_u64(stream_rng(
+                seed,
+                ensemble::SAMPLER_STREAM,
+                u64::MAX - round,
+                k as u64,
+            ));
+            let z = nalgebra::DVector::from_fn(dim, |_, _| prior::standard_normal(&mut rng));
+            let offset = &laplace * z;
+            anchor
+                .iter()
+                .zip(offset.iter())
+                .zip(&posterior.priors)
+                .map(|((&a, &o), p)| reflect(a + shrink * o, p.lo, p.hi))
+                .collect()
+        };
+        let mut start: Vec<Vec<f64>> = (0..walkers).map(|k| draw(k, 0, 1.0)).collect();
+        let mut start_density: Vec<f64> = {
             use rayon::prelude::*;
             start.par_iter().map(|x| posterior.log_density(x)).collect()
         };
-        let mut evaluations = fit_evaluations + anchors.len() as u64 + walkers as u64 + scan_evaluations;
+        let mut start_evaluations = walkers as u64;
+        // A start the posterior excludes (not at rest, separating) is redrawn closer to its anchor,
+        // and at last put on the anchor itself.
+        for round in 1..=START_REDRAWS {
+            let shrink = 0.5f64.powi(round as i32);
+            let redraw: Vec<usize> = (0..walkers).filter(|&k| !start_density[k].is_finite()).collect();
+            if redraw.is_empty() {
+                break;
+            }
+            let fresh: Vec<(Vec<f64>, f64)> = {
+                use rayon::prelude::*;
+                redraw
+                    .par_iter()
+                    .map(|&k| {
+                        let x = if round == START_REDRAWS {
+                            anchors[k % anchors.len()].clone()
+                        } else {
+                            draw(k, round, shrink)
+                        };
+                        let lp = posterior.log_density(&x);
+                        (x, lp)
+                    })
+                    .collect()
+            };
+            start_evaluations += redraw.len() as u64;
+            for (&k, (x, lp)) in redraw.iter().zip(fresh) {
+                start[k] = x;
+                start_density[k] = lp;
+            }
+        }
+        let mut evaluations =
+            fit_evaluations + anchors.len() as u64 + start_evaluations + scan_evaluations + laplace_evaluations;
 
         // 3. Sample until converged or a limit is reached.
-        let mut ensemble = Ensemble::new(start, start_density, seed);
+        let mut ensemble = Ensemble::new(start, start_density, &scales, seed);
         let log_density = |x: &[f64], threshold: f64| posterior.log_density_above(x, threshold);
         let mut diagnostics = None;
         let stopped = loop {
             if cancel.load(Ordering::Relaxed) {
                 break SamplingStopped::Cancelled;
             }
-            if started.elapsed().as_secs_f64() >= self.spec.time_limit_s {
+            if started.elapsed().as_secs_f64() >= time_limit_s {
                 break SamplingStopped::TimeLimit;
             }
             if evaluations + walkers as u64 > self.spec.max_evaluations {
@@ -416,7 +474,7 @@ impl UncertaintyProblem {
             if progress(&snapshot).is_break() {
                 break SamplingStopped::Cancelled;
             }
-            if steps >= MIN_STEPS && steps % CHECK_EVERY == 0 {
+            if steps >= MIN_STEPS && steps.is_multiple_of(CHECK_EVERY) {
                 let d = report::diagnose(&ensemble.chains);
                 let met = d.met;
                 diagnostics = Some(d);
@@ -464,8 +522,8 @@ impl UncertaintyProblem {
 
 /// Per coordinate, the step from the best point along that axis after which the ln posterior has
 /// fallen by ½ on the worse side (a conditional standard deviation), found by doubling from
-/// [`START_BALL`] of its width for at most [`SCAN_DOUBLINGS`]; and the evaluations spent. The walkers
-/// start in a ball of half these steps, so that burn-in begins near the posterior's scale.
+/// [`START_BALL`] of its width for at most [`SCAN_DOUBLINGS`]; and the evaluations spent. These are
+/// the finite-difference steps of the Laplace covariance ([`laplace_factor`]).
 fn start_scales(posterior: &Posterior<'_>, best: &[f64], best_log_density: f64, widths: &[f64]) -> (Vec<f64>, u64) {
     use rayon::prelude::*;
     let scans: Vec<(f64, u64)> = (0..best.len())
@@ -486,7 +544,7 @@ fn start_scales(posterior: &Posterior<'_>, best: &[f64], best_log_density: f64, 
                         best_log_density - posterior.log_density(&x)
                     })
                     .fold(f64::NEG_INFINITY, f64::max);
-                if !(drop < 0.5) {
+                if drop.is_nan() || drop >= 0.5 {
                     break;
                 }
                 h *= 2.0;
@@ -495,4 +553,96 @@ fn start_scales(posterior: &Posterior<'_>, best: &[f64], best_log_density: f64, 
         })
         .collect();
     (scans.iter().map(|s| s.0).collect(), scans.iter().map(|s| s.1).sum())
+}
+
+/// `x` reflected into [lo, hi] (once from each side, then clamped).
+fn reflect(x: f64, lo: f64, hi: f64) -> f64 {
+    let x = if x < lo { 2.0 * lo - x } else { x };
+    let x = if x > hi { 2.0 * hi - x } else { x };
+    x.clamp(lo, hi)
+}
+
+/// A factor L (Σ = L·Lᵀ) of the Laplace covariance at the best point: the inverse of the
+/// finite-difference Hessian of −ln p, with steps `steps` along each coordinate (the scan's, at
+/// which ln p has fallen by about ½) and the mixed terms from the four corners (i ± hᵢ, j ± hⱼ).
+/// A second difference the posterior cannot evaluate (a corner outside a prior or not at rest)
+/// counts as uncorrelated; in the coordinates scaled by the steps, negative eigenvalues (the best
+/// point of the least-squares fit is not the posterior's mode) are taken by magnitude, and every
+/// eigenvalue is floored at [`LAPLACE_EIGEN_FLOOR`] of the largest and at the curvature of a
+/// standard deviation of a quarter of the coordinate's width. Returns L and the evaluations spent
+/// (2·d²).
+fn laplace_factor(
+    posterior: &Posterior<'_>,
+    best: &[f64],
+    best_log_density: f64,
+    steps: &[f64],
+    widths: &[f64],
+) -> (nalgebra::DMatrix<f64>, u64) {
+    use nalgebra::{DMatrix, SymmetricEigen};
+    use rayon::prelude::*;
+    let d = best.len();
+    let fallback = DMatrix::from_fn(d, d, |i, j| if i == j { steps[i] } else { 0.0 });
+    if d == 0 || !best_log_density.is_finite() {
+        return (fallback, 0);
+    }
+    // Points: the 2d axis points, then the 4 corners of every pair i < j, in a fixed order.
+    let mut points: Vec<Vec<(usize, f64)>> = Vec::new();
+    for (i, &h) in steps.iter().enumerate() {
+        for side in [1.0, -1.0] {
+            points.push(vec![(i, side * h)]);
+        }
+    }
+    for i in 0..d {
+        for j in i + 1..d {
+            for (si, sj) in [(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)] {
+                points.push(vec![(i, si * steps[i]), (j, sj * steps[j])]);
+            }
+        }
+    }
+    let values: Vec<f64> = points
+        .par_iter()
+        .map(|moves| {
+            let mut x = best.to_vec();
+            for &(i, h) in moves {
+                x[i] += h;
+            }
+            posterior.log_density(&x)
+        })
+        .collect();
+    let evaluations = values.len() as u64;
+    // Hessian of −ln p in scaled coordinates u_i = θ_i / h_i.
+    let mut h = DMatrix::<f64>::zeros(d, d);
+    for i in 0..d {
+        let (plus, minus) = (values[2 * i], values[2 * i + 1]);
+        let second = -(plus - 2.0 * best_log_density + minus);
+        h[(i, i)] = if second.is_finite() && second > 0.0 { second } else { 1.0 };
+    }
+    let mut at = 2 * d;
+    for i in 0..d {
+        for j in i + 1..d {
+            let c = &values[at..at + 4];
+            at += 4;
+            let mixed = -(c[0] - c[1] - c[2] + c[3]) / 4.0;
+            if mixed.is_finite() {
+                h[(i, j)] = mixed;
+                h[(j, i)] = mixed;
+            }
+        }
+    }
+    let eigen = SymmetricEigen::new(h);
+    let largest = eigen.eigenvalues.iter().fold(0.0f64, |a, &b| a.max(b.abs()));
+    if !(largest.is_finite() && largest > 0.0) {
+        return (fallback, evaluations);
+    }
+    // A standard deviation of a quarter of the narrowest width (in scaled units) bounds the floor.
+    let widest_sd = (0..d).map(|i| 0.25 * widths[i] / steps[i]).fold(f64::INFINITY, f64::min);
+    let floor = (LAPLACE_EIGEN_FLOOR * largest).max(1.0 / (widest_sd * widest_sd));
+    let inv_sqrt = eigen.eigenvalues.map(|l| 1.0 / l.abs().max(floor).sqrt());
+    let scaled = &eigen.eigenvectors * DMatrix::from_diagonal(&inv_sqrt);
+    let factor = DMatrix::from_fn(d, d, |i, j| steps[i] * scaled[(i, j)]);
+    if factor.iter().all(|v| v.is_finite()) {
+        (factor, evaluations)
+    } else {
+        (fallback, evaluations)
+    }
 }

@@ -23,6 +23,7 @@ struct Scratch {
     trial: TrialBuffers,
     evidence: EvidenceScratch,
     at_rest: Vec<bool>,
+    done: Vec<bool>,
 }
 
 thread_local! {
@@ -74,17 +75,20 @@ impl Posterior<'_> {
         }
         let case = self.applier.apply(self.base, theta);
         let likelihood = SCRATCH.with(|cell| {
-            let Scratch { trial: buffers, evidence: scratch, at_rest } = &mut *cell.borrow_mut();
+            let Scratch { trial: buffers, evidence: scratch, at_rest, done } = &mut *cell.borrow_mut();
             let n = case.motions.len();
             let mut partial = None;
             let observed = simulate_trial_observed(&case, &self.settings, buffers, |trial, buffers| {
                 if threshold == f64::NEG_INFINITY {
                     return ControlFlow::Continue(());
                 }
-                let done: Vec<bool> = (0..n).map(|i| i < trial.runouts.len()).collect();
-                let rest: Vec<bool> = (0..n).map(|i| trial.runouts.get(i).is_some_and(|r| r.rest_reached)).collect();
+                done.clear();
+                done.extend((0..n).map(|i| i < trial.runouts.len()));
+                at_rest.clear();
+                at_rest.extend((0..n).map(|i| trial.runouts.get(i).is_some_and(|r| r.rest_reached)));
                 let sims = trial.simulated_vehicles(&case, buffers);
-                let bound = prior + self.evidence.partial_log_likelihood(&sims, &rest, Some(&done), scratch);
+                let bound =
+                    prior + self.evidence.partial_log_likelihood(&sims, at_rest, Some(done.as_slice()), scratch);
                 if bound < threshold {
                     partial = Some(bound - prior);
                     return ControlFlow::Break(());

@@ -162,10 +162,10 @@ pub fn diagnose(chains: &Chains) -> Diagnostics {
     let smallest_ess = ess.iter().copied().fold(f64::INFINITY, f64::min);
     let acceptance_rate = chains.acceptance_rate();
     let mut unmet = Vec::new();
-    if !(max_rhat <= RHAT_LIMIT) {
+    if max_rhat.is_nan() || max_rhat > RHAT_LIMIT {
         unmet.push(format!("split R-hat {max_rhat:.3} exceeds {RHAT_LIMIT}: the walkers disagree"));
     }
-    if !(smallest_ess >= MIN_ESS) {
+    if smallest_ess.is_nan() || smallest_ess < MIN_ESS {
         unmet.push(format!("effective sample size {smallest_ess:.0} is below {MIN_ESS}"));
     }
     if acceptance_rate < MIN_ACCEPTANCE {
