@@ -27,13 +27,80 @@ fn median(mut v: Vec<f64>) -> f64 {
     quantile(&v, 0.5)
 }
 
+/// The suite's running totals.
+#[derive(Default)]
+struct Tally {
+    covered: usize,
+    speeds: usize,
+    covered_met: usize,
+    speeds_met: usize,
+    widths: Vec<f64>,
+    errors: Vec<f64>,
+    friction_shifts: Vec<f64>,
+    noise_sds: Vec<f64>,
+    walls: Vec<f64>,
+    evals_per_s: Vec<f64>,
+    failing: Vec<String>,
+}
+
+impl Tally {
+    /// The summary table (Markdown) of the cases run so far.
+    fn render(&self, seed: u64, total_s: f64) -> String {
+        let share = |k: usize, n: usize| {
+            let (lo, hi) = wilson_interval(k, n);
+            format!(
+                "{k}/{n} = {:.1} % (Wilson 95 %: {:.1}–{:.1} %)",
+                100.0 * k as f64 / n.max(1) as f64,
+                100.0 * lo,
+                100.0 * hi
+            )
+        };
+        let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+        let mut out = String::new();
+        out.push_str("| quantity | value |\n|---|---|\n");
+        out.push_str(&format!("| cases (seed {seed}) | {} |\n", self.walls.len()));
+        out.push_str(&format!("| speeds | {} |\n", self.speeds));
+        out.push_str(&format!(
+            "| coverage of the 90 % interval, every case | {} |\n",
+            share(self.covered, self.speeds)
+        ));
+        out.push_str(&format!(
+            "| coverage of the 90 % interval, cases meeting the diagnostics | {} |\n",
+            share(self.covered_met, self.speeds_met)
+        ));
+        out.push_str(&format!("| median interval width | {:.2} mph |\n", median(self.widths.clone())));
+        out.push_str(&format!("| median abs(median − truth) | {:.2} mph |\n", median(self.errors.clone())));
+        out.push_str(&format!(
+            "| median speed shift of a 7 % friction change | {:.2} mph |\n",
+            median(self.friction_shifts.clone())
+        ));
+        out.push_str(&format!(
+            "| median speed sd at fixed friction (pose noise) | {:.2} mph |\n",
+            median(self.noise_sds.clone())
+        ));
+        out.push_str(&format!(
+            "| wall time per case, median (max) | {:.1} s ({:.1} s) |\n",
+            median(self.walls.clone()),
+            self.walls.iter().copied().fold(0.0, f64::max)
+        ));
+        out.push_str(&format!(
+            "| sampler evaluations per second, median | {:.0} |\n",
+            median(self.evals_per_s.clone())
+        ));
+        out.push_str(&format!("| cases failing the diagnostics | {} |\n", self.failing.len()));
+        out.push_str(&format!("| total wall time | {total_s:.0} s (load average: {}) |\n", load.trim()));
+        for f in &self.failing {
+            out.push_str(&format!("\nfailing: {f}"));
+        }
+        out.push('\n');
+        out
+    }
+}
+
 fn main() {
     let cases: u64 = env_or("CRASHFIT_CALIBRATION_CASES", 40);
     let seed: u64 = env_or("CRASHFIT_CALIBRATION_SEED", 2026);
-    let (mut covered, mut speeds) = (0usize, 0usize);
-    let (mut widths, mut errors, mut walls) = (Vec::new(), Vec::new(), Vec::new());
-    let (mut friction_shifts, mut noise_sds) = (Vec::new(), Vec::new());
-    let (mut failing, mut evals_per_s) = (Vec::new(), Vec::new());
+    let mut tally = Tally::default();
     let started = Instant::now();
     for index in 0..cases {
         let Some(c) = calibration_case(seed, index) else {
@@ -47,10 +114,10 @@ fn main() {
             .run(&mut |_: &UncertaintySnapshot| ControlFlow::Continue(()), &AtomicBool::new(false))
             .expect("the run completes");
         let wall = t0.elapsed().as_secs_f64();
-        walls.push(wall);
-        evals_per_s.push(report.evaluations_per_second);
+        tally.walls.push(wall);
+        tally.evals_per_s.push(report.evaluations_per_second);
         if !report.diagnostics.met {
-            failing.push(format!("case {index}: {}", report.diagnostics.unmet.join("; ")));
+            tally.failing.push(format!("case {index}: {}", report.diagnostics.unmet.join("; ")));
         }
         // Columns: speed v1, speed v2, restitution, impulse ratio, friction, log posterior.
         let friction_col = report.samples.columns.iter().position(|c| c == "friction").expect("friction sampled");
@@ -58,10 +125,14 @@ fn main() {
         for (v, truth) in c.true_speeds_mps.iter().enumerate() {
             let p = &report.params[v];
             let hit = p.low <= *truth && *truth <= p.high;
-            speeds += 1;
-            covered += usize::from(hit);
-            widths.push(mps_to_mph(p.high - p.low));
-            errors.push(mps_to_mph((p.median - truth).abs()));
+            tally.speeds += 1;
+            tally.covered += usize::from(hit);
+            if report.diagnostics.met {
+                tally.speeds_met += 1;
+                tally.covered_met += usize::from(hit);
+            }
+            tally.widths.push(mps_to_mph(p.high - p.low));
+            tally.errors.push(mps_to_mph((p.median - truth).abs()));
             // Linear read of the sample: dv/dµ·(7 % of µ) and the spread left at fixed µ.
             let rows = &report.samples.rows;
             let n = rows.len() as f64;
@@ -71,8 +142,8 @@ fn main() {
             let var_f = rows.iter().map(|r| (r[friction_col] - mf).powi(2)).sum::<f64>() / n;
             let var_v = rows.iter().map(|r| (r[v] - mv).powi(2)).sum::<f64>() / n;
             let slope = if var_f > 0.0 { cov / var_f } else { 0.0 };
-            friction_shifts.push(mps_to_mph(slope.abs() * FRICTION_HALF_WIDTH * NOMINAL_FRICTION));
-            noise_sds.push(mps_to_mph((var_v - slope * slope * var_f).max(0.0).sqrt()));
+            tally.friction_shifts.push(mps_to_mph(slope.abs() * FRICTION_HALF_WIDTH * NOMINAL_FRICTION));
+            tally.noise_sds.push(mps_to_mph((var_v - slope * slope * var_f).max(0.0).sqrt()));
             line.push_str(&format!(
                 "v{} truth {:.2} mph, median {:.2}, 90% [{:.2}, {:.2}] {}; ",
                 v + 1,
@@ -93,36 +164,9 @@ fn main() {
             c.name
         ));
         eprintln!("{line}");
+        if let Ok(path) = std::env::var("CRASHFIT_CALIBRATION_TABLE") {
+            let _ = std::fs::write(path, tally.render(seed, started.elapsed().as_secs_f64()));
+        }
     }
-    let (lo, hi) = wilson_interval(covered, speeds);
-    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
-    println!("| quantity | value |");
-    println!("|---|---|");
-    println!("| cases (seed {seed}) | {} |", walls.len());
-    println!("| speeds | {speeds} |");
-    println!(
-        "| coverage of the 90 % interval | {covered}/{speeds} = {:.1} % (Wilson 95 %: {:.1}–{:.1} %) |",
-        100.0 * covered as f64 / speeds.max(1) as f64,
-        100.0 * lo,
-        100.0 * hi
-    );
-    println!("| median interval width | {:.2} mph |", median(widths));
-    println!("| median abs(median − truth) | {:.2} mph |", median(errors));
-    println!("| median speed shift of a 7 % friction change | {:.2} mph |", median(friction_shifts));
-    println!("| median speed sd at fixed friction (pose noise) | {:.2} mph |", median(noise_sds));
-    println!(
-        "| wall time per case, median (max) | {:.1} s ({:.1} s) |",
-        median(walls.clone()),
-        walls.iter().copied().fold(0.0, f64::max)
-    );
-    println!("| sampler evaluations per second, median | {:.0} |", median(evals_per_s));
-    println!("| cases failing the diagnostics | {} |", failing.len());
-    println!(
-        "| total wall time | {:.0} s (load average at the end: {}) |",
-        started.elapsed().as_secs_f64(),
-        load.trim()
-    );
-    for f in &failing {
-        println!("\nfailing: {f}");
-    }
+    print!("{}", tally.render(seed, started.elapsed().as_secs_f64()));
 }
