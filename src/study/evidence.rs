@@ -1,6 +1,12 @@
 //! Evidence-uncertainty studies: refit the case N times against evidence perturbed within stated
 //! tolerances, and report the spread of every fitted parameter (the result's `summary` holds its
-//! 5th, 50th and 95th percentiles): the interval a reconstructionist can defend.
+//! 5th, 50th and 95th percentiles).
+//!
+//! This is the cheaper, non-calibrated option: it cannot express uncertain inputs (road friction,
+//! masses), a few refits cannot estimate tails, and a perturb-and-refit spread is not a posterior,
+//! so its range held the true speed far less often than its nominal 90 % on synthetic cases. For an
+//! interval that goes into a report use [`crate::uncertainty`] (`crashfit uncertainty`,
+//! physics.md §13), whose coverage is measured by the calibration suite.
 //!
 //! Refit i perturbs the rest and intermediate poses with the random stream (seed, i) and searches
 //! with its own seed derived from (seed, i), so a refit does not depend on the thread that ran it.
