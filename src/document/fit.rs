@@ -74,11 +74,13 @@ pub enum ParamKind {
     SteeringRiseS,
     /// Brake factor of one wheel of a vehicle.
     BrakeFactor,
+    /// Road friction coefficient µ, dimensionless.
+    Friction,
 }
 
 impl ParamKind {
     /// Every kind, in declaration order.
-    pub const ALL: [ParamKind; 10] = [
+    pub const ALL: [ParamKind; 11] = [
         ParamKind::SpeedMps,
         ParamKind::CourseDeg,
         ParamKind::YawRateDps,
@@ -89,6 +91,7 @@ impl ParamKind {
         ParamKind::SteeringWheelDeg,
         ParamKind::SteeringRiseS,
         ParamKind::BrakeFactor,
+        ParamKind::Friction,
     ];
 
     /// The kind with this JSON name.
@@ -134,6 +137,7 @@ impl ParamKind {
             ParamKind::SteeringWheelDeg => (-1080.0, 1080.0),
             ParamKind::SteeringRiseS => (0.01, 5.0),
             ParamKind::BrakeFactor => (0.0, 1.0),
+            ParamKind::Friction => (0.01, 2.0),
         }
     }
 }

@@ -22,9 +22,10 @@ use crate::case::{
     STEERING_TIME_S, TIME_STEP_S, TOLERANCE_M, TRAJECTORY_INTERVAL_S, YAW_RATE_DPS,
 };
 use crate::document::case::CASE_FORMAT;
-use crate::evidence::{MAX_COORDINATE_M, MAX_EDR_MPS, MAX_HEADING_DEG, MAX_WEIGHT};
-use crate::fit::{MIN_MAX_EVALUATIONS, TIME_LIMIT_S};
+use crate::evidence::{MAX_COORDINATE_M, MAX_EDR_MPS, MAX_HEADING_DEG, MAX_SIGMA, MAX_SIGMA_HEADING_DEG, MAX_WEIGHT};
+use crate::fit::{MAX_MAX_EVALUATIONS, MIN_MAX_EVALUATIONS, TIME_LIMIT_S};
 use crate::study::STUDY_FORMAT;
+use crate::uncertainty::{CREDIBLE_PERCENT, MAX_WALKERS};
 use crate::units::{KGM2_PER_LBFFTS2, KG_PER_LB, MPS_PER_MPH, M_PER_FT, N_PER_LBF};
 use crate::validate::Bounds;
 use crate::vehicle::{
@@ -41,6 +42,8 @@ enum Rule {
     Number(Bounds),
     /// An integer in `[min, max]`.
     Integer { min: u64, max: u64 },
+    /// An integer that is a multiple of this.
+    MultipleOf(u64),
     /// A string with exactly this value (`const`).
     Const(&'static str),
     /// A list of `min..=max` items.
@@ -158,6 +161,20 @@ fn rules(limits: &Limits) -> Vec<(Target, Rule)> {
         (at("EdrEvidence", &["value"]), Number(Bounds::symmetric(MAX_EDR_MPS))),
         (at("EdrEvidence", &["tolerance"]), Number(Bounds::closed(0.0, MAX_EDR_MPS))),
         (at("EdrEvidence", &["weight"]), Number(Bounds::closed(0.0, MAX_WEIGHT))),
+        (at("RestEvidence", &["sigma_position_m"]), Number(Bounds::above(0.0, MAX_SIGMA))),
+        (at("RestEvidence", &["sigma_heading_deg"]), Number(Bounds::above(0.0, MAX_SIGMA_HEADING_DEG))),
+        (at("IntermediateEvidence", &["sigma_position_m"]), Number(Bounds::above(0.0, MAX_SIGMA))),
+        (at("IntermediateEvidence", &["sigma_heading_deg"]), Number(Bounds::above(0.0, MAX_SIGMA_HEADING_DEG))),
+        (at("TireMarkEvidence", &["sigma_m"]), Number(Bounds::above(0.0, MAX_SIGMA))),
+        (at("EdrEvidence", &["sigma_mps"]), Number(Bounds::above(0.0, MAX_SIGMA))),
+        // The posterior.
+        (at("UncertaintySpec", &["credible_percent"]), Number(CREDIBLE_PERCENT)),
+        (at("UncertaintySpec", &["time_limit_s"]), Number(TIME_LIMIT_S)),
+        (at("UncertaintySpec", &["max_evaluations"]), Integer { min: MIN_MAX_EVALUATIONS, max: MAX_MAX_EVALUATIONS }),
+        // At least 2·d + 2 for d ≥ 1 fitted parameters, and even.
+        (at("UncertaintySpec", &["walkers"]), Integer { min: 4, max: MAX_WALKERS as u64 }),
+        (at("UncertaintySpec", &["walkers"]), MultipleOf(2)),
+        (at("UncertaintySpec", &["inputs"]), Items { min: 0, max: crate::fit::MAX_VARY }),
         // The fit.
         (at("FitSpec", &["vary"]), Items { min: 1, max: crate::fit::MAX_VARY }),
         (at("FitSpec", &["time_limit_s"]), Number(fit_time_s)),
@@ -376,6 +393,9 @@ fn apply(node: &mut Map<String, Value>, rule: &Rule) {
         Rule::Integer { min, max } => {
             node.insert("minimum".into(), json!(min));
             node.insert("maximum".into(), json!(max));
+        }
+        Rule::MultipleOf(n) => {
+            node.insert("multipleOf".into(), json!(n));
         }
         Rule::Const(value) => {
             node.insert("const".into(), json!(value));

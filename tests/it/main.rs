@@ -16,4 +16,5 @@ mod service;
 mod service_studies;
 mod study;
 mod tire;
+mod uncertainty;
 mod web;

@@ -1,0 +1,226 @@
+//! Differential-evolution Markov chain Monte Carlo (ter Braak, *Stat. Comput.* 16, 2006; ter Braak &
+//! Vrugt, *Stat. Comput.* 18, 2008) over a population of walkers, in the parallel red–blue form
+//! (physics.md §13.3).
+//!
+//! The population is split into two halves; each half is updated in turn against the other, which
+//! is fixed meanwhile, so the proposals of a half are independent and evaluated in parallel. Walker
+//! k proposes y = x_k + γ·(1 + b)·(x_i − x_j) + ε with x_i ≠ x_j drawn from the other half,
+//! γ = 2.38/√(2d) (the optimal scale for a Gaussian target), b uniform on ±[`GAMMA_JITTER`],
+//! ε a tiny Gaussian of [`NOISE_SHARE`] of each coordinate's Laplace standard deviation, and, on a
+//! share [`MODE_JUMP_SHARE`] of proposals, γ = 1, which moves a walker by the full difference of
+//! two others: from one basin to another when the population spans both. The proposal is
+//! symmetric given the other half, so it is accepted with probability min(1, p(y)/p(x_k)).
+//! The difference vectors come from the population itself, so the proposal takes the posterior's
+//! scales and correlations as the population finds them, in every unit at once.
+//!
+//! Determinism: walker k's draws at half-step s come from its own stream (seed, s, k), the
+//! proposals are evaluated in parallel and applied in walker order, and the stopping rule reads
+//! only the chains (and the limits), so a run does not depend on the thread count.
+
+use rand::{Rng, SeedableRng};
+use rand_xoshiro::Xoshiro256PlusPlus;
+use rayon::prelude::*;
+
+use crate::fit::search::stream_rng;
+use crate::uncertainty::prior::standard_normal;
+
+/// Random-stream tag of the sampler's draws.
+pub const SAMPLER_STREAM: u64 = 0x5354_5245;
+
+/// Share of proposals that use γ = 1 (a jump between basins).
+pub const MODE_JUMP_SHARE: f64 = 0.1;
+
+/// Half-width of the uniform jitter b of γ·(1 + b), which keeps the move set irreducible.
+pub const GAMMA_JITTER: f64 = 0.1;
+
+/// Standard deviation of the additive noise ε, as a share of each coordinate's scale.
+pub const NOISE_SHARE: f64 = 1e-3;
+
+/// The differential-evolution scale γ = 2.38/√(2d) for `dim` coordinates.
+pub fn de_gamma(dim: usize) -> f64 {
+    2.38 / (2.0 * dim.max(1) as f64).sqrt()
+}
+
+/// The chains of an ensemble run.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Chains {
+    /// Walkers.
+    pub walkers: usize,
+    /// Coordinates per point.
+    pub dim: usize,
+    /// Positions, step-major: `positions[(t·walkers + k)·dim + i]`.
+    pub positions: Vec<f64>,
+    /// ln density of each stored position, `log_density[t·walkers + k]`.
+    pub log_density: Vec<f64>,
+    /// Accepted proposals.
+    pub accepted: u64,
+    /// Proposals made.
+    pub proposed: u64,
+}
+
+impl Chains {
+    /// Stored steps.
+    pub fn steps(&self) -> usize {
+        self.log_density.len().checked_div(self.walkers).unwrap_or(0)
+    }
+
+    /// Coordinate `i` of walker `k` at step `t`.
+    pub fn at(&self, t: usize, k: usize, i: usize) -> f64 {
+        self.positions[(t * self.walkers + k) * self.dim + i]
+    }
+
+    /// Coordinate `i` of walker `k` over steps `from..to`.
+    pub fn trace(&self, k: usize, i: usize, from: usize, to: usize) -> Vec<f64> {
+        (from..to).map(|t| self.at(t, k, i)).collect()
+    }
+
+    /// Share of proposals accepted (0 before any).
+    pub fn acceptance_rate(&self) -> f64 {
+        if self.proposed == 0 {
+            0.0
+        } else {
+            self.accepted as f64 / self.proposed as f64
+        }
+    }
+}
+
+/// An ensemble at its current positions.
+pub struct Ensemble {
+    positions: Vec<Vec<f64>>,
+    log_density: Vec<f64>,
+    seed: u64,
+    half_steps: u64,
+    noise: Vec<f64>,
+    /// Everything stored so far.
+    pub chains: Chains,
+}
+
+impl Ensemble {
+    /// An ensemble at `start` (one point per walker, an even count ≥ 6) with their ln densities;
+    /// `scales` holds a standard deviation per coordinate (the noise ε is [`NOISE_SHARE`] of it).
+    pub fn new(start: Vec<Vec<f64>>, log_density: Vec<f64>, scales: &[f64], seed: u64) -> Self {
+        let walkers = start.len();
+        let dim = start.first().map_or(0, Vec::len);
+        let mut chains = Chains { walkers, dim, ..Chains::default() };
+        for (x, &lp) in start.iter().zip(&log_density) {
+            chains.positions.extend_from_slice(x);
+            chains.log_density.push(lp);
+        }
+        let noise = scales.iter().map(|s| NOISE_SHARE * s).collect();
+        Self { positions: start, log_density, seed, half_steps: 0, noise, chains }
+    }
+
+    /// One full step (both halves), storing the new positions; `log_density(y, threshold)` is
+    /// evaluated in parallel and may return any value below `threshold` once it knows the density
+    /// is below it (the proposal is rejected exactly then). Returns the evaluations made.
+    pub fn step(&mut self, log_density: &(impl Fn(&[f64], f64) -> f64 + Sync)) -> u64 {
+        let walkers = self.positions.len();
+        let half = walkers / 2;
+        let dim = self.chains.dim;
+        for part in 0..2 {
+            let (moving, other) = if part == 0 { (0..half, half..walkers) } else { (half..walkers, 0..half) };
+            let stream = self.half_steps;
+            let positions = &self.positions;
+            let current = &self.log_density;
+            let seed = self.seed;
+            let noise = &self.noise;
+            let gamma = de_gamma(dim);
+            let proposals: Vec<(Vec<f64>, f64, bool)> = moving
+                .clone()
+                .into_par_iter()
+                .map(|k| {
+                    let mut rng = Xoshiro256PlusPlus::seed_from_u64(stream_rng(seed, SAMPLER_STREAM, stream, k as u64));
+                    let n = other.len();
+                    let i = rng.random_range(0..n);
+                    let j = (i + 1 + rng.random_range(0..n - 1)) % n;
+                    let (xi, xj) = (&positions[other.start + i], &positions[other.start + j]);
+                    let jump = rng.random::<f64>() < MODE_JUMP_SHARE;
+                    let b = GAMMA_JITTER * (2.0 * rng.random::<f64>() - 1.0);
+                    let g = if jump { 1.0 } else { gamma * (1.0 + b) };
+                    let y: Vec<f64> = (0..dim)
+                        .map(|c| positions[k][c] + g * (xi[c] - xj[c]) + noise[c] * standard_normal(&mut rng))
+                        .collect();
+                    // Accept when ln u < ln p(y) − ln p(x_k), i.e. ln p(y) > threshold.
+                    let threshold = rng.random::<f64>().ln() + current[k];
+                    let lp = log_density(&y, threshold);
+                    let accept = lp.is_finite() && lp > threshold;
+                    (y, lp, accept)
+                })
+                .collect();
+            for (k, (y, lp, accept)) in moving.zip(proposals) {
+                self.chains.proposed += 1;
+                if accept {
+                    self.positions[k] = y;
+                    self.log_density[k] = lp;
+                    self.chains.accepted += 1;
+                }
+            }
+            self.half_steps += 1;
+        }
+        for (x, &lp) in self.positions.iter().zip(&self.log_density) {
+            self.chains.positions.extend_from_slice(x);
+            self.chains.log_density.push(lp);
+        }
+        walkers as u64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::uncertainty::diagnostics::quantile;
+
+    /// A correlated 2-D Gaussian (ρ = 0.95, sd 1 and 10) from a start 100 times too narrow: the
+    /// population recovers the central 90 % interval of x (±1.645) to 0.15 and the sd of y to 10 %.
+    #[test]
+    fn differential_evolution_samples_a_narrow_correlated_gaussian() {
+        let rho: f64 = 0.95;
+        let log_density = |x: &[f64], _: f64| {
+            let (a, b) = (x[0], x[1] / 10.0);
+            -0.5 * (a * a - 2.0 * rho * a * b + b * b) / (1.0 - rho * rho)
+        };
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(9);
+        let start: Vec<Vec<f64>> =
+            (0..32).map(|_| vec![0.01 * standard_normal(&mut rng), 0.01 * standard_normal(&mut rng)]).collect();
+        let lp: Vec<f64> = start.iter().map(|x| log_density(x, f64::NEG_INFINITY)).collect();
+        let mut ensemble = Ensemble::new(start, lp, &[1.0, 10.0], 4);
+        for _ in 0..3000 {
+            ensemble.step(&log_density);
+        }
+        let chains = &ensemble.chains;
+        let mut xs: Vec<f64> = (1000..chains.steps())
+            .flat_map(|t| (0..32).map(move |k| (t, k)))
+            .map(|(t, k)| chains.at(t, k, 0))
+            .collect();
+        xs.sort_by(f64::total_cmp);
+        assert!((quantile(&xs, 0.05) + 1.645).abs() < 0.15, "{}", quantile(&xs, 0.05));
+        assert!((quantile(&xs, 0.95) - 1.645).abs() < 0.15, "{}", quantile(&xs, 0.95));
+        let ys: Vec<f64> = (1000..chains.steps())
+            .flat_map(|t| (0..32).map(move |k| (t, k)))
+            .map(|(t, k)| chains.at(t, k, 1))
+            .collect();
+        let mean = ys.iter().sum::<f64>() / ys.len() as f64;
+        let sd = (ys.iter().map(|y| (y - mean).powi(2)).sum::<f64>() / ys.len() as f64).sqrt();
+        assert!((sd / 10.0 - 1.0).abs() < 0.1, "{sd}");
+        let rate = chains.acceptance_rate();
+        assert!(rate > 0.2 && rate < 0.9, "{rate}");
+    }
+
+    #[test]
+    fn same_seed_same_chains_at_any_thread_count() {
+        let log_density = |x: &[f64], _: f64| -0.5 * x.iter().map(|v| v * v).sum::<f64>();
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let start: Vec<Vec<f64>> = (0..8).map(|k| vec![0.1 * k as f64, -0.05 * k as f64, 0.0]).collect();
+                let lp = start.iter().map(|x| log_density(x, f64::NEG_INFINITY)).collect();
+                let mut e = Ensemble::new(start, lp, &[1.0; 3], 77);
+                for _ in 0..50 {
+                    e.step(&log_density);
+                }
+                e.chains
+            })
+        };
+        assert_eq!(run(1), run(3));
+    }
+}
