@@ -175,7 +175,7 @@ pub fn parse_value(text: &str) -> Result<Value, JsonError> {
         let message = e.to_string();
         let detail = message.rsplit_once(" at line ").map(|(m, _)| m.to_string()).unwrap_or(message);
         let pointer = failed_at.into_inner();
-        let position = format!("line {} column {}", e.line(), e.column());
+        let position = format!("line {} column {}", e.line(), e.column().max(1));
         if detail.starts_with("duplicate key") || detail.starts_with("number out of range") {
             let mut problems = Problems::default();
             let detail = if detail.starts_with("number") {
@@ -186,7 +186,9 @@ pub fn parse_value(text: &str) -> Result<Value, JsonError> {
             problems.push(pointer.unwrap_or_else(|| "/".into()), format!("{detail} ({position})"));
             JsonError::Invalid(problems)
         } else {
-            JsonError::Syntax { detail, line: e.line(), column: e.column() }
+            // serde_json counts columns from 1, but says 0 before the first character of a
+            // line (an empty body); the answer's columns are 1-based throughout.
+            JsonError::Syntax { detail, line: e.line(), column: e.column().max(1) }
         }
     })
 }

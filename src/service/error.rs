@@ -93,6 +93,10 @@ pub enum ApiError {
     Internal(#[source] BoxError),
 }
 
+/// Most problems one 422 lists: a document with thousands of bad entries gets the first ones and
+/// their count, not an answer larger than the request.
+pub const MAX_LISTED_PROBLEMS: usize = 100;
+
 impl ApiError {
     /// Wrap an internal error.
     pub fn internal(e: impl Into<BoxError>) -> Self {
@@ -177,14 +181,18 @@ impl ApiError {
                      (localhost, 127.0.0.0/8, [::1]) and the hosts given with --allowed-host"
                 ),
             ),
-            ApiError::Invalid(problems) => Problem {
-                errors: Some(problems.0.clone()),
-                ..p(
-                    "invalid-case",
-                    "Invalid case",
-                    format!("{} problem(s); each names the JSON pointer of its field", problems.0.len()),
-                )
-            },
+            ApiError::Invalid(problems) => {
+                let total = problems.0.len();
+                let listed = total.min(MAX_LISTED_PROBLEMS);
+                let detail = if listed < total {
+                    format!(
+                        "{total} problem(s); the first {listed} are listed, each naming the JSON pointer of its field"
+                    )
+                } else {
+                    format!("{total} problem(s); each names the JSON pointer of its field")
+                };
+                Problem { errors: Some(problems.0[..listed].to_vec()), ..p("invalid-case", "Invalid case", detail) }
+            }
             ApiError::QueueFull { retry_after_s } => p(
                 "queue-full",
                 "Fit queue full",

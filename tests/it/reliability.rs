@@ -1058,3 +1058,37 @@ async fn check_lists_an_unknown_key_and_a_negative_mass_together_as_the_server_d
     assert_eq!(cli_sorted, server_sorted);
     assert!(stderr.contains(&format!("{} problem(s) found", cli.len())), "{stderr}");
 }
+
+// ---------------------------------------------------------------------------------------------
+// 12. Smaller items: the size of a 422, and 1-based columns
+// ---------------------------------------------------------------------------------------------
+
+/// A document with thousands of bad entries gets a 422 listing the first 100 problems and
+/// counting all of them, not an answer larger than the request (it was 3 MB for 25,000 bad poses).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_422_lists_at_most_100_problems_and_counts_them_all() {
+    let dir = TempDir::new("problem-cap");
+    let app = app(state(config(&dir)));
+    let mut case: Value = serde_json::from_str(&fixture_text("flagship.json")).unwrap();
+    case["evidence"] = json!({ "rest": vec![json!({ "vehicle": "nobody", "position_m": [0.0, 0.0] }); 5000] });
+    let headers = [("content-type", "application/json"), ("host", "localhost")];
+    let answer = send(&app, request("POST", "/v1/simulate", &headers, case.to_string())).await;
+    assert_eq!(answer.status, StatusCode::UNPROCESSABLE_ENTITY);
+    assert!(answer.body.len() < 20_000, "{} bytes", answer.body.len());
+    let problem = answer.json();
+    assert_eq!(problem["errors"].as_array().unwrap().len(), crashfit::service::error::MAX_LISTED_PROBLEMS);
+    assert!(problem["detail"].as_str().unwrap().starts_with("5000 problem(s); the first 100"), "{problem}");
+    assert_eq!(problem["errors"][0]["pointer"], "/evidence/rest/0/vehicle");
+}
+
+/// An empty body is malformed at line 1, column 1: columns are 1-based, as documented.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_empty_body_is_malformed_at_line_1_column_1() {
+    let dir = TempDir::new("empty-body");
+    let app = app(state(config(&dir)));
+    let headers = [("content-type", "application/json"), ("host", "localhost")];
+    let answer = send(&app, request("POST", "/v1/simulate", &headers, "")).await;
+    assert_eq!(answer.status, StatusCode::BAD_REQUEST);
+    let problem = answer.json();
+    assert_eq!((problem["line"].clone(), problem["column"].clone()), (json!(1), json!(1)), "{problem}");
+}

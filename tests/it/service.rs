@@ -264,6 +264,8 @@ impl SseReader {
 struct Child {
     child: std::process::Child,
     addr: SocketAddr,
+    /// The log lines at level ERROR so far.
+    errors: std::sync::Arc<std::sync::Mutex<Vec<String>>>,
 }
 
 impl Child {
@@ -281,11 +283,16 @@ impl Child {
             .expect("crashfit serve starts");
         let (tx, rx) = std::sync::mpsc::channel();
         let stderr = child.stderr.take().unwrap();
+        let errors = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let error_lines = errors.clone();
         // Find the bound address in the JSON log, then keep draining so the pipe never fills.
         std::thread::spawn(move || {
             let mut tx = Some(tx);
             for line in std::io::BufReader::new(stderr).lines().map_while(Result::ok) {
                 if let Ok(v) = serde_json::from_str::<Value>(&line) {
+                    if v["level"] == "ERROR" {
+                        error_lines.lock().unwrap().push(line.clone());
+                    }
                     if v["message"] == "listening" {
                         if let Some(tx) = tx.take() {
                             let _ = tx.send(v["addr"].as_str().unwrap_or_default().to_string());
@@ -295,7 +302,7 @@ impl Child {
             }
         });
         let addr = rx.recv_timeout(Duration::from_secs(30)).expect("the server logs its address");
-        Self { child, addr: addr.parse().unwrap() }
+        Self { child, addr: addr.parse().unwrap(), errors }
     }
 
     fn url(&self, path: &str) -> String {
@@ -768,6 +775,34 @@ async fn a_child_server_killed_with_sigkill_comes_back_with_the_fit_interrupted(
         assert_eq!(fit["status"], "interrupted", "{fit}");
         let again = get_json(&client, child.url(&format!("/v1/fits/{}", finished["id"].as_str().unwrap()))).await;
         assert_eq!(again["report"], finished["report"]);
+    })
+    .await
+    .unwrap();
+}
+
+/// A full queue is the client's signal to wait, not a fault of the server: its 503 is logged
+/// with the other answers, never at ERROR.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_full_queue_503_is_not_logged_as_an_error() {
+    tokio::time::timeout(TEST_TIMEOUT, async {
+        let dir = TempDir::new("queue-log");
+        let client = reqwest::Client::new();
+        let child = Child::start(&dir.0, &["--workers", "1", "--queue", "0"]);
+        submit(&client, child.url("/v1/fits"), &long_fit()).await;
+        for _ in 0..3 {
+            let full = client
+                .post(child.url("/v1/fits"))
+                .header("content-type", "application/json")
+                .body(case_body(&long_fit()))
+                .send()
+                .await
+                .unwrap();
+            assert_eq!(full.status(), 503);
+        }
+        // Give the log reader time to catch up with the answers' log lines.
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let errors = child.errors.lock().unwrap().clone();
+        assert!(errors.is_empty(), "logged at ERROR: {errors:#?}");
     })
     .await
     .unwrap();
