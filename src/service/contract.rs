@@ -23,9 +23,9 @@ use crate::case::{
 };
 use crate::document::case::CASE_FORMAT;
 use crate::evidence::{MAX_COORDINATE_M, MAX_EDR_MPS, MAX_HEADING_DEG, MAX_SIGMA, MAX_SIGMA_HEADING_DEG, MAX_WEIGHT};
-use crate::fit::{MAX_MAX_EVALUATIONS, MIN_MAX_EVALUATIONS, TIME_LIMIT_S};
+use crate::fit::{MIN_MAX_EVALUATIONS, TIME_LIMIT_S};
 use crate::study::STUDY_FORMAT;
-use crate::uncertainty::{CREDIBLE_PERCENT, MAX_WALKERS};
+use crate::uncertainty::{self, CREDIBLE_PERCENT, MAX_WALKERS};
 use crate::units::{KGM2_PER_LBFFTS2, KG_PER_LB, MPS_PER_MPH, M_PER_FT, N_PER_LBF};
 use crate::validate::Bounds;
 use crate::vehicle::{
@@ -170,7 +170,10 @@ fn rules(limits: &Limits) -> Vec<(Target, Rule)> {
         // The posterior.
         (at("UncertaintySpec", &["credible_percent"]), Number(CREDIBLE_PERCENT)),
         (at("UncertaintySpec", &["time_limit_s"]), Number(TIME_LIMIT_S)),
-        (at("UncertaintySpec", &["max_evaluations"]), Integer { min: MIN_MAX_EVALUATIONS, max: MAX_MAX_EVALUATIONS }),
+        (
+            at("UncertaintySpec", &["max_evaluations"]),
+            Integer { min: uncertainty::MIN_MAX_EVALUATIONS, max: uncertainty::MAX_MAX_EVALUATIONS },
+        ),
         // At least 2·d + 2 for d ≥ 1 fitted parameters, and even.
         (at("UncertaintySpec", &["walkers"]), Integer { min: 4, max: MAX_WALKERS as u64 }),
         (at("UncertaintySpec", &["walkers"]), MultipleOf(2)),
@@ -245,7 +248,7 @@ fn rules(limits: &Limits) -> Vec<(Target, Rule)> {
     ]
 }
 
-/// The page-size query parameter of the lists.
+/// The list operations, whose page size and cursor the contract bounds.
 const LIST_PATHS: [&str; 2] = ["/v1/fits", "/v1/studies"];
 
 /// Write the contract into `openapi` (the document as JSON) for a server with `limits`.
@@ -279,10 +282,7 @@ pub fn tighten(openapi: &mut Value, limits: &Limits) -> Vec<String> {
     }
     for (create, ops) in LINKS {
         for status in ["200", "202"] {
-            let response = openapi
-                .pointer_mut(&format!("/paths/{}/post/responses/{status}", create.replace('/', "~1")))
-                .and_then(Value::as_object_mut);
-            let Some(response) = response else {
+            let Some(response) = path_node(openapi, create, &format!("/post/responses/{status}")) else {
                 missing.push(format!("{create} {status}"));
                 continue;
             };
@@ -297,10 +297,7 @@ pub fn tighten(openapi: &mut Value, limits: &Limits) -> Vec<String> {
     }
     add_examples(openapi, &mut missing);
     for path in EVENT_STREAMS {
-        let content = openapi
-            .pointer_mut(&format!("/paths/{}/get/responses/200/content/text~1event-stream", path.replace('/', "~1")))
-            .and_then(Value::as_object_mut);
-        match content {
+        match path_node(openapi, path, "/get/responses/200/content/text~1event-stream") {
             Some(content) => {
                 content.insert("schema".into(), sse_event_schema());
             }
@@ -350,10 +347,7 @@ const EXAMPLES: [(&str, &str, &str); 5] = [
 fn add_examples(openapi: &mut Value, missing: &mut Vec<String>) {
     for (path, document, pointer) in EXAMPLES {
         let example = serde_json::from_str::<Value>(document).ok().and_then(|d| d.pointer(pointer).cloned());
-        let media = openapi
-            .pointer_mut(&format!("/paths/{}/post/requestBody/content/application~1json", path.replace('/', "~1")))
-            .and_then(Value::as_object_mut);
-        match (media, example) {
+        match (path_node(openapi, path, "/post/requestBody/content/application~1json"), example) {
             (Some(media), Some(example)) => {
                 media.insert("example".into(), example);
             }
@@ -369,6 +363,11 @@ const LINKS: [(&str, &[&str]); 2] = [
     ("/v1/fits", &["get_fit", "cancel_fit", "fit_events", "fit_case"]),
     ("/v1/studies", &["get_study", "cancel_study", "study_events", "study_document", "study_csv", "study_plot"]),
 ];
+
+/// The node at `rest` (a JSON pointer) below the path item of `path` (`/v1/fits`).
+fn path_node<'a>(openapi: &'a mut Value, path: &str, rest: &str) -> Option<&'a mut Map<String, Value>> {
+    openapi.pointer_mut(&format!("/paths/{}{rest}", path.replace('/', "~1")))?.as_object_mut()
+}
 
 /// The node `path` below a schema: each segment is a property name, or `items`.
 fn descend<'a>(schema: &'a mut Value, path: &[&str]) -> Option<&'a mut Value> {
@@ -542,5 +541,12 @@ mod tests {
         assert_eq!(friction["maximum"], json!(ROAD_FRICTION.max));
         let format = &doc["components"]["schemas"]["CaseSpec"]["properties"]["format"];
         assert_eq!(format["const"], json!(CASE_FORMAT));
+        // The posterior's budget has its own floor, above the fit's.
+        let budget = &doc["components"]["schemas"]["UncertaintySpec"]["properties"]["max_evaluations"];
+        assert_eq!(budget["minimum"], json!(uncertainty::MIN_MAX_EVALUATIONS));
+        assert_eq!(
+            doc["components"]["schemas"]["FitSpec"]["properties"]["max_evaluations"]["minimum"],
+            json!(MIN_MAX_EVALUATIONS)
+        );
     }
 }
