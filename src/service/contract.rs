@@ -37,6 +37,7 @@ use super::handlers::MAX_PAGE;
 use super::Limits;
 
 /// What one rule adds to a schema.
+#[derive(Clone)]
 enum Rule {
     /// A number in the range (`minimum`/`exclusiveMinimum`, `maximum`).
     Number(Bounds),
@@ -83,17 +84,12 @@ const XY: Rule = Rule::Items { min: 2, max: 2 };
 /// Coordinates of evidence, m.
 const COORDINATE_M: Bounds = Bounds::symmetric(MAX_COORDINATE_M);
 
-/// The range of a quantity given in US units, `factor` SI per US unit.
-fn in_us(valid: Quantity, factor: f64) -> Bounds {
-    valid.in_unit(factor)
-}
-
 /// Every rule of the contract, with the server's own caps from `limits`.
 fn rules(limits: &Limits) -> Vec<(Target, Rule)> {
     use Rule::*;
     let max_time_s = Bounds::above(MAX_TIME_S.min, MAX_TIME_S.max.min(limits.max_simulation_time_s));
     let fit_time_s = Bounds::above(TIME_LIMIT_S.min, TIME_LIMIT_S.max.min(limits.max_fit_time_s));
-    vec![
+    let mut rules = vec![
         // The case.
         (at("CaseSpec", &["format"]), Const(CASE_FORMAT)),
         (at("CaseSpec", &["vehicles"]), Items { min: 1, max: MAX_VEHICLES }),
@@ -189,43 +185,7 @@ fn rules(limits: &Limits) -> Vec<(Target, Rule)> {
         (at("StudySpec", &["format"]), Const(STUDY_FORMAT)),
         (at("MonteCarloSpec", &["runs"]), Integer { min: 1, max: limits.max_study_runs }),
         (at("EvidenceUncertaintySpec", &["refits"]), Integer { min: 1, max: limits.max_study_refits }),
-        // The paper's equations.
-        (at("DragFactorRequest", &["mass_kg"]), Number(POSITIVE_MASS.bounds)),
-        (at("DragFactorRequest", &["weight_lb"]), Number(in_us(POSITIVE_MASS, KG_PER_LB))),
-        (at("DragFactorRequest", &["yaw_inertia_kgm2"]), Number(POSITIVE_INERTIA.bounds)),
-        (at("DragFactorRequest", &["yaw_inertia_lbfts2"]), Number(in_us(POSITIVE_INERTIA, KGM2_PER_LBFFTS2))),
-        (at("DragFactorRequest", &["cg_distance_m"]), Number(POSITIVE_DISTANCE.bounds)),
-        (at("DragFactorRequest", &["cg_distance_ft"]), Number(in_us(POSITIVE_DISTANCE, M_PER_FT))),
-        (at("DragFactorRequest", &["friction"]), Number(FRICTION)),
-        (at("DragFactorRequest", &["road_friction"]), Number(FRICTION)),
-        (at("DragFactorRequest", &["slip_angle_deg"]), Number(SLIP_ANGLE_DEG)),
-        (at("DragFactorRequest", &["braking_level"]), Number(Bounds::closed(0.0, FRICTION.max))),
-        (at("DragFactorRequest", &["start_speed_mps"]), Number(SPEED.bounds)),
-        (at("DragFactorRequest", &["start_speed_mph"]), Number(in_us(SPEED, MPS_PER_MPH))),
-        (at("DragFactorRequest", &["end_speed_mps"]), Number(SPEED.bounds)),
-        (at("DragFactorRequest", &["end_speed_mph"]), Number(in_us(SPEED, MPS_PER_MPH))),
-        (at("DragFactorRequest", &["start_yaw_rate_dps"]), Number(Bounds::symmetric(MAX_YAW_RATE_DPS))),
-        (at("DragFactorRequest", &["end_yaw_rate_dps"]), Number(Bounds::symmetric(MAX_YAW_RATE_DPS))),
-        (at("SegmentSpeedsRequest", &["mass_kg"]), Number(POSITIVE_MASS.bounds)),
-        (at("SegmentSpeedsRequest", &["weight_lb"]), Number(in_us(POSITIVE_MASS, KG_PER_LB))),
-        (at("SegmentSpeedsRequest", &["yaw_inertia_kgm2"]), Number(POSITIVE_INERTIA.bounds)),
-        (at("SegmentSpeedsRequest", &["yaw_inertia_lbfts2"]), Number(in_us(POSITIVE_INERTIA, KGM2_PER_LBFFTS2))),
-        (at("SegmentSpeedsRequest", &["end_speed_mps"]), Number(SPEED.bounds)),
-        (at("SegmentSpeedsRequest", &["end_speed_mph"]), Number(in_us(SPEED, MPS_PER_MPH))),
-        (at("SegmentInput", &["distance_m"]), Number(DISTANCE.bounds)),
-        (at("SegmentInput", &["distance_ft"]), Number(in_us(DISTANCE, M_PER_FT))),
-        (at("SegmentInput", &["friction"]), Number(FRICTION)),
-        (at("SegmentInput", &["road_friction"]), Number(FRICTION)),
-        (at("SegmentInput", &["slip_angle_deg"]), Number(SLIP_ANGLE_DEG)),
-        (at("SegmentInput", &["braking_level"]), Number(Bounds::closed(0.0, FRICTION.max))),
-        (at("SegmentInput", &["start_yaw_rate_dps"]), Number(Bounds::symmetric(MAX_YAW_RATE_DPS))),
-        (at("SegmentInput", &["end_yaw_rate_dps"]), Number(Bounds::symmetric(MAX_YAW_RATE_DPS))),
-        (at("TireInput", &["distance_m"]), Number(DISTANCE.bounds)),
-        (at("TireInput", &["distance_ft"]), Number(in_us(DISTANCE, M_PER_FT))),
-        (at("TireInput", &["load_n"]), Number(LOAD.bounds)),
-        (at("TireInput", &["load_lb"]), Number(in_us(LOAD, N_PER_LBF))),
-        (at("TireInput", &["slip_angle_deg"]), Number(SLIP_ANGLE_DEG)),
-        (at("TireInput", &["braking_level"]), Number(Bounds::closed(0.0, FRICTION.max))),
+        // The paper's equations: their ranges are in `analysis_ranges`.
         (at("DragFactorRequest", &[]), OneNumberOf(&["mass_kg", "weight_lb"])),
         (at("DragFactorRequest", &[]), OneNumberOf(&["yaw_inertia_kgm2", "yaw_inertia_lbfts2"])),
         (at("DragFactorRequest", &[]), OneNumberOf(&["cg_distance_m", "cg_distance_ft"])),
@@ -245,6 +205,65 @@ fn rules(limits: &Limits) -> Vec<(Target, Rule)> {
         (at("SegmentInput", &[]), OneNumberOf(&["distance_m", "distance_ft"])),
         (at("SegmentInput", &[]), OneNumberOf(&["friction", "road_friction"])),
         (at("TireInput", &[]), OneNumberOf(&["load_n", "load_lb"])),
+    ];
+    rules.extend(analysis_ranges());
+    rules
+}
+
+/// A path below a schema, as [`Target`] takes it.
+type Path = &'static [&'static str];
+
+/// The ranges of the paper's equations' inputs. Each quantity may be given in SI or in a US
+/// unit, and is checked in the unit it is given in.
+fn analysis_ranges() -> Vec<(Target, Rule)> {
+    let mass = |schema| unit_pair(schema, &["mass_kg"], &["weight_lb"], POSITIVE_MASS, KG_PER_LB);
+    let inertia =
+        |schema| unit_pair(schema, &["yaw_inertia_kgm2"], &["yaw_inertia_lbfts2"], POSITIVE_INERTIA, KGM2_PER_LBFFTS2);
+    let end_speed = |schema| unit_pair(schema, &["end_speed_mps"], &["end_speed_mph"], SPEED, MPS_PER_MPH);
+    let distance = |schema| unit_pair(schema, &["distance_m"], &["distance_ft"], DISTANCE, M_PER_FT);
+    let friction = |schema| {
+        [(at(schema, &["friction"]), Rule::Number(FRICTION)), (at(schema, &["road_friction"]), Rule::Number(FRICTION))]
+    };
+    let yaw_rate = Rule::Number(Bounds::symmetric(MAX_YAW_RATE_DPS));
+    let yaw_rates = |schema| {
+        [(at(schema, &["start_yaw_rate_dps"]), yaw_rate.clone()), (at(schema, &["end_yaw_rate_dps"]), yaw_rate.clone())]
+    };
+    let mut rules = Vec::new();
+    let drag = "DragFactorRequest";
+    rules.extend(mass(drag));
+    rules.extend(inertia(drag));
+    rules.extend(unit_pair(drag, &["cg_distance_m"], &["cg_distance_ft"], POSITIVE_DISTANCE, M_PER_FT));
+    rules.extend(friction(drag));
+    rules.extend(eq1_inputs(drag));
+    rules.extend(unit_pair(drag, &["start_speed_mps"], &["start_speed_mph"], SPEED, MPS_PER_MPH));
+    rules.extend(end_speed(drag));
+    rules.extend(yaw_rates(drag));
+    let segments = "SegmentSpeedsRequest";
+    rules.extend(mass(segments));
+    rules.extend(inertia(segments));
+    rules.extend(end_speed(segments));
+    let segment = "SegmentInput";
+    rules.extend(distance(segment));
+    rules.extend(friction(segment));
+    rules.extend(eq1_inputs(segment));
+    rules.extend(yaw_rates(segment));
+    let tire = "TireInput";
+    rules.extend(distance(tire));
+    rules.extend(unit_pair(tire, &["load_n"], &["load_lb"], LOAD, N_PER_LBF));
+    rules.extend(eq1_inputs(tire));
+    rules
+}
+
+/// The range of a quantity under its SI key and under its US key (`factor` SI per US unit).
+fn unit_pair(schema: &'static str, si: Path, us: Path, valid: Quantity, factor: f64) -> [(Target, Rule); 2] {
+    [(at(schema, si), Rule::Number(valid.bounds)), (at(schema, us), Rule::Number(valid.in_unit(factor)))]
+}
+
+/// Eq. (1)'s inputs: the slip angle and the braking level (at most the road's friction).
+fn eq1_inputs(schema: &'static str) -> [(Target, Rule); 2] {
+    [
+        (at(schema, &["slip_angle_deg"]), Rule::Number(SLIP_ANGLE_DEG)),
+        (at(schema, &["braking_level"]), Rule::Number(Bounds::closed(0.0, FRICTION.max))),
     ]
 }
 
