@@ -314,14 +314,14 @@ impl<'de> serde::de::Visitor<'de> for StrictValue<'_> {
 /// Parse `text` as `T` with [`parse_value`] and [`from_value_collecting`]: the document and its
 /// unknown-key problems, or every problem found. The CLI's and the core's entry point for every
 /// document; the service reads bodies the same way.
-pub fn parse_collecting<T: DeserializeOwned>(text: &str) -> Result<(T, Problems), Problems> {
+pub fn parse_collecting<T: DeserializeOwned + Serialize>(text: &str) -> Result<(T, Problems), Problems> {
     let value = parse_value(text).map_err(JsonError::into_problems)?;
     from_value_collecting(value, MAX_SCHEMA_PROBLEMS)
 }
 
 /// Parse `text` as `T`; any problem (syntax, a duplicate key, trailing characters, schema) fails
 /// with every problem found, each at the pointer of its field.
-pub fn parse_json<T: DeserializeOwned>(text: &str) -> Result<T, Problems> {
+pub fn parse_json<T: DeserializeOwned + Serialize>(text: &str) -> Result<T, Problems> {
     let (doc, problems) = parse_collecting(text)?;
     problems.into_result()?;
     Ok(doc)
@@ -332,14 +332,26 @@ pub fn parse_json<T: DeserializeOwned>(text: &str) -> Result<T, Problems> {
 /// else is wrong, so that one answer names them all: `Ok` holds the document and the unknown-key
 /// problems (empty when there were none); any other schema error, or more than `max_problems`
 /// problems, ends the walk with `Err` of every problem found.
-pub fn from_value_collecting<T: DeserializeOwned>(
+pub fn from_value_collecting<T: DeserializeOwned + Serialize>(
     mut value: Value,
     max_problems: usize,
 ) -> Result<(T, Problems), Problems> {
     let mut problems = Problems::default();
     loop {
         match serde_path_to_error::deserialize::<_, T>(&value) {
-            Ok(doc) => return Ok((doc, problems)),
+            Ok(doc) => {
+                let before = problems.0.len();
+                // serde's derived `Deserialize` takes a struct from an array of its fields in
+                // order; the documents are objects, so an array where an object belongs is an
+                // error. The document as read, written back, shows where it took one.
+                let written = serde_json::to_value(&doc).map_err(|e| {
+                    let mut p = Problems::default();
+                    p.push("/", format!("the document cannot be represented: {e}"));
+                    p
+                })?;
+                arrays_read_as_objects(&value, &written, &mut String::new(), &mut problems, max_problems);
+                return if problems.0.len() > before { Err(problems) } else { Ok((doc, problems)) };
+            }
             Err(e) => {
                 let (pointer, unknown_key) = pointer_of(e.path(), &e.inner().to_string());
                 problems.push(pointer.clone(), e.inner().to_string());
@@ -351,6 +363,47 @@ pub fn from_value_collecting<T: DeserializeOwned>(
                 }
             }
         }
+    }
+}
+
+/// Push a problem for every place where `submitted` has an array and `written` (the document as
+/// parsed, serialised again) has an object, walking only where both agree in shape. Stops at
+/// `max_problems`.
+fn arrays_read_as_objects(
+    submitted: &Value,
+    written: &Value,
+    pointer: &mut String,
+    problems: &mut Problems,
+    max_problems: usize,
+) {
+    if problems.0.len() >= max_problems {
+        return;
+    }
+    match (submitted, written) {
+        (Value::Array(_), Value::Object(_)) => {
+            let at = if pointer.is_empty() { "/" } else { pointer.as_str() };
+            problems.push(at, "invalid type: array, expected an object");
+        }
+        (Value::Array(items), Value::Array(written_items)) => {
+            for (i, (item, written_item)) in items.iter().zip(written_items).enumerate() {
+                let len = pointer.len();
+                pointer.push_str(&format!("/{i}"));
+                arrays_read_as_objects(item, written_item, pointer, problems, max_problems);
+                pointer.truncate(len);
+            }
+        }
+        (Value::Object(fields), Value::Object(written_fields)) => {
+            for (key, field) in fields {
+                if let Some(written_field) = written_fields.get(key) {
+                    let len = pointer.len();
+                    pointer.push('/');
+                    pointer.push_str(&escape(key));
+                    arrays_read_as_objects(field, written_field, pointer, problems, max_problems);
+                    pointer.truncate(len);
+                }
+            }
+        }
+        _ => {}
     }
 }
 
@@ -444,6 +497,32 @@ mod tests {
         assert_eq!((detail.as_str(), line, column), ("trailing characters", 2, 2));
         let Err(JsonError::Invalid(p)) = parse_value("{\"a\": {\"b\": [0, 1e999]}}") else { panic!("accepted") };
         assert_eq!(p.0[0].pointer, "/a/b/1");
+    }
+
+    /// Every shipped document parses with no shape problem, and an array given for an object
+    /// (which serde's derived structs would take as their fields in order) is refused at its
+    /// pointer, together with the other arrays-for-objects of the same document.
+    #[test]
+    fn an_array_where_an_object_belongs_is_refused_at_its_pointer() {
+        let case = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/fixtures/flagship.json")).unwrap();
+        let study =
+            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/fixtures/studies/figure3.json")).unwrap();
+        assert!(parse_json::<CaseSpec>(&case).is_ok());
+        assert!(parse_json::<crate::study::StudySpec>(&study).is_ok());
+
+        let mut case: Value = serde_json::from_str(&case).unwrap();
+        case["simulation"] = serde_json::json!([]);
+        let road = case["road"].as_object().unwrap().values().cloned().collect::<Vec<_>>();
+        case["road"] = Value::Array(road);
+        let problems = parse_json::<CaseSpec>(&case.to_string()).unwrap_err();
+        let pointers: Vec<&str> = problems.0.iter().map(|p| p.pointer.as_str()).collect();
+        assert_eq!(pointers, ["/road", "/simulation"], "{problems}");
+        assert!(problems.0[0].detail.contains("expected an object"), "{problems}");
+
+        let mut study: Value = serde_json::from_str(&study).unwrap();
+        study["plot"] = serde_json::json!([null, null]);
+        let problems = parse_json::<crate::study::StudySpec>(&study.to_string()).unwrap_err();
+        assert_eq!(problems.0.iter().map(|p| p.pointer.as_str()).collect::<Vec<_>>(), ["/plot"], "{problems}");
     }
 
     #[test]

@@ -16,7 +16,7 @@ use super::error::ApiError;
 use super::handlers::{json_response, to_json};
 
 /// Parse a request, answer it with `answer` (the core's validation and equations), as JSON.
-fn respond<T: DeserializeOwned, R: serde::Serialize>(
+fn respond<T: DeserializeOwned + serde::Serialize, R: serde::Serialize>(
     bytes: &[u8],
     answer: impl FnOnce(&T) -> Result<R, Problems>,
 ) -> Result<Response, ApiError> {

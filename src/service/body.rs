@@ -7,6 +7,7 @@ use axum::body::Bytes;
 use axum::extract::{FromRequest, Request};
 use axum::http::{header, HeaderMap};
 use serde::de::DeserializeOwned;
+use serde::Serialize;
 
 use crate::case::{Case, CaseSpec};
 use crate::validate::{from_value_collecting, parse_value, JsonError, Problems, MAX_SCHEMA_PROBLEMS};
@@ -61,7 +62,7 @@ impl FromRequest<AppState> for JsonBody {
 /// errors are 422, except that unknown keys are dropped and reported together with whatever else
 /// is wrong: the answer is then the document and those problems (the caller adds its own checks
 /// and fails if any problem remains). Also returns the text as submitted.
-pub fn parse_document<T: DeserializeOwned>(bytes: &[u8]) -> Result<(T, Problems, String), ApiError> {
+pub fn parse_document<T: DeserializeOwned + Serialize>(bytes: &[u8]) -> Result<(T, Problems, String), ApiError> {
     let text = std::str::from_utf8(bytes).map_err(|e| {
         let (line, column) = line_column(bytes, e.valid_up_to());
         ApiError::MalformedJson { detail: "the body is not UTF-8".into(), line, column }
@@ -76,7 +77,7 @@ pub fn parse_document<T: DeserializeOwned>(bytes: &[u8]) -> Result<(T, Problems,
 
 /// Parse a document and validate it with `check` (which adds its problems to the schema's);
 /// 422 with every problem when any is found.
-pub fn parse_checked<T: DeserializeOwned, V>(
+pub fn parse_checked<T: DeserializeOwned + Serialize, V>(
     bytes: &[u8],
     check: impl FnOnce(T, &mut Problems) -> Result<V, Problems>,
 ) -> Result<(V, String), ApiError> {
