@@ -49,6 +49,10 @@ pub enum Command {
         /// Print the thinned sample table as CSV instead of the JSON report.
         #[arg(long)]
         csv: bool,
+        /// Also draw the per-parameter histograms (median and interval marked) and the
+        /// speed–speed scatter into this SVG file.
+        #[arg(long)]
+        plot: Option<PathBuf>,
     },
     /// Validate a case and list every problem found (exit 1 if any).
     Check {
@@ -110,7 +114,7 @@ pub struct ServeArgs {
     /// /openapi.json, /docs and the web page (/, /web/*) stay open.
     #[arg(long, env = "CRASHFIT_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
-    /// Jobs (fits and studies) running at once [default: the number of cores].
+    /// Jobs (fits, studies and uncertainty runs) running at once [default: the number of cores].
     #[arg(long)]
     pub workers: Option<usize>,
     /// Jobs that may wait for a worker before POST /v1/fits or /v1/studies answers 503.
@@ -144,6 +148,12 @@ pub struct ServeArgs {
     /// Longest a study runs, s; it then ends with `stopped: time_limit` and the runs finished.
     #[arg(long, default_value_t = crate::service::Limits::default().max_study_time.as_secs_f64())]
     pub max_study_time_s: f64,
+    /// Cap on an uncertainty run's `uncertainty.time_limit_s`, s (422 above).
+    #[arg(long, default_value_t = crate::service::Limits::default().max_uncertainty_time_s)]
+    pub max_uncertainty_time_s: f64,
+    /// Cap on an uncertainty run's `uncertainty.max_evaluations` (422 above).
+    #[arg(long, default_value_t = crate::service::Limits::default().max_uncertainty_evaluations)]
+    pub max_uncertainty_evaluations: u64,
     /// Also answer these host names (comma-separated; port ignored). Without a token only loopback
     /// names (localhost, 127.0.0.0/8, `[::1]`) and these are answered.
     #[arg(long = "allowed-host", env = "CRASHFIT_ALLOWED_HOSTS", value_delimiter = ',')]
@@ -189,6 +199,8 @@ impl ServeArgs {
         l.max_study_refits = self.max_study_refits;
         l.max_study_time = std::time::Duration::try_from_secs_f64(self.max_study_time_s)
             .map_err(|_| "--max-study-time-s must be a non-negative number of seconds".to_string())?;
+        l.max_uncertainty_time_s = self.max_uncertainty_time_s;
+        l.max_uncertainty_evaluations = self.max_uncertainty_evaluations;
         crate::service::apply_serve_limits(
             l,
             self.job_threads,
@@ -297,7 +309,7 @@ pub fn run(cli: Cli) -> ExitCode {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => fail(EXIT_INVALID, &e),
         },
-        Command::Uncertainty { case, csv } => uncertainty::run(&case, csv),
+        Command::Uncertainty { case, csv, plot } => uncertainty::run(&case, csv, plot.as_deref()),
         Command::Analyze { file } => analysis::run(&file),
         Command::Study { file, csv, plot } => study::run(&file, csv, plot.as_deref()),
         Command::Check { case } => {

@@ -89,6 +89,8 @@ fn rules(limits: &Limits) -> Vec<(Target, Rule)> {
     use Rule::*;
     let max_time_s = Bounds::above(MAX_TIME_S.min, MAX_TIME_S.max.min(limits.max_simulation_time_s));
     let fit_time_s = Bounds::above(TIME_LIMIT_S.min, TIME_LIMIT_S.max.min(limits.max_fit_time_s));
+    let posterior_time_s = Bounds::above(TIME_LIMIT_S.min, TIME_LIMIT_S.max.min(limits.max_uncertainty_time_s));
+    let posterior_budget = uncertainty::MAX_MAX_EVALUATIONS.min(limits.max_uncertainty_evaluations);
     let mut rules = vec![
         // The case.
         (at("CaseSpec", &["format"]), Const(CASE_FORMAT)),
@@ -165,10 +167,10 @@ fn rules(limits: &Limits) -> Vec<(Target, Rule)> {
         (at("EdrEvidence", &["sigma_mps"]), Number(Bounds::above(0.0, MAX_SIGMA))),
         // The posterior.
         (at("UncertaintySpec", &["credible_percent"]), Number(CREDIBLE_PERCENT)),
-        (at("UncertaintySpec", &["time_limit_s"]), Number(TIME_LIMIT_S)),
+        (at("UncertaintySpec", &["time_limit_s"]), Number(posterior_time_s)),
         (
             at("UncertaintySpec", &["max_evaluations"]),
-            Integer { min: uncertainty::MIN_MAX_EVALUATIONS, max: uncertainty::MAX_MAX_EVALUATIONS },
+            Integer { min: uncertainty::MIN_MAX_EVALUATIONS, max: posterior_budget },
         ),
         // At least 2·d + 2 for d ≥ 1 fitted parameters, and even.
         (at("UncertaintySpec", &["walkers"]), Integer { min: 4, max: MAX_WALKERS as u64 }),
@@ -268,7 +270,7 @@ fn eq1_inputs(schema: &'static str) -> [(Target, Rule); 2] {
 }
 
 /// The list operations, whose page size and cursor the contract bounds.
-const LIST_PATHS: [&str; 2] = ["/v1/fits", "/v1/studies"];
+const LIST_PATHS: [&str; 3] = ["/v1/fits", "/v1/studies", "/v1/uncertainties"];
 
 /// Write the contract into `openapi` (the document as JSON) for a server with `limits`.
 /// Returns the targets that are not in the document (empty when every rule applied).
@@ -315,6 +317,7 @@ pub fn tighten(openapi: &mut Value, limits: &Limits) -> Vec<String> {
         }
     }
     add_examples(openapi, &mut missing);
+    unsigned_bounds(openapi);
     for path in EVENT_STREAMS {
         match path_node(openapi, path, "/get/responses/200/content/text~1event-stream") {
             Some(content) => {
@@ -326,8 +329,28 @@ pub fn tighten(openapi: &mut Value, limits: &Limits) -> Vec<String> {
     missing
 }
 
+/// utoipa writes a Rust `u64` as `format: int64, minimum: 0`, whose format caps it at 2⁶³ − 1,
+/// below what the server takes (a seed may be any 64-bit unsigned integer). Such a schema without
+/// a maximum of its own says `uint64` and carries `u64::MAX` as its maximum.
+fn unsigned_bounds(node: &mut Value) {
+    match node {
+        Value::Object(map) => {
+            let unsigned = map.get("format").and_then(Value::as_str) == Some("int64")
+                && map.get("minimum").and_then(Value::as_f64) == Some(0.0)
+                && !map.contains_key("maximum");
+            if unsigned {
+                map.insert("format".into(), json!("uint64"));
+                map.insert("maximum".into(), json!(u64::MAX));
+            }
+            map.values_mut().for_each(unsigned_bounds);
+        }
+        Value::Array(items) => items.iter_mut().for_each(unsigned_bounds),
+        _ => {}
+    }
+}
+
 /// The job event streams.
-const EVENT_STREAMS: [&str; 2] = ["/v1/fits/{id}/events", "/v1/studies/{id}/events"];
+const EVENT_STREAMS: [&str; 3] = ["/v1/fits/{id}/events", "/v1/studies/{id}/events", "/v1/uncertainties/{id}/events"];
 
 /// One server-sent event of a job stream: its name, its optional `id` (progress and done events
 /// carry the sequence number), and its data, a `JobEvent` as JSON.
@@ -350,9 +373,10 @@ fn sse_event_schema() -> Value {
 /// A shipped example body for each operation that takes one: the reference shows it, and a
 /// client (or a tester) has one valid request to start from. `(path, document, pointer of the
 /// body in the document)`.
-const EXAMPLES: [(&str, &str, &str); 5] = [
+const EXAMPLES: [(&str, &str, &str); 6] = [
     ("/v1/simulate", include_str!("../../fixtures/flagship.json"), ""),
     ("/v1/fits", include_str!("../../fixtures/flagship_scene.json"), ""),
+    ("/v1/uncertainties", include_str!("../../fixtures/uncertainty_paper_steering_free.json"), ""),
     ("/v1/studies", include_str!("../../fixtures/studies/figure3.json"), ""),
     ("/v1/analysis/drag-factor", include_str!("../../fixtures/analysis/spin_check_drag_factor.json"), "/drag_factor"),
     (
@@ -378,9 +402,20 @@ fn add_examples(openapi: &mut Value, missing: &mut Vec<String>) {
 /// OpenAPI links from each job-creating operation to the operations on the job it created,
 /// by the `id` of the answer's body: a client (or a stateful tester) follows them from a new
 /// fit to its resource, events, case and cancel.
-const LINKS: [(&str, &[&str]); 2] = [
+const LINKS: [(&str, &[&str]); 3] = [
     ("/v1/fits", &["get_fit", "cancel_fit", "fit_events", "fit_case"]),
     ("/v1/studies", &["get_study", "cancel_study", "study_events", "study_document", "study_csv", "study_plot"]),
+    (
+        "/v1/uncertainties",
+        &[
+            "get_uncertainty",
+            "cancel_uncertainty",
+            "uncertainty_events",
+            "uncertainty_case",
+            "uncertainty_csv",
+            "uncertainty_plot",
+        ],
+    ),
 ];
 
 /// The node at `rest` (a JSON pointer) below the path item of `path` (`/v1/fits`).
@@ -552,6 +587,23 @@ mod tests {
         assert_eq!(table.refusal("PUT", "/web/app.js"), None);
     }
 
+    /// A seed is a `u64`: the schema admits the parser's whole range, and no more.
+    #[test]
+    fn a_seed_schema_spans_the_unsigned_64_bit_range_the_parser_takes() {
+        let doc = serde_json::to_value(super::super::openapi()).expect("serialises");
+        let seed = &doc["components"]["schemas"]["FitSpec"]["properties"]["seed"];
+        assert_eq!((seed["format"].as_str(), &seed["maximum"]), (Some("uint64"), &json!(u64::MAX)), "{seed}");
+        let fit = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/fixtures/fit_paper_no_steering.json"))
+            .expect("fixture");
+        let mut case: Value = serde_json::from_str(&fit).expect("fixture is JSON");
+        case["fit"]["seed"] = json!(u64::MAX);
+        let parsed = crate::validate::parse_json::<crate::document::CaseSpec>(&case.to_string()).expect("u64::MAX");
+        assert_eq!(parsed.fit.and_then(|f| f.seed), Some(u64::MAX));
+        let over = case.to_string().replace(&u64::MAX.to_string(), "18446744073709551616");
+        let problems = crate::validate::parse_json::<crate::document::CaseSpec>(&over).expect_err("2^64 refused");
+        assert_eq!(problems.0[0].pointer, "/fit/seed", "{problems}");
+    }
+
     #[test]
     fn ranges_come_from_the_validation_constants() {
         let doc = serde_json::to_value(super::super::openapi()).expect("serialises");
@@ -560,9 +612,12 @@ mod tests {
         assert_eq!(friction["maximum"], json!(ROAD_FRICTION.max));
         let format = &doc["components"]["schemas"]["CaseSpec"]["properties"]["format"];
         assert_eq!(format["const"], json!(CASE_FORMAT));
-        // The posterior's budget has its own floor, above the fit's.
+        // The posterior's budget has its own floor, above the fit's, and the server's cap on top.
         let budget = &doc["components"]["schemas"]["UncertaintySpec"]["properties"]["max_evaluations"];
         assert_eq!(budget["minimum"], json!(uncertainty::MIN_MAX_EVALUATIONS));
+        assert_eq!(budget["maximum"], json!(Limits::default().max_uncertainty_evaluations));
+        let time = &doc["components"]["schemas"]["UncertaintySpec"]["properties"]["time_limit_s"];
+        assert_eq!(time["maximum"], json!(Limits::default().max_uncertainty_time_s));
         assert_eq!(
             doc["components"]["schemas"]["FitSpec"]["properties"]["max_evaluations"]["minimum"],
             json!(MIN_MAX_EVALUATIONS)

@@ -18,12 +18,12 @@ use super::body::{parse_case, JsonBody};
 use super::error::responses::{BodyProblems, JobProblems, ListProblems, QueueProblems};
 use super::error::{ApiError, Problem};
 use super::jobs::{result_json, JobFailure, JobOutput, LiveJob, Work};
-use super::model::{CreateParams, FitList, FitResource, Health, JobEvent, JobState, ListParams};
+use super::model::{CreateParams, FitList, FitResource, Health, JobEvent, JobResource, JobState, ListParams};
 use super::{sse, AppState, Limits};
 
-/// Largest page of `GET /v1/fits` and `GET /v1/studies`.
+/// Largest page of `GET /v1/fits`, `GET /v1/studies` and `GET /v1/uncertainties`.
 pub const MAX_PAGE: usize = 100;
-/// Default page of `GET /v1/fits` and `GET /v1/studies`.
+/// Default page of `GET /v1/fits`, `GET /v1/studies` and `GET /v1/uncertainties`.
 pub const DEFAULT_PAGE: usize = 20;
 
 /// A `200`-style answer with a body of `content_type`.
@@ -39,14 +39,51 @@ pub(super) fn to_json(value: &impl serde::Serialize) -> Result<Vec<u8>, ApiError
     serde_json::to_vec(value).map_err(ApiError::internal)
 }
 
-/// The server's caps on simulation, as extra problems; `base` is the pointer of the case in the
-/// submitted document (empty when the case is the document).
-pub(super) fn simulation_caps(limits: &Limits, spec: &CaseSpec, base: &str, problems: &mut Problems) {
+/// The server's caps on a case (its simulation and its fit block), as extra problems; `base` is
+/// the pointer of the case in the submitted document (empty when the case is the document).
+/// Every endpoint that takes a case holds it to them, as the published `CaseSpec` schema says,
+/// whether or not it runs the fit.
+pub(super) fn case_caps(limits: &Limits, spec: &CaseSpec, base: &str, problems: &mut Problems) {
     let t = spec.simulation.max_time_s;
     if t.is_finite() && t > limits.max_simulation_time_s {
         problems.push(
             format!("{base}/simulation/max_time_s"),
             format!("{t} s exceeds this server's cap of {} s", limits.max_simulation_time_s),
+        );
+    }
+    if let Some(fit) = &spec.fit {
+        fit_time_cap(limits, fit.time_limit_s, &format!("{base}/fit/time_limit_s"), problems);
+        if fit.max_evaluations > limits.max_fit_evaluations {
+            problems.push(
+                format!("{base}/fit/max_evaluations"),
+                format!("{} exceeds this server's cap of {}", fit.max_evaluations, limits.max_fit_evaluations),
+            );
+        }
+    }
+    if let Some(u) = &spec.uncertainty {
+        uncertainty_block_caps(limits, u, base, "", problems);
+    }
+}
+
+/// The server's caps on an `uncertainty` block (its wall-clock limit and evaluation budget);
+/// `given` qualifies the values in the message (" (the default)" when the case has no block).
+pub(super) fn uncertainty_block_caps(
+    limits: &Limits,
+    u: &crate::document::UncertaintySpec,
+    base: &str,
+    given: &str,
+    problems: &mut Problems,
+) {
+    if u.time_limit_s.is_finite() && u.time_limit_s > limits.max_uncertainty_time_s {
+        problems.push(
+            format!("{base}/uncertainty/time_limit_s"),
+            format!("{} s{given} exceeds this server's cap of {} s", u.time_limit_s, limits.max_uncertainty_time_s),
+        );
+    }
+    if u.max_evaluations > limits.max_uncertainty_evaluations {
+        problems.push(
+            format!("{base}/uncertainty/max_evaluations"),
+            format!("{}{given} exceeds this server's cap of {}", u.max_evaluations, limits.max_uncertainty_evaluations),
         );
     }
 }
@@ -55,20 +92,6 @@ pub(super) fn simulation_caps(limits: &Limits, spec: &CaseSpec, base: &str, prob
 pub(super) fn fit_time_cap(limits: &Limits, time_limit_s: f64, pointer: &str, problems: &mut Problems) {
     if time_limit_s.is_finite() && time_limit_s > limits.max_fit_time_s {
         problems.push(pointer, format!("{time_limit_s} s exceeds this server's cap of {} s", limits.max_fit_time_s));
-    }
-}
-
-/// The server's caps on fits (and on their simulations), as extra problems.
-fn fit_caps(limits: &Limits, spec: &CaseSpec, problems: &mut Problems) {
-    simulation_caps(limits, spec, "", problems);
-    if let Some(fit) = &spec.fit {
-        fit_time_cap(limits, fit.time_limit_s, "/fit/time_limit_s", problems);
-        if fit.max_evaluations > limits.max_fit_evaluations {
-            problems.push(
-                "/fit/max_evaluations",
-                format!("{} exceeds this server's cap of {}", fit.max_evaluations, limits.max_fit_evaluations),
-            );
-        }
     }
 }
 
@@ -110,7 +133,7 @@ pub async fn simulate(State(state): State<AppState>, JsonBody(bytes): JsonBody) 
     let span = tracing::Span::current();
     let body = tokio::task::spawn_blocking(move || {
         let _entered = span.enter();
-        let (case, _) = parse_case(&bytes, |spec, problems| simulation_caps(&limits, spec, "", problems))?;
+        let (case, _) = parse_case(&bytes, |spec, problems| case_caps(&limits, spec, "", problems))?;
         let result = simulate_case(&case).map_err(|e| simulation_error(&case, e))?;
         let body = to_json(&result)?;
         if body.len() > limits.max_response_bytes {
@@ -151,27 +174,33 @@ pub(super) async fn load_with_live(
     Ok((load(state, kind, id).await?, live))
 }
 
-async fn resource(state: &AppState, id: String) -> Result<FitResource, ApiError> {
-    let (record, live) = load_with_live(state, JobKind::Fit, id).await?;
-    Ok(FitResource::new(record, live.as_ref()))
+/// The resource of job `id` of `R`'s kind; 404 for an unknown id (or one of another kind).
+pub(super) async fn resource<R: JobResource>(state: &AppState, id: String) -> Result<R, ApiError> {
+    let (record, live) = load_with_live(state, R::KIND, id).await?;
+    Ok(R::of(record, live.as_ref()))
 }
 
-/// A job resource as JSON; a `202` also carries `Location: location`.
-pub(super) fn job_response(
-    status: StatusCode,
-    resource: &impl serde::Serialize,
-    location: &str,
-) -> Result<Response, ApiError> {
+/// A job resource as JSON; a `202` also carries its `Location`.
+pub(super) fn job_response<R: JobResource>(status: StatusCode, resource: &R) -> Result<Response, ApiError> {
     let mut res = json_response(status, to_json(resource)?);
     if status == StatusCode::ACCEPTED {
-        let location = HeaderValue::try_from(location).map_err(ApiError::internal)?;
+        let location = HeaderValue::try_from(resource.location()).map_err(ApiError::internal)?;
         res.headers_mut().insert(header::LOCATION, location);
     }
     Ok(res)
 }
 
-fn fit_response(status: StatusCode, resource: &FitResource) -> Result<Response, ApiError> {
-    job_response(status, resource, &resource.links.this)
+/// `GET` of a job resource of `R`'s kind.
+pub(super) async fn get_job<R: JobResource>(state: &AppState, id: String) -> Result<Response, ApiError> {
+    job_response(StatusCode::OK, &resource::<R>(state, id).await?)
+}
+
+/// `DELETE` of a job of `R`'s kind: cancel it, then answer with the resource, `200` once it has
+/// stopped and `202` while it is still stopping.
+pub(super) async fn cancel_and_answer<R: JobResource>(state: &AppState, id: String) -> Result<Response, ApiError> {
+    let stopped = cancel_job(state, R::KIND, &id).await?;
+    let resource = resource::<R>(state, id).await?;
+    job_response(if stopped { StatusCode::OK } else { StatusCode::ACCEPTED }, &resource)
 }
 
 /// A page of jobs of `kind` for a list query, newest first, and the cursor of the next page.
@@ -228,19 +257,33 @@ pub(super) async fn job_events(state: &AppState, kind: JobKind, id: String) -> R
     Ok(sse::events(JobEvent::of(&job), live, state.inner.jobs.shutdown_token().clone()).into_response())
 }
 
-/// Submit `work` as a job of `kind` with its submitted document; with `wait`, wait up to the
-/// server's wait limit for it to finish. Returns the live job and whether it finished.
-pub(super) async fn submit_job(
+/// A job ready to queue: its work, and the submitted document's text and `name`.
+pub(super) struct Submission {
+    /// What the job computes.
+    pub work: Work,
+    /// The document exactly as submitted.
+    pub input_json: String,
+    /// The document's `name`.
+    pub name: Option<String>,
+}
+
+/// `POST` of a job of `R`'s kind: `prepare` parses and validates the body against the server's
+/// limits (on the blocking pool) into a [`Submission`], which is stored and queued. Answers `202`
+/// with `Location`; with `?wait=true`, `200` with the finished job if it ends within the server's
+/// wait limit.
+pub(super) async fn create_job<R: JobResource>(
     state: &AppState,
-    kind: JobKind,
-    work: Work,
-    input_json: String,
-    name: Option<String>,
-    wait: bool,
-) -> Result<(std::sync::Arc<LiveJob>, bool), ApiError> {
-    let live = state.inner.jobs.submit(kind, work, input_json, name).await?;
-    let finished = wait && live.wait_terminal(state.limits().wait_timeout).await;
-    Ok((live, finished))
+    query: Result<Query<CreateParams>, QueryRejection>,
+    bytes: axum::body::Bytes,
+    prepare: impl FnOnce(&[u8], &Limits) -> Result<Submission, ApiError> + Send + 'static,
+) -> Result<Response, ApiError> {
+    let Query(params) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
+    let limits = state.limits().clone();
+    let Submission { work, input_json, name } = tokio::task::spawn_blocking(move || prepare(&bytes, &limits)).await??;
+    let live: std::sync::Arc<LiveJob> = state.inner.jobs.submit(R::KIND, work, input_json, name).await?;
+    let finished = params.wait && live.wait_terminal(state.limits().wait_timeout).await;
+    let resource = resource::<R>(state, live.id.clone()).await?;
+    job_response(if finished { StatusCode::OK } else { StatusCode::ACCEPTED }, &resource)
 }
 
 /// Start a fit.
@@ -269,21 +312,18 @@ pub async fn create_fit(
     query: Result<Query<CreateParams>, QueryRejection>,
     JsonBody(bytes): JsonBody,
 ) -> Result<Response, ApiError> {
-    let Query(params) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
-    let limits = state.limits().clone();
-    let (problem, case_json) = tokio::task::spawn_blocking(move || {
-        let (case, text) = parse_case(&bytes, |spec, problems| fit_caps(&limits, spec, problems))?;
-        Ok::<_, ApiError>((FitProblem::new(case).map_err(ApiError::Invalid)?, text))
+    create_job::<FitResource>(&state, query, bytes, |bytes, limits| {
+        let (case, input_json) = parse_case(bytes, |spec, problems| case_caps(limits, spec, "", problems))?;
+        let problem = FitProblem::new(case).map_err(ApiError::Invalid)?;
+        let name = problem.case.spec.name.clone();
+        let max_bytes = limits.max_response_bytes;
+        let work: Work = Box::new(move |progress| {
+            fit_work(&problem, progress)?
+                .within(max_bytes, "raise simulation.trajectory_interval_s or shorten max_time_s")
+        });
+        Ok(Submission { work, input_json, name })
     })
-    .await??;
-    let name = problem.case.spec.name.clone();
-    let max_bytes = state.limits().max_response_bytes;
-    let work: Work = Box::new(move |progress| {
-        fit_work(&problem, progress)?.within(max_bytes, "raise simulation.trajectory_interval_s or shorten max_time_s")
-    });
-    let (live, finished) = submit_job(&state, JobKind::Fit, work, case_json, name, params.wait).await?;
-    let resource = resource(&state, live.id.clone()).await?;
-    fit_response(if finished { StatusCode::OK } else { StatusCode::ACCEPTED }, &resource)
+    .await
 }
 
 /// List fits, newest first.
@@ -319,7 +359,7 @@ pub async fn list_fits(
     security((), ("bearer" = []))
 )]
 pub async fn get_fit(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
-    fit_response(StatusCode::OK, &resource(&state, id).await?)
+    get_job::<FitResource>(&state, id).await
 }
 
 /// Cancel a fit.
@@ -342,9 +382,7 @@ pub async fn get_fit(State(state): State<AppState>, Path(id): Path<String>) -> R
     security((), ("bearer" = []))
 )]
 pub async fn cancel_fit(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
-    let stopped = cancel_job(&state, JobKind::Fit, &id).await?;
-    let resource = resource(&state, id).await?;
-    fit_response(if stopped { StatusCode::OK } else { StatusCode::ACCEPTED }, &resource)
+    cancel_and_answer::<FitResource>(&state, id).await
 }
 
 /// Follow a fit's progress (server-sent events).
@@ -381,7 +419,12 @@ pub async fn fit_events(State(state): State<AppState>, Path(id): Path<String>) -
     security((), ("bearer" = []))
 )]
 pub async fn fit_case(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
-    Ok(json_response(StatusCode::OK, load(&state, JobKind::Fit, id).await?.input_json.into_bytes()))
+    submitted_document(&state, JobKind::Fit, id).await
+}
+
+/// The document a job of `kind` was submitted with, exactly as sent.
+pub(super) async fn submitted_document(state: &AppState, kind: JobKind, id: String) -> Result<Response, ApiError> {
+    Ok(json_response(StatusCode::OK, load(state, kind, id).await?.input_json.into_bytes()))
 }
 
 /// Liveness and readiness.
@@ -423,7 +466,10 @@ pub async fn healthz(State(state): State<AppState>) -> Response {
 /// `crashfit_fits_finished_total{status}` (this process), `crashfit_fit_evaluations_total` and
 /// `crashfit_fit_evaluations_per_second` (summed over running fits); for studies
 /// `crashfit_studies_queued`, `crashfit_studies_running`, `crashfit_studies_finished{status}`,
-/// `crashfit_studies_finished_total{status}` and `crashfit_study_runs_total`.
+/// `crashfit_studies_finished_total{status}` and `crashfit_study_runs_total`; for uncertainty runs
+/// `crashfit_uncertainties_queued`, `crashfit_uncertainties_running`,
+/// `crashfit_uncertainties_finished{status}`, `crashfit_uncertainties_finished_total{status}` and
+/// `crashfit_uncertainty_evaluations_total`.
 #[utoipa::path(
     get,
     path = "/metrics",

@@ -1,4 +1,4 @@
-//! Jobs — fits and studies — with admission into one bounded queue, one worker pool sized to the
+//! Jobs — fits, studies and uncertainty runs — with admission into one bounded queue, one worker pool sized to the
 //! cores, cancellation, live progress for `GET` and SSE, and a store write at every transition.
 //!
 //! Every accepted job holds an *admission* permit (workers + queue capacity in total) from
@@ -7,8 +7,9 @@
 //! span. Cancellation is a [`CancellationToken`] per job, a child of the server's shutdown token:
 //! the progress adapter answers `Break` once it fires, and the job returns what it has so far.
 //!
-//! What a job computes is a [`Work`] closure over the core's [`Progress`] trait; fits and
-//! studies differ only in that closure and in the [`JobKind`] stored with them.
+//! What a job computes is a [`Work`] closure over the service's [`ServiceProgress`] adapter (the
+//! core's [`Progress`] for fits and studies, [`ServiceProgress::report_uncertainty`] for an
+//! uncertainty run); the kinds differ only in that closure and in the [`JobKind`] stored with them.
 //!
 //! Each running job has its own rayon pool of `job_threads` threads (by default one per core),
 //! built when it starts and dropped when it ends. One pool shared by all jobs let a single job
@@ -36,6 +37,7 @@ use tracing::Instrument;
 
 use crate::fit::{Progress, Snapshot};
 use crate::store::{Finish, JobKind, JobStatus, Store};
+use crate::uncertainty::UncertaintySnapshot;
 
 use super::error::{cause_chain, ApiError};
 
@@ -99,7 +101,36 @@ pub enum JobFailure {
 }
 
 /// The computation of a job, run on a blocking thread with the service's progress adapter.
-pub type Work = Box<dyn FnOnce(&mut dyn Progress) -> Result<JobOutput, JobFailure> + Send>;
+pub type Work = Box<dyn FnOnce(&mut ServiceProgress<'_>) -> Result<JobOutput, JobFailure> + Send>;
+
+/// A job's latest progress: a fit's or a study's snapshot, or an uncertainty run's.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, utoipa::ToSchema)]
+#[serde(untagged)]
+pub enum JobProgress {
+    /// A fit's snapshot; a study's, whose `evaluations` counts finished runs.
+    Fit(Snapshot),
+    /// An uncertainty run's: its phase, evaluations, ensemble steps, acceptance and the latest
+    /// convergence check.
+    Uncertainty(UncertaintySnapshot),
+}
+
+impl JobProgress {
+    /// Evaluations (fits, uncertainty runs) or finished runs (studies) so far.
+    pub fn evaluations(&self) -> u64 {
+        match self {
+            JobProgress::Fit(s) => s.evaluations,
+            JobProgress::Uncertainty(s) => s.evaluations,
+        }
+    }
+
+    /// Wall time since the job's work started, s.
+    pub fn elapsed_s(&self) -> f64 {
+        match self {
+            JobProgress::Fit(s) => s.elapsed_s,
+            JobProgress::Uncertainty(s) => s.elapsed_s,
+        }
+    }
+}
 
 /// Serialise a job's result document; failing to is a server fault.
 pub fn result_json(value: &impl serde::Serialize) -> Result<String, JobFailure> {
@@ -112,7 +143,7 @@ pub struct LiveState {
     /// Current status.
     pub status: JobStatus,
     /// Latest progress snapshot.
-    pub progress: Option<Snapshot>,
+    pub progress: Option<JobProgress>,
     /// Bumped on every change; the SSE event id.
     pub seq: u64,
     /// Why the job failed or was interrupted.
@@ -144,13 +175,13 @@ impl LiveJob {
         self.state.subscribe()
     }
 
-    fn publish(&self, status: JobStatus, progress: Option<Snapshot>, detail: Option<String>) {
+    fn publish(&self, status: JobStatus, progress: Option<JobProgress>, detail: Option<String>) {
         if !self.ended.load(Ordering::SeqCst) {
             self.send(status, progress, detail);
         }
     }
 
-    fn send(&self, status: JobStatus, progress: Option<Snapshot>, detail: Option<String>) {
+    fn send(&self, status: JobStatus, progress: Option<JobProgress>, detail: Option<String>) {
         self.state.send_modify(|s| {
             s.status = status;
             if progress.is_some() {
@@ -202,6 +233,12 @@ fn metrics_of(kind: JobKind) -> JobMetrics {
             running: "crashfit_studies_running",
             finished_total: "crashfit_studies_finished_total",
             progress_total: "crashfit_study_runs_total",
+        },
+        JobKind::Uncertainty => JobMetrics {
+            queued: "crashfit_uncertainties_queued",
+            running: "crashfit_uncertainties_running",
+            finished_total: "crashfit_uncertainties_finished_total",
+            progress_total: "crashfit_uncertainty_evaluations_total",
         },
     }
 }
@@ -494,9 +531,9 @@ fn execute(store: &Store, live: &LiveJob, work: Work) -> (JobStatus, Option<Stri
 }
 
 /// The service's progress adapter: publishes every snapshot to watchers, persists one a second,
-/// counts evaluations (fits) or runs (studies) for `/metrics`, and answers `Break` once the job is
-/// cancelled.
-struct ServiceProgress<'a> {
+/// counts evaluations (fits, uncertainty runs) or runs (studies) for `/metrics`, and answers
+/// `Break` once the job is cancelled.
+pub struct ServiceProgress<'a> {
     live: &'a LiveJob,
     store: &'a Store,
     last_persist: Instant,
@@ -504,24 +541,42 @@ struct ServiceProgress<'a> {
     evaluations: u64,
 }
 
-impl Progress for ServiceProgress<'_> {
-    fn report(&mut self, snapshot: &Snapshot) -> ControlFlow<()> {
-        metrics::counter!(self.progress_total).increment(snapshot.evaluations.saturating_sub(self.evaluations));
-        self.evaluations = snapshot.evaluations;
-        self.live.publish(JobStatus::Running, Some(snapshot.clone()), None);
+impl ServiceProgress<'_> {
+    fn publish(&mut self, progress: JobProgress) -> ControlFlow<()> {
+        let evaluations = progress.evaluations();
+        metrics::counter!(self.progress_total).increment(evaluations.saturating_sub(self.evaluations));
+        self.evaluations = evaluations;
         if self.last_persist.elapsed() >= PERSIST_PROGRESS_EVERY {
             self.last_persist = Instant::now();
-            if let Ok(json) = serde_json::to_string(snapshot) {
+            if let Ok(json) = serde_json::to_string(&progress) {
                 if let Err(e) = self.store.save_progress(&self.live.id, &json) {
                     tracing::warn!(error = %cause_chain(&e), "cannot persist progress");
                 }
             }
         }
+        self.live.publish(JobStatus::Running, Some(progress), None);
         if self.live.cancel.is_cancelled() {
             ControlFlow::Break(())
         } else {
             ControlFlow::Continue(())
         }
+    }
+
+    /// An uncertainty run's snapshot, handled as [`Progress::report`] handles a fit's.
+    pub fn report_uncertainty(&mut self, snapshot: &UncertaintySnapshot) -> ControlFlow<()> {
+        self.publish(JobProgress::Uncertainty(snapshot.clone()))
+    }
+
+    /// The job's cancellation (a `DELETE` or the shutdown), for work that polls it from another
+    /// thread.
+    pub fn cancellation(&self) -> CancellationToken {
+        self.live.cancel.clone()
+    }
+}
+
+impl Progress for ServiceProgress<'_> {
+    fn report(&mut self, snapshot: &Snapshot) -> ControlFlow<()> {
+        self.publish(JobProgress::Fit(snapshot.clone()))
     }
 
     /// Polled before every evaluation: a `DELETE` or a shutdown stops the job at once, in

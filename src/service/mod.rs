@@ -1,8 +1,8 @@
 //! The HTTP service (`crashfit serve`): a thin axum shell over the core.
 //!
 //! [`app`] is the one constructor of the router, used by `crashfit serve` and by the tests
-//! (in-process with `tower::ServiceExt::oneshot`, and over a real socket on port 0). Fits and
-//! studies are jobs ([`jobs`], [`studies`]): persisted in the [`crate::store`], run on a worker
+//! (in-process with `tower::ServiceExt::oneshot`, and over a real socket on port 0). Fits,
+//! studies and uncertainty runs are jobs ([`jobs`], [`studies`], [`uncertainties`]): persisted in the [`crate::store`], run on a worker
 //! pool sized to the cores, followed over server-sent events ([`sse`]) and cancelled through the
 //! core's [`Progress`](crate::fit::Progress) adapter. Every error is one [`ApiError`] rendered as RFC 9457
 //! `application/problem+json`.
@@ -30,6 +30,7 @@ pub mod model;
 pub mod sse;
 pub mod studies;
 pub mod telemetry;
+pub mod uncertainties;
 pub mod web;
 
 use std::future::Future;
@@ -98,6 +99,10 @@ pub struct Limits {
     /// Longest a study runs; it then ends `done` with `stopped: time_limit` and the runs finished
     /// by then. Default 600 s.
     pub max_study_time: Duration,
+    /// Cap on an uncertainty run's `uncertainty.time_limit_s`, s (422 above). Default 300.
+    pub max_uncertainty_time_s: f64,
+    /// Cap on an uncertainty run's `uncertainty.max_evaluations` (422 above). Default 2,000,000.
+    pub max_uncertainty_evaluations: u64,
     /// Time a new connection (or a kept-alive one, from the first byte of its next request) has
     /// to deliver a complete request head. Default 10 s.
     pub header_read_timeout: Duration,
@@ -173,6 +178,8 @@ impl Default for Limits {
             max_study_runs: crate::study::DEFAULT_MAX_RUNS,
             max_study_refits: 100,
             max_study_time: Duration::from_secs(600),
+            max_uncertainty_time_s: 300.0,
+            max_uncertainty_evaluations: 2_000_000,
             header_read_timeout: conn::ConnLimits::default().header_read_timeout,
             keep_alive_timeout: conn::ConnLimits::default().keep_alive_timeout,
             body_read_timeout: Duration::from_secs(30),
@@ -341,13 +348,14 @@ drag-factor and segment-speed equations. JSON uses SI units with the unit in eve
         (name = "simulate", description = "Synchronous simulation of a case"),
         (name = "fits", description = "Fits as persisted jobs: create, follow, cancel, list"),
         (name = "studies", description = "Sensitivity studies as persisted jobs: create, follow, cancel, list, CSV, plot"),
+        (name = "uncertainties", description = "Calibrated posteriors over a fit as persisted jobs: create, follow, cancel, list, CSV, plot"),
         (name = "analysis", description = "The paper's drag-factor and segment-speed equations (synchronous)"),
         (name = "fixtures", description = "Example cases shipped with the server (the web page offers them)"),
         (name = "limits", description = "Valid ranges and defaults of a case's values (the web page's sliders)"),
         (name = "operations", description = "Health and metrics (never need the token)")
     ),
     modifiers(&BearerScheme),
-    paths(studies::study_csv),
+    paths(studies::study_csv, uncertainties::uncertainty_csv),
     components(schemas(Problem, crate::validate::FieldProblem, crate::store::JobStatus))
 )]
 struct ApiDoc;
@@ -382,6 +390,11 @@ fn routes(token: Option<Arc<str>>) -> (Router<AppState>, utoipa::openapi::OpenAp
         .routes(routes!(studies::study_events))
         .routes(routes!(studies::study_document))
         .routes(routes!(studies::study_plot))
+        .routes(routes!(uncertainties::create_uncertainty, uncertainties::list_uncertainties))
+        .routes(routes!(uncertainties::get_uncertainty, uncertainties::cancel_uncertainty))
+        .routes(routes!(uncertainties::uncertainty_events))
+        .routes(routes!(uncertainties::uncertainty_case))
+        .routes(routes!(uncertainties::uncertainty_plot))
         .routes(routes!(analysis::drag_factor))
         .routes(routes!(analysis::segment_speeds))
         .routes(routes!(web::list_fixtures))

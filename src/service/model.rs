@@ -1,13 +1,12 @@
-//! Response bodies of the job resources (fits and studies).
+//! Response bodies of the job resources (fits, studies and uncertainty runs).
 
 use serde::{Deserialize, Serialize};
 use serde_json::value::RawValue;
 use utoipa::{IntoParams, ToSchema};
 
-use crate::fit::Snapshot;
-use crate::store::{JobRecord, JobStatus, JobSummaryRecord};
+use crate::store::{JobKind, JobRecord, JobStatus, JobSummaryRecord};
 
-use super::jobs::LiveState;
+use super::jobs::{JobProgress, LiveState};
 
 /// The state every job resource (fit or study) carries.
 #[derive(Clone, Debug, Serialize, ToSchema)]
@@ -25,8 +24,9 @@ pub struct JobState {
     pub started_at: Option<String>,
     /// When it reached a terminal status, RFC 3339 UTC.
     pub finished_at: Option<String>,
-    /// Latest progress snapshot (null before the first one).
-    #[schema(value_type = Option<Snapshot>)]
+    /// Latest progress snapshot (null before the first one): a fit's or a study's `Snapshot`, an
+    /// uncertainty run's `UncertaintySnapshot`.
+    #[schema(value_type = Option<JobProgress>)]
     pub progress: Option<Box<RawValue>>,
     /// Why the job failed or was interrupted.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -164,6 +164,102 @@ impl StudyLinks {
     }
 }
 
+/// An uncertainty run: its status, latest progress and, once it has one, its report.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct UncertaintyResource {
+    /// Status, progress (the sampler's phase, evaluations, steps, acceptance and latest
+    /// convergence check) and timestamps.
+    #[serde(flatten)]
+    pub job: JobState,
+    /// The `crashfit.uncertainty/1` report, the same as `crashfit uncertainty` prints: present
+    /// for `done` and `cancelled` runs, and for runs interrupted by a graceful shutdown (the draws
+    /// made before it; `stopped` says why it ended and `diagnostics.met` whether to rely on it).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<crate::uncertainty::UncertaintyReport>)]
+    pub result: Option<Box<RawValue>>,
+    /// Related resources.
+    pub links: UncertaintyLinks,
+}
+
+/// Where to find an uncertainty run's related resources.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct UncertaintyLinks {
+    /// This resource.
+    #[serde(rename = "self")]
+    pub this: String,
+    /// Its server-sent event stream.
+    pub events: String,
+    /// The case exactly as submitted.
+    pub case: String,
+    /// The thinned sample table as CSV (once there is a result).
+    pub csv: String,
+    /// The histograms and the speed–speed scatter as SVG (once there is a result).
+    pub plot: String,
+}
+
+impl UncertaintyLinks {
+    /// The links of uncertainty run `id`.
+    pub fn of(id: &str) -> Self {
+        Self {
+            this: format!("/v1/uncertainties/{id}"),
+            events: format!("/v1/uncertainties/{id}/events"),
+            case: format!("/v1/uncertainties/{id}/case"),
+            csv: format!("/v1/uncertainties/{id}.csv"),
+            plot: format!("/v1/uncertainties/{id}/plot.svg"),
+        }
+    }
+}
+
+/// A job resource: which kind of job it shows, and how a stored row becomes it.
+pub trait JobResource: Serialize + Send + Sized {
+    /// The kind of job.
+    const KIND: JobKind;
+
+    /// The resource of a stored job and, when this process runs it, its live state.
+    fn of(record: JobRecord, live: Option<&LiveState>) -> Self;
+
+    /// Its URL (`Location` of a `202`).
+    fn location(&self) -> &str;
+}
+
+impl JobResource for FitResource {
+    const KIND: JobKind = JobKind::Fit;
+
+    fn of(record: JobRecord, live: Option<&LiveState>) -> Self {
+        Self::new(record, live)
+    }
+
+    fn location(&self) -> &str {
+        &self.links.this
+    }
+}
+
+impl JobResource for StudyResource {
+    const KIND: JobKind = JobKind::Study;
+
+    fn of(record: JobRecord, live: Option<&LiveState>) -> Self {
+        Self::new(record, live)
+    }
+
+    fn location(&self) -> &str {
+        &self.links.this
+    }
+}
+
+impl JobResource for UncertaintyResource {
+    const KIND: JobKind = JobKind::Uncertainty;
+
+    fn of(record: JobRecord, live: Option<&LiveState>) -> Self {
+        let links = UncertaintyLinks::of(&record.id);
+        let (job, result) = JobState::new(record, live);
+        Self { job, result, links }
+    }
+
+    fn location(&self) -> &str {
+        &self.links.this
+    }
+}
+
 /// The fields of one job in a list.
 #[derive(Clone, Debug, Serialize, ToSchema)]
 pub struct JobSummary {
@@ -228,6 +324,31 @@ impl From<JobSummaryRecord> for StudySummary {
     }
 }
 
+/// One uncertainty run in a list.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct UncertaintySummary {
+    /// The run's id, status and times (`error_percent` is its best point's).
+    #[serde(flatten)]
+    pub job: JobSummary,
+    /// Related resources.
+    pub links: UncertaintyLinks,
+}
+
+impl From<JobSummaryRecord> for UncertaintySummary {
+    fn from(r: JobSummaryRecord) -> Self {
+        Self { links: UncertaintyLinks::of(&r.id), job: r.into() }
+    }
+}
+
+/// A page of uncertainty runs, newest first.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct UncertaintyList {
+    /// The runs on this page.
+    pub items: Vec<UncertaintySummary>,
+    /// Pass as `cursor` to get the next (older) page; null on the last page.
+    pub next_cursor: Option<String>,
+}
+
 /// A page of fits, newest first.
 #[derive(Clone, Debug, Serialize, ToSchema)]
 pub struct FitList {
@@ -246,7 +367,7 @@ pub struct StudyList {
     pub next_cursor: Option<String>,
 }
 
-/// Query of `GET /v1/fits` and `GET /v1/studies`.
+/// Query of `GET /v1/fits`, `GET /v1/studies` and `GET /v1/uncertainties`.
 #[derive(Clone, Debug, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
@@ -257,26 +378,27 @@ pub struct ListParams {
     pub cursor: Option<String>,
 }
 
-/// Query of `POST /v1/fits`.
+/// Query of `POST /v1/fits`, `POST /v1/studies` and `POST /v1/uncertainties`.
 #[derive(Clone, Debug, Default, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
 pub struct CreateParams {
-    /// Answer with the finished fit (200) if it ends within the server's wait limit (default
+    /// Answer with the finished job (200) if it ends within the server's wait limit (default
     /// 30 s); otherwise the usual 202. Default false.
     #[serde(default)]
     pub wait: bool,
 }
 
-/// The payload of every job event (`snapshot`, `progress`, `done`) of a fit or a study.
+/// The payload of every job event (`snapshot`, `progress`, `done`) of a fit, a study or an
+/// uncertainty run.
 #[derive(Clone, Debug, Serialize, ToSchema)]
 pub struct JobEvent {
     /// Job id.
     pub id: String,
     /// Lifecycle status.
     pub status: JobStatus,
-    /// Latest progress snapshot.
-    #[schema(value_type = Option<Snapshot>)]
+    /// Latest progress snapshot (as the job resource's `progress`).
+    #[schema(value_type = Option<JobProgress>)]
     pub progress: Option<Box<RawValue>>,
     /// Why the job failed or was interrupted.
     #[serde(skip_serializing_if = "Option::is_none")]

@@ -24,8 +24,8 @@ use super::body::{parse_checked, JsonBody};
 use super::error::responses::{BodyProblems, JobProblems, ListProblems, QueueProblems};
 use super::error::{ApiError, Problem};
 use super::handlers::{
-    cancel_job, fit_time_cap, job_events, job_response, json_response, list_page, load, load_with_live,
-    simulation_caps, submit_job, typed_response,
+    cancel_and_answer, case_caps, create_job, fit_time_cap, get_job, job_events, list_page, load, submitted_document,
+    typed_response, Submission,
 };
 use super::jobs::{result_json, JobFailure, JobOutput, Work};
 use super::model::{CreateParams, JobEvent, ListParams, StudyList, StudyResource};
@@ -43,23 +43,20 @@ impl Limits {
     }
 }
 
-/// The server's caps on a study beyond its size: its base case's simulation time, and the
-/// wall-clock limit and budget of each refit of an evidence-uncertainty study.
+/// The server's caps on a study beyond its size: those on its base case (its simulation time and
+/// fit block, which an evidence-uncertainty study's refits use unless it sets its own), and the
+/// wall-clock limit and budget it sets for each refit.
 fn study_caps(limits: &Limits, spec: &StudySpec, problems: &mut Problems) {
-    simulation_caps(limits, &spec.case, "/case", problems);
+    case_caps(limits, &spec.case, "/case", problems);
     let Some(e) = &spec.evidence_uncertainty else { return };
-    match (e.time_limit_s, &spec.case.fit) {
-        (Some(t), _) => fit_time_cap(limits, t, "/evidence_uncertainty/time_limit_s", problems),
-        (None, Some(fit)) => fit_time_cap(limits, fit.time_limit_s, "/case/fit/time_limit_s", problems),
-        (None, None) => {}
+    if let Some(t) = e.time_limit_s {
+        fit_time_cap(limits, t, "/evidence_uncertainty/time_limit_s", problems);
     }
-    let budget = match (e.max_evaluations, &spec.case.fit) {
-        (Some(n), _) => Some((n, "/evidence_uncertainty/max_evaluations")),
-        (None, Some(fit)) => Some((fit.max_evaluations, "/case/fit/max_evaluations")),
-        (None, None) => None,
-    };
-    if let Some((n, pointer)) = budget.filter(|(n, _)| *n > limits.max_fit_evaluations) {
-        problems.push(pointer, format!("{n} exceeds this server's cap of {}", limits.max_fit_evaluations));
+    if let Some(n) = e.max_evaluations.filter(|n| *n > limits.max_fit_evaluations) {
+        problems.push(
+            "/evidence_uncertainty/max_evaluations",
+            format!("{n} exceeds this server's cap of {}", limits.max_fit_evaluations),
+        );
     }
 }
 
@@ -120,15 +117,6 @@ fn study_work(study: &Study, time_cap: Duration, progress: &mut dyn Progress) ->
     })
 }
 
-async fn resource(state: &AppState, id: String) -> Result<StudyResource, ApiError> {
-    let (record, live) = load_with_live(state, JobKind::Study, id).await?;
-    Ok(StudyResource::new(record, live.as_ref()))
-}
-
-fn study_response(status: StatusCode, resource: &StudyResource) -> Result<Response, ApiError> {
-    job_response(status, resource, &resource.links.this)
-}
-
 /// Start a study.
 ///
 /// Validates the `crashfit.study/1` document (its base case included, every problem named by its
@@ -159,24 +147,19 @@ pub async fn create_study(
     query: Result<Query<CreateParams>, QueryRejection>,
     JsonBody(bytes): JsonBody,
 ) -> Result<Response, ApiError> {
-    let Query(params) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
-    let limits = state.limits().clone();
-    let (study, text) = tokio::task::spawn_blocking(move || {
-        parse_checked(&bytes, |spec: StudySpec, problems| {
-            study_caps(&limits, &spec, problems);
+    create_job::<StudyResource>(&state, query, bytes, |bytes, limits| {
+        let (study, input_json) = parse_checked(bytes, |spec: StudySpec, problems| {
+            study_caps(limits, &spec, problems);
             Study::new(spec, &limits.study_limits())
-        })
+        })?;
+        let name = study.spec.name.clone();
+        let (time_cap, max_bytes) = (limits.max_study_time, limits.max_response_bytes);
+        let work: Work = Box::new(move |progress| {
+            study_work(&study, time_cap, progress)?.within(max_bytes, "ask for fewer runs or outputs")
+        });
+        Ok(Submission { work, input_json, name })
     })
-    .await??;
-    let name = study.spec.name.clone();
-    let time_cap = state.limits().max_study_time;
-    let max_bytes = state.limits().max_response_bytes;
-    let work: Work = Box::new(move |progress| {
-        study_work(&study, time_cap, progress)?.within(max_bytes, "ask for fewer runs or outputs")
-    });
-    let (live, finished) = submit_job(&state, JobKind::Study, work, text, name, params.wait).await?;
-    let resource = resource(&state, live.id.clone()).await?;
-    study_response(if finished { StatusCode::OK } else { StatusCode::ACCEPTED }, &resource)
+    .await
 }
 
 /// List studies, newest first.
@@ -216,9 +199,9 @@ pub async fn list_studies(
 )]
 pub async fn get_study(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
     if let Some(id) = id.strip_suffix(".csv") {
-        return artifact(&state, id.to_string(), CSV, "table", |r| r.result_csv).await;
+        return artifact(&state, JobKind::Study, id.to_string(), CSV, "table", |r| r.result_csv).await;
     }
-    study_response(StatusCode::OK, &resource(&state, id).await?)
+    get_job::<StudyResource>(&state, id).await
 }
 
 /// A study's result table as CSV.
@@ -260,28 +243,30 @@ pub async fn study_csv() {
     security((), ("bearer" = []))
 )]
 pub async fn study_plot(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
-    artifact(&state, id, SVG, "plot", |r| r.result_svg).await
+    artifact(&state, JobKind::Study, id, SVG, "plot", |r| r.result_svg).await
 }
 
-/// A rendered part of a study's result: 409 while it runs, 404 when it ended without one.
-async fn artifact(
+/// A rendered part of a job's result (a study's or an uncertainty run's table or plot): 409
+/// while it runs, 404 when it ended without one.
+pub(super) async fn artifact(
     state: &AppState,
+    kind: JobKind,
     id: String,
     content_type: &'static str,
     what: &str,
     pick: impl FnOnce(JobRecord) -> Option<String>,
 ) -> Result<Response, ApiError> {
-    let record = load(state, JobKind::Study, id).await?;
+    let record = load(state, kind, id).await?;
     if !record.status.is_terminal() {
         return Err(ApiError::Conflict(format!(
-            "study {} is {}; its {what} is there once it ends",
+            "{kind} {} is {}; its {what} is there once it ends",
             record.id, record.status
         )));
     }
     let (id, status) = (record.id.clone(), record.status);
     match pick(record) {
         Some(body) => Ok(typed_response(StatusCode::OK, content_type, body.into_bytes())),
-        None => Err(ApiError::NotFound(format!("study {id} ended ({status}) without a {what}"))),
+        None => Err(ApiError::NotFound(format!("{kind} {id} ended ({status}) without a {what}"))),
     }
 }
 
@@ -305,9 +290,7 @@ async fn artifact(
     security((), ("bearer" = []))
 )]
 pub async fn cancel_study(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
-    let stopped = cancel_job(&state, JobKind::Study, &id).await?;
-    let resource = resource(&state, id).await?;
-    study_response(if stopped { StatusCode::OK } else { StatusCode::ACCEPTED }, &resource)
+    cancel_and_answer::<StudyResource>(&state, id).await
 }
 
 /// Follow a study's progress (server-sent events).
@@ -344,5 +327,5 @@ pub async fn study_events(State(state): State<AppState>, Path(id): Path<String>)
     security((), ("bearer" = []))
 )]
 pub async fn study_document(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
-    Ok(json_response(StatusCode::OK, load(&state, JobKind::Study, id).await?.input_json.into_bytes()))
+    submitted_document(&state, JobKind::Study, id).await
 }

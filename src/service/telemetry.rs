@@ -101,7 +101,12 @@ pub async fn render(state: &AppState) -> Result<String, ApiError> {
     let Some(handle) = prometheus() else {
         return Ok("# another metrics recorder is installed in this process\n".into());
     };
-    for (kind, gauge) in [(JobKind::Fit, "crashfit_fits_finished"), (JobKind::Study, "crashfit_studies_finished")] {
+    let finished = [
+        (JobKind::Fit, "crashfit_fits_finished"),
+        (JobKind::Study, "crashfit_studies_finished"),
+        (JobKind::Uncertainty, "crashfit_uncertainties_finished"),
+    ];
+    for (kind, gauge) in finished {
         let store = state.inner.store.clone();
         let counts = tokio::task::spawn_blocking(move || store.count_by_status(kind)).await??;
         for status in JobStatus::ALL.into_iter().filter(|s| s.is_terminal()) {
@@ -115,8 +120,8 @@ pub async fn render(state: &AppState) -> Result<String, ApiError> {
         .live_states(JobKind::Fit)
         .iter()
         .filter_map(|s| s.progress.as_ref())
-        .filter(|p| p.elapsed_s > 0.0)
-        .map(|p| p.evaluations as f64 / p.elapsed_s)
+        .filter(|p| p.elapsed_s() > 0.0)
+        .map(|p| p.evaluations() as f64 / p.elapsed_s())
         .fold(0.0, |a, b| a + b); // not `sum`, which gives −0 for no fits
     metrics::gauge!("crashfit_fit_evaluations_per_second").set(rate);
     handle.run_upkeep();

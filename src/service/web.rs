@@ -42,6 +42,11 @@ const ASSETS: &[Asset] = &[
         content_type: "text/javascript; charset=utf-8",
         body: include_str!("../../web/units.js"),
     },
+    Asset {
+        name: "uncertainty.js",
+        content_type: "text/javascript; charset=utf-8",
+        body: include_str!("../../web/uncertainty.js"),
+    },
     Asset { name: "style.css", content_type: "text/css; charset=utf-8", body: include_str!("../../web/style.css") },
 ];
 

@@ -9,7 +9,8 @@
 //!
 //! Schema history (`PRAGMA user_version`): 1 had one table `fits`; 2 renames it `jobs`, adds the
 //! `kind` column (existing rows become fits) and a study's rendered `result_csv` and `result_svg`,
-//! so a data directory written by an older crashfit opens unchanged.
+//! so a data directory written by an older crashfit opens unchanged; 3 widens the `kind` check to
+//! uncertainty runs (SQLite cannot alter a check, so the table is rebuilt with its rows and `seq`s).
 //!
 //! One server at a time: [`Store::open`] takes an exclusive advisory lock on
 //! `<data_dir>/crashfit.lock` (holding the owner's pid) for as long as the store is open, so a
@@ -41,7 +42,7 @@ const APPLICATION_ID: i64 = 0x6372_6674;
 const SQLITE_HEADER: &[u8; 16] = b"SQLite format 3\0";
 
 /// Schema version written to `PRAGMA user_version`.
-const SCHEMA_VERSION: i64 = 2;
+const SCHEMA_VERSION: i64 = 3;
 
 /// What a job computes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -50,6 +51,8 @@ pub enum JobKind {
     Fit,
     /// A sensitivity study (`crashfit.study_result/1`, its CSV table and SVG plot).
     Study,
+    /// A posterior over a fit (`crashfit.uncertainty/1`, its sample table as CSV and its SVG plot).
+    Uncertainty,
 }
 
 impl JobKind {
@@ -58,6 +61,7 @@ impl JobKind {
         match self {
             JobKind::Fit => "fit",
             JobKind::Study => "study",
+            JobKind::Uncertainty => "uncertainty",
         }
     }
 }
@@ -620,6 +624,37 @@ const MIGRATIONS: [&str; SCHEMA_VERSION as usize] = [
      CREATE INDEX IF NOT EXISTS jobs_kind_seq ON jobs (kind, seq);
      PRAGMA user_version = 2;
      COMMIT;",
+    // Uncertainty runs join the table: the `kind` check is widened by rebuilding it, every row
+    // and sequence number kept.
+    "BEGIN;
+     CREATE TABLE jobs_v3 (
+         seq           INTEGER PRIMARY KEY AUTOINCREMENT,
+         id            TEXT NOT NULL UNIQUE,
+         status        TEXT NOT NULL CHECK (status IN
+                           ('queued', 'running', 'done', 'cancelled', 'failed', 'interrupted')),
+         name          TEXT,
+         input_json    TEXT NOT NULL,
+         progress_json TEXT,
+         result_json   TEXT,
+         detail        TEXT,
+         error_percent REAL,
+         created_at    TEXT NOT NULL,
+         started_at    TEXT,
+         finished_at   TEXT,
+         kind          TEXT NOT NULL DEFAULT 'fit' CHECK (kind IN ('fit', 'study', 'uncertainty')),
+         result_csv    TEXT,
+         result_svg    TEXT
+     );
+     INSERT INTO jobs_v3 (seq, id, status, name, input_json, progress_json, result_json, detail, error_percent,
+                          created_at, started_at, finished_at, kind, result_csv, result_svg)
+         SELECT seq, id, status, name, input_json, progress_json, result_json, detail, error_percent,
+                created_at, started_at, finished_at, kind, result_csv, result_svg FROM jobs;
+     DROP TABLE jobs;
+     ALTER TABLE jobs_v3 RENAME TO jobs;
+     CREATE INDEX IF NOT EXISTS jobs_status ON jobs (status);
+     CREATE INDEX IF NOT EXISTS jobs_kind_seq ON jobs (kind, seq);
+     PRAGMA user_version = 3;
+     COMMIT;",
 ];
 
 fn migrate(conn: &Connection) -> Result<(), StoreError> {
@@ -665,6 +700,39 @@ mod tests {
         // Opening again leaves the migrated schema alone.
         let (store, _) = Store::open(&dir).unwrap();
         assert!(store.get(JobKind::Fit, "old").unwrap().is_some());
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_version_2_data_dir_keeps_its_jobs_and_sequence_and_takes_uncertainty_runs() {
+        let dir = std::env::temp_dir().join(format!("crashfit-store-v2-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        {
+            // What crashfit wrote before uncertainty runs were jobs: schema 2, a fit and a study.
+            let conn = Connection::open(dir.join(DATABASE_FILE)).unwrap();
+            conn.execute_batch(MIGRATIONS[0]).unwrap();
+            conn.execute_batch(MIGRATIONS[1]).unwrap();
+            conn.execute(
+                "INSERT INTO jobs (kind, id, status, input_json, result_csv, created_at)
+                 VALUES ('fit', 'f', 'done', '{}', NULL, 't0'), ('study', 's', 'done', '{}', 'a,b', 't1')",
+                [],
+            )
+            .unwrap();
+            let refused = conn.execute(
+                "INSERT INTO jobs (kind, id, status, input_json, created_at) VALUES ('uncertainty', 'u', 'queued', '{}', 't')",
+                [],
+            );
+            assert!(refused.is_err(), "schema 2 refuses the new kind");
+        }
+        let (store, _) = Store::open(&dir).unwrap();
+        assert_eq!(store.get(JobKind::Study, "s").unwrap().unwrap().result_csv.as_deref(), Some("a,b"));
+        assert!(store.get(JobKind::Fit, "f").unwrap().is_some());
+        let seq = store.insert_queued(JobKind::Uncertainty, "u", None, "{}").unwrap();
+        assert_eq!(seq, 3, "sequence numbers continue after the kept rows");
+        assert!(store.get(JobKind::Fit, "u").unwrap().is_none(), "an uncertainty run is not a fit");
+        assert_eq!(store.list(JobKind::Uncertainty, 10, None).unwrap().len(), 1);
         drop(store);
         let _ = std::fs::remove_dir_all(&dir);
     }

@@ -13,6 +13,7 @@
 pub mod calibration;
 pub mod diagnostics;
 pub mod ensemble;
+pub mod plot;
 pub mod posterior;
 pub mod prior;
 pub mod report;
@@ -39,7 +40,7 @@ pub use crate::document::{DistributionName, UncertainInputSpec};
 pub use ensemble::{Chains, Ensemble};
 pub use posterior::Posterior;
 pub use prior::Prior;
-pub use report::{Diagnostics, ParamSummary, SampleTable, UncertaintyReport, UNCERTAINTY_FORMAT};
+pub use report::{Diagnostics, ParamSummary, RestDraw, SampleTable, UncertaintyReport, UNCERTAINTY_FORMAT};
 
 /// Seed used when neither `uncertainty.seed` nor `fit.seed` is given.
 pub const DEFAULT_SEED: u64 = 1;
@@ -126,6 +127,30 @@ pub struct UncertaintySnapshot {
     /// The fit's snapshot, during the fit.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub fit: Option<Snapshot>,
+    /// The largest split R̂ at the latest convergence check (every [`CHECK_EVERY`] steps from
+    /// [`MIN_STEPS`]); absent before the first.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_rhat: Option<f64>,
+    /// The smallest effective sample size at the latest convergence check; absent before the first.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub smallest_ess: Option<f64>,
+}
+
+/// The fit phase's progress: forwards the fit's snapshots, and is polled before every evaluation
+/// so that a cancel stops the fit at once rather than at its next snapshot.
+struct FitPhase<'a, F> {
+    forward: F,
+    cancel: &'a AtomicBool,
+}
+
+impl<F: FnMut(&Snapshot) -> ControlFlow<()> + Send> crate::fit::Progress for FitPhase<'_, F> {
+    fn report(&mut self, snapshot: &Snapshot) -> ControlFlow<()> {
+        (self.forward)(snapshot)
+    }
+
+    fn cancel_requested(&self) -> bool {
+        self.cancel.load(Ordering::Relaxed)
+    }
 }
 
 /// Why an uncertainty run could not run.
@@ -350,7 +375,7 @@ impl UncertaintyProblem {
         settings.time_limit_s = settings.time_limit_s.min(FIT_SHARE * time_limit_s);
         settings.max_evaluations =
             settings.max_evaluations.min((FIT_SHARE * self.spec.max_evaluations as f64) as u64).max(10);
-        let mut fit_progress = |s: &Snapshot| {
+        let forward = |s: &Snapshot| {
             if cancel.load(Ordering::Relaxed) {
                 return ControlFlow::Break(());
             }
@@ -361,9 +386,14 @@ impl UncertaintyProblem {
                 acceptance_rate: 0.0,
                 elapsed_s: started.elapsed().as_secs_f64(),
                 fit: Some(s.clone()),
+                max_rhat: None,
+                smallest_ess: None,
             })
         };
-        let best = self.fit.run_with(&settings, &mut fit_progress)?;
+        let best = self.fit.run_with(&settings, &mut FitPhase { forward, cancel })?;
+        // Once cancelled, no phase below evaluates another point: each returns what it has, and
+        // the sampling loop stops before its first step.
+        let cancelled = || cancel.load(Ordering::Relaxed);
         let fit_evaluations = best.evaluations;
 
         // 2. Starting points: the best point and the basins of comparable density.
@@ -389,8 +419,10 @@ impl UncertaintyProblem {
             .map(|p| p.max - p.min)
             .chain(self.inputs.iter().map(|i| i.prior.spread()))
             .collect();
-        let (steps, scan_evaluations) = start_scales(&posterior, &best_theta, best_log_density, &widths);
-        let (laplace, laplace_evaluations) = laplace_factor(&posterior, &best_theta, best_log_density, &steps, &widths);
+        let density = |x: &[f64]| posterior.log_density(x);
+        let (steps, scan_evaluations) = start_scales(&density, &best_theta, best_log_density, &widths, &cancelled);
+        let (laplace, laplace_evaluations) =
+            laplace_factor(&density, &best_theta, best_log_density, &steps, &widths, &cancelled);
         let scales: Vec<f64> = (0..dim).map(|i| laplace.row(i).norm()).collect();
         let draw = |k: usize, round: u64, shrink: f64| -> Vec<f64> {
             let anchor = &anchors[k % anchors.len()];
@@ -410,20 +442,23 @@ impl UncertaintyProblem {
                 .collect()
         };
         let mut start: Vec<Vec<f64>> = (0..walkers).map(|k| draw(k, 0, 1.0)).collect();
-        let mut start_density: Vec<f64> = {
+        // `None`: not evaluated, because the run was cancelled.
+        let evaluate = |x: &[f64]| (!cancelled()).then(|| posterior.log_density(x));
+        let first: Vec<Option<f64>> = {
             use rayon::prelude::*;
-            start.par_iter().map(|x| posterior.log_density(x)).collect()
+            start.par_iter().map(|x| evaluate(x)).collect()
         };
-        let mut start_evaluations = walkers as u64;
+        let mut start_evaluations = first.iter().flatten().count() as u64;
+        let mut start_density: Vec<f64> = first.into_iter().map(|lp| lp.unwrap_or(f64::NEG_INFINITY)).collect();
         // A start the posterior excludes (not at rest, separating) is redrawn closer to its anchor,
         // and at last put on the anchor itself.
         for round in 1..=START_REDRAWS {
             let shrink = 0.5f64.powi(round as i32);
             let redraw: Vec<usize> = (0..walkers).filter(|&k| !start_density[k].is_finite()).collect();
-            if redraw.is_empty() {
+            if redraw.is_empty() || cancelled() {
                 break;
             }
-            let fresh: Vec<(Vec<f64>, f64)> = {
+            let fresh: Vec<(Vec<f64>, Option<f64>)> = {
                 use rayon::prelude::*;
                 redraw
                     .par_iter()
@@ -433,15 +468,15 @@ impl UncertaintyProblem {
                         } else {
                             draw(k, round, shrink)
                         };
-                        let lp = posterior.log_density(&x);
+                        let lp = evaluate(&x);
                         (x, lp)
                     })
                     .collect()
             };
-            start_evaluations += redraw.len() as u64;
+            start_evaluations += fresh.iter().filter(|(_, lp)| lp.is_some()).count() as u64;
             for (&k, (x, lp)) in redraw.iter().zip(fresh) {
                 start[k] = x;
-                start_density[k] = lp;
+                start_density[k] = lp.unwrap_or(f64::NEG_INFINITY);
             }
         }
         let mut evaluations =
@@ -463,6 +498,9 @@ impl UncertaintyProblem {
             }
             evaluations += ensemble.step(&log_density);
             let steps = ensemble.chains.steps() - 1;
+            let checked =
+                (steps >= MIN_STEPS && steps.is_multiple_of(CHECK_EVERY)).then(|| report::diagnose(&ensemble.chains));
+            let latest: &Option<Diagnostics> = if checked.is_some() { &checked } else { &diagnostics };
             let snapshot = UncertaintySnapshot {
                 phase: Phase::Sampling,
                 evaluations,
@@ -470,17 +508,19 @@ impl UncertaintyProblem {
                 acceptance_rate: ensemble.chains.acceptance_rate(),
                 elapsed_s: started.elapsed().as_secs_f64(),
                 fit: None,
+                max_rhat: latest.as_ref().map(|d| d.max_rhat),
+                smallest_ess: latest.as_ref().map(|d| d.smallest_ess),
             };
-            if progress(&snapshot).is_break() {
-                break SamplingStopped::Cancelled;
-            }
-            if steps >= MIN_STEPS && steps.is_multiple_of(CHECK_EVERY) {
-                let d = report::diagnose(&ensemble.chains);
+            if let Some(d) = checked {
                 let met = d.met;
                 diagnostics = Some(d);
                 if met {
+                    let _ = progress(&snapshot);
                     break SamplingStopped::Converged;
                 }
+            }
+            if progress(&snapshot).is_break() {
+                break SamplingStopped::Cancelled;
             }
         };
         let chains = ensemble.chains;
@@ -494,7 +534,7 @@ impl UncertaintyProblem {
             .into_iter()
             .filter(|r| r.z > 3.0)
             .collect();
-        let report = report::build(report::Parts {
+        let mut report = report::build(report::Parts {
             problem: self,
             posterior: &posterior,
             chains: &chains,
@@ -508,6 +548,9 @@ impl UncertaintyProblem {
             fit_evaluations,
             elapsed_s,
         });
+        if !cancelled() {
+            report.rest_draws = report::rest_draws(&posterior, &report.samples, &self.fit.case.settings);
+        }
         let _ = progress(&UncertaintySnapshot {
             phase: Phase::Done,
             evaluations,
@@ -515,6 +558,8 @@ impl UncertaintyProblem {
             acceptance_rate: chains.acceptance_rate(),
             elapsed_s,
             fit: None,
+            max_rhat: Some(report.diagnostics.max_rhat),
+            smallest_ess: Some(report.diagnostics.smallest_ess),
         });
         Ok(report)
     }
@@ -524,7 +569,14 @@ impl UncertaintyProblem {
 /// fallen by ½ on the worse side (a conditional standard deviation), found by doubling from
 /// [`START_BALL`] of its width for at most [`SCAN_DOUBLINGS`]; and the evaluations spent. These are
 /// the finite-difference steps of the Laplace covariance ([`laplace_factor`]).
-fn start_scales(posterior: &Posterior<'_>, best: &[f64], best_log_density: f64, widths: &[f64]) -> (Vec<f64>, u64) {
+/// Once `cancelled()` holds, no further point is evaluated and the steps reached are returned.
+fn start_scales(
+    log_density: &(impl Fn(&[f64]) -> f64 + Sync),
+    best: &[f64],
+    best_log_density: f64,
+    widths: &[f64],
+    cancelled: &(impl Fn() -> bool + Sync),
+) -> (Vec<f64>, u64) {
     use rayon::prelude::*;
     let scans: Vec<(f64, u64)> = (0..best.len())
         .into_par_iter()
@@ -535,13 +587,16 @@ fn start_scales(posterior: &Posterior<'_>, best: &[f64], best_log_density: f64, 
                 return (h, evaluations);
             }
             for _ in 0..SCAN_DOUBLINGS {
+                if cancelled() {
+                    break;
+                }
                 let drop = [-1.0, 1.0]
                     .iter()
                     .map(|side| {
                         let mut x = best.to_vec();
                         x[i] += side * 2.0 * h;
                         evaluations += 1;
-                        best_log_density - posterior.log_density(&x)
+                        best_log_density - log_density(&x)
                     })
                     .fold(f64::NEG_INFINITY, f64::max);
                 if drop.is_nan() || drop >= 0.5 {
@@ -570,13 +625,14 @@ fn reflect(x: f64, lo: f64, hi: f64) -> f64 {
 /// point of the least-squares fit is not the posterior's mode) are taken by magnitude, and every
 /// eigenvalue is floored at [`LAPLACE_EIGEN_FLOOR`] of the largest and at the curvature of a
 /// standard deviation of a quarter of the coordinate's width. Returns L and the evaluations spent
-/// (2·d²).
+/// (2·d²). Once `cancelled()` holds no further point is evaluated (and the factor is of no use).
 fn laplace_factor(
-    posterior: &Posterior<'_>,
+    log_density: &(impl Fn(&[f64]) -> f64 + Sync),
     best: &[f64],
     best_log_density: f64,
     steps: &[f64],
     widths: &[f64],
+    cancelled: &(impl Fn() -> bool + Sync),
 ) -> (nalgebra::DMatrix<f64>, u64) {
     use nalgebra::{DMatrix, SymmetricEigen};
     use rayon::prelude::*;
@@ -599,17 +655,21 @@ fn laplace_factor(
             }
         }
     }
-    let values: Vec<f64> = points
+    let evaluated: Vec<Option<f64>> = points
         .par_iter()
         .map(|moves| {
-            let mut x = best.to_vec();
-            for &(i, h) in moves {
-                x[i] += h;
-            }
-            posterior.log_density(&x)
+            (!cancelled()).then(|| {
+                let mut x = best.to_vec();
+                for &(i, h) in moves {
+                    x[i] += h;
+                }
+                log_density(&x)
+            })
         })
         .collect();
-    let evaluations = values.len() as u64;
+    let evaluations = evaluated.iter().flatten().count() as u64;
+    // A point left out by a cancel counts as one the posterior cannot evaluate.
+    let values: Vec<f64> = evaluated.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect();
     // Hessian of −ln p in scaled coordinates u_i = θ_i / h_i.
     let mut h = DMatrix::<f64>::zeros(d, d);
     for i in 0..d {
@@ -644,5 +704,98 @@ fn laplace_factor(
         (factor, evaluations)
     } else {
         (fallback, evaluations)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{DMatrix, DVector};
+
+    /// A known covariance: standard deviations 2, 0.5 and 1 with correlations 0.8, −0.3 and 0.2.
+    fn known_covariance() -> DMatrix<f64> {
+        let sd = [2.0, 0.5, 1.0];
+        let rho = DMatrix::from_row_slice(3, 3, &[1.0, 0.8, -0.3, 0.8, 1.0, 0.2, -0.3, 0.2, 1.0]);
+        DMatrix::from_fn(3, 3, |i, j| rho[(i, j)] * sd[i] * sd[j])
+    }
+
+    #[test]
+    fn laplace_covariance_of_an_exact_gaussian_is_its_covariance() {
+        // ln p = −½ (x − μ)ᵀ Σ⁻¹ (x − μ): its second differences are exact at any step, so the
+        // Laplace covariance L·Lᵀ must be Σ to rounding (1e-9 of each σᵢσⱼ), and so must its
+        // correlations, wherever the floors do not bite (widths 1000 σ here).
+        let sigma = known_covariance();
+        let precision = sigma.clone().try_inverse().expect("positive definite");
+        let mu = DVector::from_row_slice(&[20.0, 0.3, -5.0]);
+        let density = |x: &[f64]| {
+            let d = DVector::from_row_slice(x) - &mu;
+            -0.5 * (d.transpose() * &precision * &d)[(0, 0)]
+        };
+        let best: Vec<f64> = mu.iter().copied().collect();
+        let sd: Vec<f64> = (0..3).map(|i| sigma[(i, i)].sqrt()).collect();
+        let never = || false;
+
+        // The scan's steps: ln p falls by ½ at one conditional σᵢ = (Σ⁻¹)ᵢᵢ^−½ from the mode, and
+        // the scan doubles from 1e-3 of the width until a step of 2h falls by ½ or more, so
+        // h ∈ [σᵢ/2, σᵢ).
+        let scan_widths: Vec<f64> = sd.iter().map(|s| 10.0 * s).collect();
+        let (steps, scanned) = start_scales(&density, &best, 0.0, &scan_widths, &never);
+        assert!(scanned > 0);
+        for (i, h) in steps.iter().enumerate() {
+            let conditional = 1.0 / precision[(i, i)].sqrt();
+            assert!((0.5 * conditional..conditional).contains(h), "step {i}: {h} vs conditional sd {conditional}");
+        }
+
+        let widths: Vec<f64> = sd.iter().map(|s| 1000.0 * s).collect();
+        let (factor, evaluations) = laplace_factor(&density, &best, 0.0, &steps, &widths, &never);
+        assert_eq!(evaluations, 2 * 3 * 3);
+        let covariance = &factor * factor.transpose();
+        for i in 0..3 {
+            for j in 0..3 {
+                let scale = sd[i] * sd[j];
+                let error = (covariance[(i, j)] - sigma[(i, j)]).abs() / scale;
+                assert!(
+                    error < 1e-9,
+                    "Σ[{i},{j}] = {} vs {} (error {error:e} of σᵢσⱼ)",
+                    covariance[(i, j)],
+                    sigma[(i, j)]
+                );
+                let rho = covariance[(i, j)] / (covariance[(i, i)] * covariance[(j, j)]).sqrt();
+                let truth = sigma[(i, j)] / scale;
+                assert!((rho - truth).abs() < 1e-9, "ρ[{i},{j}] = {rho} vs {truth}");
+            }
+        }
+    }
+
+    #[test]
+    fn laplace_floor_caps_a_flat_direction_at_a_quarter_of_its_width() {
+        // A density nearly flat in its second coordinate (sd 1000 within a width of 8, a parameter
+        // the evidence hardly sees): the floor caps it at the curvature of an sd of a quarter of
+        // its width, so its Laplace sd is 0.25·8 = 2 (to 1e-9), while the first coordinate, well
+        // above the floor, keeps its own sd of 0.5 and no correlation appears.
+        let density = |x: &[f64]| -0.5 * ((x[0] / 0.5).powi(2) + (x[1] / 1000.0).powi(2));
+        let steps = [0.4, 1.0];
+        let widths = [100.0, 8.0];
+        let (factor, _) = laplace_factor(&density, &[0.0, 0.0], 0.0, &steps, &widths, &|| false);
+        let covariance = &factor * factor.transpose();
+        assert!((covariance[(0, 0)].sqrt() - 0.5).abs() < 1e-9, "{covariance}");
+        assert!((covariance[(1, 1)].sqrt() - 2.0).abs() < 1e-9, "{covariance}");
+        assert!(covariance[(0, 1)].abs() < 1e-9, "{covariance}");
+    }
+
+    #[test]
+    fn a_cancelled_start_phase_evaluates_nothing_more() {
+        let sigma = known_covariance();
+        let evaluated = std::sync::atomic::AtomicU64::new(0);
+        let density = |x: &[f64]| {
+            evaluated.fetch_add(1, Ordering::Relaxed);
+            -0.5 * x.iter().zip(0..3).map(|(v, i)| v * v / sigma[(i, i)]).sum::<f64>()
+        };
+        let best = [0.0; 3];
+        let widths = [20.0, 5.0, 10.0];
+        let always = || true;
+        let (_, scanned) = start_scales(&density, &best, 0.0, &widths, &always);
+        let (_, _) = laplace_factor(&density, &best, 0.0, &[1.0; 3], &widths, &always);
+        assert_eq!((scanned, evaluated.load(Ordering::Relaxed)), (0, 0));
     }
 }

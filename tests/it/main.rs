@@ -14,6 +14,7 @@ mod reliability;
 mod runout;
 mod service;
 mod service_studies;
+mod service_uncertainty;
 mod study;
 mod tire;
 mod uncertainty;

@@ -446,6 +446,18 @@ async fn out_of_range_values_and_unknown_keys_are_422_naming_each_pointer() {
     let p = send(&app, post("/v1/fits", case_body(&fit))).await.assert_problem(StatusCode::UNPROCESSABLE_ENTITY);
     let pointers: Vec<&str> = p["errors"].as_array().unwrap().iter().map(|e| e["pointer"].as_str().unwrap()).collect();
     assert!(pointers.contains(&"/fit/time_limit_s") && pointers.contains(&"/simulation/max_time_s"), "{pointers:?}");
+    // Every endpoint that takes a case holds it to them, as the one published case schema says,
+    // whether or not it runs the fit.
+    let p = send(&app, post("/v1/simulate", case_body(&fit))).await.assert_problem(StatusCode::UNPROCESSABLE_ENTITY);
+    let simulated: Vec<&str> = p["errors"].as_array().unwrap().iter().map(|e| e["pointer"].as_str().unwrap()).collect();
+    assert_eq!(simulated, pointers);
+
+    // An array where an object belongs is a schema error at its pointer, not the object's fields
+    // in order.
+    let mut study: Value = serde_json::from_str(&fixture_text("studies/figure3.json")).unwrap();
+    study["plot"] = json!([null, null]);
+    let p = send(&app, post("/v1/studies", study.to_string())).await.assert_problem(StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(p["errors"][0]["pointer"], "/plot", "{p}");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
