@@ -52,15 +52,33 @@ export const getFit = (id, signal) => request("GET", `/v1/fits/${encodeURICompon
 /** The valid ranges and defaults of the values the editor offers (`GET /v1/limits`). */
 export const getLimits = () => request("GET", "/v1/limits").then((r) => r.body);
 export const cancelFit = (id) => request("DELETE", `/v1/fits/${encodeURIComponent(id)}`).then((r) => r.body);
+export const createUncertainty = (caseDoc) => request("POST", "/v1/uncertainties", caseDoc).then((r) => r.body);
+export const getUncertainty = (id, signal) => request("GET", `/v1/uncertainties/${encodeURIComponent(id)}`, undefined, signal).then((r) => r.body);
+export const cancelUncertainty = (id) => request("DELETE", `/v1/uncertainties/${encodeURIComponent(id)}`).then((r) => r.body);
+
+/** A text resource (a CSV table, an SVG plot) under /v1, with the token. */
+export async function fetchText(path) {
+  const res = await fetch(path, { headers: headers({ Accept: "*/*" }) });
+  if (!res.ok) throw new ApiError(res.status, await res.json().catch(() => null));
+  return { text: await res.text(), type: res.headers.get("content-type") ?? "text/plain" };
+}
+
+/** Follow an uncertainty run's events, as `followFit` follows a fit's. */
+export const followUncertainty = (id, onEvent, signal) => followJob("uncertainties", getUncertainty, id, onEvent, signal);
 
 /**
  * Follow a fit's events. EventSource cannot send an Authorization header, so the stream is read
  * with fetch (which can); when streaming is unavailable or breaks off, the fit is polled instead.
  * `onEvent(name, data)` gets `snapshot`, `progress` and `done`; resolves after `done`.
  */
-export async function followFit(id, onEvent, signal) {
+export function followFit(id, onEvent, signal) {
+  return followJob("fits", getFit, id, onEvent, signal);
+}
+
+/** Follow the events of job `id` under `/v1/{collection}`, polling with `getJob` when streaming fails. */
+async function followJob(collection, getJob, id, onEvent, signal) {
   try {
-    const res = await fetch(`/v1/fits/${encodeURIComponent(id)}/events`, {
+    const res = await fetch(`/v1/${collection}/${encodeURIComponent(id)}/events`, {
       headers: headers({ Accept: "text/event-stream" }),
       signal,
     });
@@ -88,9 +106,9 @@ export async function followFit(id, onEvent, signal) {
   }
   // The stream ended without `done` (or could not be read): poll until the fit has finished.
   for (;;) {
-    const fit = await getFit(id, signal);
-    const terminal = !["queued", "running"].includes(fit.status);
-    onEvent(terminal ? "done" : "progress", { id: fit.id, status: fit.status, progress: fit.progress, detail: fit.detail });
+    const job = await getJob(id, signal);
+    const terminal = !["queued", "running"].includes(job.status);
+    onEvent(terminal ? "done" : "progress", { id: job.id, status: job.status, progress: job.progress, detail: job.detail });
     if (terminal) return;
     await sleep(500, signal);
   }

@@ -3,6 +3,7 @@
 import * as api from "./api.js";
 import { buildEditor, clearFieldError, setFieldError } from "./editor.js";
 import { Scene, VEHICLE_COLOURS } from "./scene.js";
+import { initUncertainty, uncertaintyCaseChanged } from "./uncertainty.js";
 import { fmt, paramToDisplay, paramUnit, setSystem, toDisplay, unit } from "./units.js";
 
 /** Edits are sent to /v1/simulate once the user pauses this long, ms. */
@@ -96,6 +97,7 @@ function loadCase(caseDoc, source, result = null) {
   name.dataset.loads = String(Number(name.dataset.loads ?? 0) + 1);
   buildEditor($("editor"), $("fit-settings"), state.caseDoc, scheduleSimulate, state.limits);
   updateFitAvailability();
+  uncertaintyCaseChanged(state.caseDoc);
   renderLegend();
   if (result) {
     renderResult({ fit: true });
@@ -470,6 +472,7 @@ function init() {
   $("download-fitted-case").addEventListener("click", () => state.fit?.report && download(`${slug(state.fit.report.case.name)}-fitted.json`, state.fit.report.case));
   $("download-report").addEventListener("click", () => state.fit?.report && download(`fit-${state.fit.id}.json`, state.fit.report));
   updateFitAvailability();
+  initUncertainty({ currentCase: () => state.caseDoc, scene, showError, showGeneral, clearErrors });
   loadFixtureList();
 }
 

@@ -79,6 +79,7 @@ export class Scene {
     const vehicles = new Map((caseDoc?.vehicles ?? []).map((v, i) => [v.id, { spec: v, index: i }]));
     const colour = (id) => VEHICLE_COLOURS[(vehicles.get(id)?.index ?? 0) % VEHICLE_COLOURS.length];
 
+    this.#drawRestSpread(vehicles, colour, bounds);
     const sim = el("g", { class: "simulated" }, this.world);
     const evidence = el("g", { class: "evidence" }, this.world);
 
@@ -147,6 +148,30 @@ export class Scene {
     this.bounds = bounds.empty() ? null : bounds;
     if (fit) this.fitToContent();
     this.#drawOverlay();
+  }
+
+  /**
+   * Draw these rest poses (an uncertainty report's `rest_draws`: per draw, each vehicle's pose)
+   * faintly beneath the simulation from now on; `null` removes them.
+   */
+  setRestSpread(draws) {
+    this.restSpread = draws;
+    if (this.content) this.render(this.content.caseDoc, this.content.result);
+  }
+
+  #drawRestSpread(vehicles, colour, bounds) {
+    if (!this.restSpread?.length) return;
+    const g = el("g", { class: "rest-spread", "data-kind": "rest-spread-group" }, this.world);
+    for (const draw of this.restSpread) {
+      for (const pose of draw.vehicles) {
+        const v = vehicles.get(pose.vehicle);
+        if (!v || !pose.position_m.every(Number.isFinite)) continue;
+        bounds.add(pose.position_m);
+        const node = drawVehicle(g, v.spec, pose, { "data-kind": "rest-spread", "data-vehicle": pose.vehicle, "data-row": draw.row, stroke: colour(pose.vehicle) },
+          `${pose.vehicle} at rest in posterior draw ${draw.row + 1}`);
+        node.querySelector(".body").style.stroke = colour(pose.vehicle);
+      }
+    }
   }
 
   /** Centre and zoom so that everything drawn is in view. */

@@ -1,7 +1,8 @@
 //! The web page end to end, in headless Chromium driven over WebDriver: load the flagship scene,
 //! see both vehicles and the evidence, see a bad value's error next to its field, change a speed
 //! and see the simulated rest pose move, run a small fit and compare the fitted speeds on the
-//! page with the API's report, and check that the page fetched nothing from another origin.
+//! page with the API's report, run a short uncertainty run and see its intervals, histograms,
+//! speed scatter and rest spread, and check that the page fetched nothing from another origin.
 //!
 //! The browser test needs Debian's `chromium` and `chromium-driver` (`/usr/bin/chromium`,
 //! `/usr/bin/chromedriver`; `CRASHFIT_CHROMEDRIVER` names another driver), so it is `#[ignore]`d:
@@ -24,8 +25,8 @@ use tower::ServiceExt;
 use crate::common::fixture_text;
 use crate::service::TempDir;
 
-/// The whole test runs under this bound; it normally takes 10–20 s.
-const TEST_TIMEOUT: Duration = Duration::from_secs(150);
+/// The whole test runs under this bound; it normally takes 20–40 s.
+const TEST_TIMEOUT: Duration = Duration::from_secs(240);
 /// Longest wait for one thing on the page (the fit has its own, longer, bound).
 const STEP_TIMEOUT: Duration = Duration::from_secs(20);
 const FIT_TIMEOUT: Duration = Duration::from_secs(90);
@@ -219,6 +220,11 @@ async fn api_rest(http: &reqwest::Client, base: &str, case: &Value, vehicle: &st
         .unwrap();
     let run = result["vehicles"].as_array().unwrap().iter().find(|v| v["vehicle"] == vehicle).expect("vehicle");
     [run["rest"]["position_m"][0].as_f64().unwrap(), run["rest"]["position_m"][1].as_f64().unwrap()]
+}
+
+/// The JSON answer of a request that must succeed.
+async fn json_of(request: reqwest::RequestBuilder) -> Value {
+    request.send().await.unwrap().error_for_status().unwrap().json().await.unwrap()
 }
 
 async fn until_simulated(c: &Client, what: &str) {
@@ -518,16 +524,7 @@ async fn drive(driver: &Path) {
     c.find(Locator::Id("fit-start")).await.unwrap().click().await.expect("start the fit");
     wait_js(&c, "the fit to finish", "return document.getElementById('fit-status').dataset.status === 'done' && !document.getElementById('fit-result').hidden", FIT_TIMEOUT).await;
     let id = c.find(Locator::Id("fit-id")).await.unwrap().text().await.unwrap();
-    let fit: Value = http
-        .get(format!("{base}/v1/fits/{id}"))
-        .send()
-        .await
-        .unwrap()
-        .error_for_status()
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let fit = json_of(http.get(format!("{base}/v1/fits/{id}"))).await;
     assert_eq!(fit["status"], "done", "{fit}");
     let report = &fit["report"];
     let evaluations = c.find(Locator::Id("fit-evaluations")).await.unwrap().text().await.unwrap();
@@ -555,6 +552,72 @@ async fn drive(driver: &Path) {
     let fitted_rest = [fitted_rest[0].as_f64().unwrap(), fitted_rest[1].as_f64().unwrap()];
     assert_close(shown_rest(&c, "expedition").await, fitted_rest, "the fitted scene");
     c.screenshot().await.map(|png| std::fs::write(out.join("screenshot.png"), png)).expect("screenshot").unwrap();
+
+    // Uncertainty: a short run of the fitted case, its progress, then the interval table, a
+    // histogram per parameter, the joint scatter of the two speeds and the rest spread on the
+    // scene, each as the API's report has it.
+    {
+        set_number(&c, "unc-max-evaluations", "1000").await;
+        c.find(Locator::Id("unc-start")).await.unwrap().click().await.expect("start the uncertainty run");
+        let finished = "return document.getElementById('unc-status').dataset.status === 'done'
+                      && !document.getElementById('unc-result').hidden";
+        wait_js(&c, "the uncertainty run to finish", finished, FIT_TIMEOUT).await;
+        let id = c.find(Locator::Id("unc-id")).await.unwrap().text().await.unwrap();
+        let posterior = json_of(http.get(format!("{base}/v1/uncertainties/{id}"))).await;
+        let report = &posterior["result"];
+        assert_eq!(report["format"], "crashfit.uncertainty/1");
+        let params = report["params"].as_array().unwrap();
+        let phase = c.find(Locator::Id("unc-phase")).await.unwrap().text().await.unwrap();
+        assert_eq!(phase, "done", "the last progress shown");
+        let rows = c.find_all(Locator::Css("#unc-params tbody tr")).await.unwrap();
+        assert_eq!(rows.len(), params.len(), "one interval row per parameter");
+        let met = report["diagnostics"]["met"].as_bool().unwrap();
+        for (row, p) in rows.iter().zip(params) {
+            let median: f64 = row.attr("data-median").await.unwrap().expect("data-median").parse().unwrap();
+            let expected = p["median"].as_f64().unwrap();
+            assert!((median - expected).abs() <= 1e-12 * expected.abs().max(1.0), "median {median} vs {expected}");
+            let interval = row.find(Locator::Css("td[data-field=interval]")).await.unwrap().text().await.unwrap();
+            if met {
+                assert!(interval.contains('–') && interval.contains("(90 %)"), "{interval:?}");
+            } else {
+                assert_eq!(interval, "withheld: not converged", "an unconverged interval is not printed");
+            }
+        }
+        let histograms = c
+            .execute(
+                "return [...document.querySelectorAll('#unc-histograms svg')].map(h => [
+               h.querySelectorAll('[data-kind=bar]').length, h.querySelectorAll('[data-kind=median]').length,
+               h.querySelectorAll('[data-kind=interval]').length])",
+                vec![],
+            )
+            .await
+            .unwrap();
+        let histograms = histograms.as_array().unwrap();
+        assert_eq!(histograms.len(), params.len(), "one histogram per parameter");
+        for h in histograms {
+            let bars = h[0].as_u64().unwrap();
+            assert!((1..=30).contains(&bars), "bars: {h}");
+            assert_eq!(
+                (h[1].as_u64(), h[2].as_u64()),
+                (Some(1), Some(u64::from(met))),
+                "median and interval marks: {h}"
+            );
+        }
+        let drawn_points =
+            c.execute("return document.querySelectorAll('#unc-scatter circle').length", vec![]).await.unwrap();
+        let samples = report["samples"]["rows"].as_array().unwrap().len() as u64;
+        assert!(samples > 0);
+        assert_eq!(drawn_points, json!(samples), "every draw of the two speeds in the scatter");
+        let counts = drawn(&c).await;
+        let draws = report["rest_draws"].as_array().unwrap();
+        assert!(!draws.is_empty(), "the report carries rest poses");
+        for v in ["expedition", "e250"] {
+            assert_eq!(count(&counts, &format!("rest-spread:{v}")), draws.len() as u64, "{v}'s rest spread: {counts}");
+        }
+        c.execute("document.getElementById('unc-result').scrollIntoView(); return null", vec![]).await.unwrap();
+        c.screenshot().await.map(|png| std::fs::write(out.join("uncertainty.png"), png)).expect("screenshot").unwrap();
+        c.execute("window.scrollTo(0, 0); return null", vec![]).await.unwrap();
+    }
 
     // At 1400 × 900 the report has the width of the scene and fit columns, and no word in its
     // tables is broken across lines (a table too wide for its panel scrolls sideways instead).
@@ -686,17 +749,7 @@ async fn drive(driver: &Path) {
     let done = "return document.getElementById('fit-status').dataset.status === 'done' && !document.getElementById('fit-result').hidden";
     wait_js(&c, "the fit with the token", done, FIT_TIMEOUT).await;
     let id = c.find(Locator::Id("fit-id")).await.unwrap().text().await.unwrap();
-    let fit: Value = http
-        .get(format!("{}/v1/fits/{id}", guarded.base))
-        .bearer_auth(TOKEN)
-        .send()
-        .await
-        .unwrap()
-        .error_for_status()
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let fit = json_of(http.get(format!("{}/v1/fits/{id}", guarded.base)).bearer_auth(TOKEN)).await;
     assert_eq!(
         fit["report"]["evaluations"],
         json!(20),
