@@ -1,8 +1,9 @@
 //! Run-out speed: µs per run-out and integration steps per second (Throughput = steps), with the
 //! default fixed-step RK4 and with the adaptive integrator at its default tolerance and at the fit
-//! search's.
+//! search's; and the posterior's cost per evaluation (Throughput = evaluations) on the paper's
+//! fit (c) with friction uncertain, as the sampler drives it.
 //!
-//! `cargo bench --bench runout`
+//! `cargo bench --bench runout` (`-- posterior` for the posterior alone)
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 
@@ -60,5 +61,34 @@ fn full_case(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, runouts, full_case);
+/// Points of the paper's fit (c) posterior (speeds m/s, restitution, impulse ratio, offset m,
+/// normal °, steering-wheel °, rise s, friction), spread along its impulse-ratio–normal ridge.
+const FIT_C_POINTS: [[f64; 9]; 5] = [
+    [23.9826, 11.1133, 0.108137, 0.771357, 0.0301906, 18.7042, -501.023, 0.222567, 0.723853],
+    [24.8008, 11.3603, 0.091068, 0.354831, -0.0259369, 0.839408, -370.935, 0.335609, 0.780395],
+    [24.3985, 11.2889, 0.0793255, 0.321813, 0.00942121, 0.264816, -456.464, 0.276793, 0.750997],
+    [24.7691, 10.9689, 0.0772054, 0.492494, 0.00794893, 10.1824, -369.198, 0.270689, 0.73463],
+    [24.9075, 11.276, 0.125593, 0.973092, 0.028516, 25.7152, -391.092, 0.344611, 0.769216],
+];
+
+fn posterior(c: &mut Criterion) {
+    use crashfit::uncertainty::UncertaintyProblem;
+    let problem = UncertaintyProblem::new(load("uncertainty_paper_steering_free.json")).expect("uncertainty case");
+    let posterior = problem.posterior();
+    let mut group = c.benchmark_group("posterior");
+    group.throughput(Throughput::Elements(FIT_C_POINTS.len() as u64));
+    // The full density (both run-outs), as at the start and for accepted proposals.
+    group.bench_function("fit_c/full", |b| {
+        b.iter(|| FIT_C_POINTS.iter().map(|x| posterior.log_density(x)).sum::<f64>())
+    });
+    // A proposal that a likely draw rejects (threshold 3 above the point's density): the early
+    // exit may skip the second run-out.
+    let thresholds: Vec<f64> = FIT_C_POINTS.iter().map(|x| posterior.log_density(x) + 3.0).collect();
+    group.bench_function("fit_c/rejected", |b| {
+        b.iter(|| FIT_C_POINTS.iter().zip(&thresholds).map(|(x, &t)| posterior.log_density_above(x, t)).sum::<f64>())
+    });
+    group.finish();
+}
+
+criterion_group!(benches, runouts, full_case, posterior);
 criterion_main!(benches);

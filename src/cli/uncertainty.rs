@@ -1,4 +1,4 @@
-//! `crashfit uncertainty CASE.json [--csv]`.
+//! `crashfit uncertainty CASE.json [--csv] [--plot OUT.svg]`.
 
 use std::path::Path;
 use std::process::ExitCode;
@@ -10,9 +10,10 @@ use crate::uncertainty::report::summary_text;
 use crate::uncertainty::{Phase, UncertaintyProblem, UncertaintySnapshot};
 
 /// Run `crashfit uncertainty`: the `crashfit.uncertainty/1` JSON (or with `csv` the thinned sample
-/// table) on stdout and the text summary on stderr. Exit 0 on success (also when the diagnostics
-/// are not met: the report says so), 1 for an invalid case, 2 for an internal failure.
-pub fn run(path: &Path, csv: bool) -> ExitCode {
+/// table) on stdout, the SVG plot written to `plot` when given, and the text summary on stderr.
+/// Exit 0 on success (also when the diagnostics are not met: the report says so), 1 for an
+/// invalid case, 2 for an internal failure (serialising, drawing or writing the plot).
+pub fn run(path: &Path, csv: bool, plot: Option<&Path>) -> ExitCode {
     let text = match read_input(path) {
         Ok(t) => t,
         Err(e) => return fail(EXIT_INVALID, &e),
@@ -50,6 +51,15 @@ pub fn run(path: &Path, csv: bool) -> ExitCode {
         Err(e) => return fail(EXIT_INTERNAL, &e.to_string()),
     };
     eprint!("{}", summary_text(&report));
+    if let Some(out) = plot {
+        let svg = match crate::uncertainty::plot::render_svg(&report) {
+            Ok(svg) => svg,
+            Err(e) => return fail(EXIT_INTERNAL, &format!("cannot draw the plot: {e}")),
+        };
+        if let Err(e) = std::fs::write(out, svg) {
+            return fail(EXIT_INTERNAL, &format!("cannot write {}: {e}", out.display()));
+        }
+    }
     if csv {
         print!("{}", report.samples.to_csv());
         return ExitCode::SUCCESS;

@@ -18,6 +18,20 @@ use crate::pipeline::{poi_outside_outlines_m, simulate_trial, simulate_trial_obs
 use crate::study::params::Applier;
 use crate::uncertainty::prior::Prior;
 
+/// One vehicle's simulated rest pose at a sampled point.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct RestPose {
+    /// Vehicle id.
+    pub vehicle: String,
+    /// CG position at rest (or at `simulation.max_time_s`), m.
+    pub position_m: [f64; 2],
+    /// Heading at rest, degrees CCW from +x (unwrapped: may lie beyond ±180).
+    pub heading_deg: f64,
+    /// False when the vehicle was still moving at `simulation.max_time_s`.
+    pub rest_reached: bool,
+}
+
 #[derive(Default)]
 struct Scratch {
     trial: TrialBuffers,
@@ -119,6 +133,27 @@ impl Posterior<'_> {
         } else {
             total
         }
+    }
+
+    /// Every vehicle's rest pose at θ, simulated with `settings`, in vehicle order; `None` when the
+    /// case cannot be simulated there.
+    pub fn rest_poses(&self, theta: &[f64], settings: &RunoutSettings) -> Option<Vec<RestPose>> {
+        let case = self.applier.apply(self.base, theta);
+        let mut buffers = TrialBuffers::default();
+        let trial = simulate_trial(&case, settings, &mut buffers).ok()?;
+        let sims = trial.simulated_vehicles(&case, &buffers);
+        let poses = sims
+            .iter()
+            .zip(&case.spec.vehicles)
+            .enumerate()
+            .map(|(i, (sim, vehicle))| RestPose {
+                vehicle: vehicle.id.clone(),
+                position_m: [sim.rest_position_m.x, sim.rest_position_m.y],
+                heading_deg: sim.rest_heading_rad.to_degrees(),
+                rest_reached: trial.runouts.get(i).is_some_and(|r| r.rest_reached),
+            })
+            .collect();
+        Some(poses)
     }
 
     /// Every evidence term's residual in σ units at θ, simulated with `settings`; empty when the

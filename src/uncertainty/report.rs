@@ -8,8 +8,10 @@ use serde::Serialize;
 
 use crate::evidence::StandardResidual;
 use crate::fit::FitReport;
+use crate::motion::RunoutSettings;
 use crate::study::spec::StudyParam;
 use crate::uncertainty::diagnostics::{effective_sample_size, quantile, split_rhat};
+use crate::uncertainty::posterior::RestPose;
 use crate::uncertainty::{
     Chains, Posterior, SamplingStopped, UncertaintyProblem, MAX_SAMPLE_ROWS, MIN_ACCEPTANCE, MIN_ESS, RHAT_LIMIT,
 };
@@ -107,6 +109,37 @@ impl SampleTable {
     }
 }
 
+/// Most draws whose rest poses a report carries.
+pub const MAX_REST_DRAWS: usize = 60;
+
+/// The rest poses of one draw of the sample table.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct RestDraw {
+    /// Index of the draw's row in `samples.rows`.
+    pub row: usize,
+    /// Each vehicle's rest pose, in vehicle order.
+    pub vehicles: Vec<RestPose>,
+}
+
+/// The rest poses of up to [`MAX_REST_DRAWS`] rows of `samples`, evenly spaced, simulated with
+/// `settings` (in parallel; the order is the rows'). Rows that cannot be simulated are left out.
+pub fn rest_draws(posterior: &Posterior<'_>, samples: &SampleTable, settings: &RunoutSettings) -> Vec<RestDraw> {
+    use rayon::prelude::*;
+    let n = samples.rows.len();
+    let every = n.div_ceil(MAX_REST_DRAWS).max(1);
+    let dim = posterior.dim();
+    (0..n)
+        .step_by(every)
+        .collect::<Vec<_>>()
+        .into_par_iter()
+        .filter_map(|row| {
+            let vehicles = posterior.rest_poses(&samples.rows[row][..dim], settings)?;
+            Some(RestDraw { row, vehicles })
+        })
+        .collect()
+}
+
 /// The uncertainty report (`crashfit.uncertainty/1`).
 #[derive(Clone, Debug, PartialEq, Serialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
@@ -126,6 +159,10 @@ pub struct UncertaintyReport {
     pub best: FitReport,
     /// The thinned draws.
     pub samples: SampleTable,
+    /// The simulated rest poses of up to [`MAX_REST_DRAWS`] draws spread evenly over the sample
+    /// table: the posterior's spread of where the vehicles come to rest (empty for a cancelled
+    /// run).
+    pub rest_draws: Vec<RestDraw>,
     /// Walkers of the ensemble.
     pub walkers: usize,
     /// Ensemble steps taken.
@@ -263,6 +300,7 @@ pub(super) fn build(parts: Parts<'_>) -> UncertaintyReport {
         unexplained,
         best,
         samples: SampleTable { columns, thin, rows },
+        rest_draws: Vec::new(),
         walkers,
         steps: steps.saturating_sub(1),
         sampler_evaluations,

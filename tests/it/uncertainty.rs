@@ -117,7 +117,7 @@ fn invalid_uncertainty_blocks_name_their_fields() {
 }
 
 /// The straight skid fitted for its speed from a rest position measured with σ, friction known.
-fn skid_posterior_case(sigma_m: f64, max_evaluations: u64) -> (CaseSpec, f64) {
+pub(crate) fn skid_posterior_case(sigma_m: f64, max_evaluations: u64) -> (CaseSpec, f64) {
     let rest = run(fixture_spec("straight_skid.json")).vehicles[0].rest.clone();
     let mut spec = skid_with(json!({ "rest": [{ "vehicle": "car", "position_m": rest.position_m,
                                                 "sigma_position_m": sigma_m }] }));
@@ -202,4 +202,95 @@ fn small_seeded_calibration_holds_most_true_speeds() {
         }
     }
     assert!(covered >= 2, "{covered} of 4 true speeds covered");
+}
+
+/// A run of the skid posterior that sets its cancel flag at the first snapshot `at` accepts.
+fn cancelled_at(at: impl Fn(&UncertaintySnapshot) -> bool + Send + Sync) -> UncertaintyReport {
+    let (spec, _) = skid_posterior_case(0.1, 40_000);
+    let problem = UncertaintyProblem::new(Case::try_from(spec).unwrap()).unwrap();
+    let cancel = AtomicBool::new(false);
+    let mut progress = |s: &UncertaintySnapshot| {
+        if at(s) {
+            cancel.store(true, std::sync::atomic::Ordering::Relaxed);
+        }
+        ControlFlow::Continue(())
+    };
+    problem.run(&mut progress, &cancel).unwrap()
+}
+
+#[test]
+fn a_cancel_during_the_fit_evaluates_no_start_and_takes_no_step() {
+    // Cancelled at the fit's first snapshot: the fit stops before its next evaluation, and the
+    // start's scan, Laplace step and starting draws evaluate nothing, so the sampler's only
+    // evaluations are the best point and the basins it weighed as anchors.
+    let report = cancelled_at(|s| s.phase == crashfit::uncertainty::Phase::Fit);
+    assert_eq!(report.stopped, crashfit::uncertainty::SamplingStopped::Cancelled);
+    assert_eq!(report.best.stopped, crashfit::fit::Stopped::Cancelled);
+    assert_eq!(report.steps, 0);
+    let anchors = report.best.near_optimal.basins.len().max(1) as u64;
+    assert!(
+        report.sampler_evaluations <= anchors,
+        "{} sampler evaluations after the cancel",
+        report.sampler_evaluations
+    );
+    assert!(!report.diagnostics.met);
+}
+
+#[test]
+fn a_cancel_during_sampling_stops_before_the_next_step() {
+    let report = cancelled_at(|s| s.phase == crashfit::uncertainty::Phase::Sampling && s.steps == 3);
+    assert_eq!(report.stopped, crashfit::uncertainty::SamplingStopped::Cancelled);
+    assert_eq!(report.steps, 3);
+}
+
+#[test]
+fn the_plot_has_a_histogram_per_parameter_the_speed_scatter_and_marks_the_intervals() {
+    // A synthetic collision of the calibration suite on a small budget, through the CLI.
+    let c = calibration_case(2026, 0).expect("a usable truth");
+    let mut spec = c.submitted.clone();
+    let u = spec.uncertainty.as_mut().unwrap();
+    (u.max_evaluations, u.time_limit_s, u.walkers) = (2000, 600.0, None);
+    let dir = crate::service::TempDir::new("uncertainty-plot");
+    let case = dir.0.join("case.json");
+    std::fs::write(&case, serde_json::to_vec(&spec).unwrap()).unwrap();
+    let svg_path = dir.0.join("plot.svg");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_crashfit"))
+        .arg("uncertainty")
+        .arg(&case)
+        .arg("--plot")
+        .arg(&svg_path)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let svg = std::fs::read_to_string(&svg_path).expect("the SVG is written");
+    assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"), "{}", &svg[..svg.len().min(200)]);
+    let params = report["params"].as_array().unwrap();
+    assert!(params.iter().filter(|p| p["param"] == "speed_mps").count() == 2, "two impact speeds: {params:?}");
+    // One caption per histogram, each naming its median, and one for the scatter.
+    assert_eq!(svg.matches("median ").count(), params.len());
+    assert_eq!(svg.matches("impact speeds, joint draws").count(), 1);
+    // The scatter draws every row of the sample table as a point.
+    let rows = report["samples"]["rows"].as_array().unwrap().len();
+    assert_eq!(svg.matches("<circle").count(), rows);
+    // Each parameter's axis is labelled with its column and unit.
+    for p in params.iter().filter(|p| p["param"] == "speed_mps") {
+        let label = format!("speed ({}) [m/s]", p["vehicle"].as_str().unwrap());
+        assert!(svg.matches(label.as_str()).count() >= 2, "{label}: its histogram's axis and the scatter's");
+    }
+    assert!(svg.matches("<rect").count() > params.len(), "histogram bars");
+    // Diagnostics unmet on this budget: the intervals are withheld, as in the text summary.
+    assert_eq!(report["diagnostics"]["met"], false);
+    assert_eq!(svg.matches("interval withheld").count(), params.len());
+
+    // Met, the same report marks each interval: the caption gives it and a shaded band spans it.
+    let problem = UncertaintyProblem::new(Case::try_from(spec).unwrap()).unwrap();
+    let mut report =
+        problem.run(&mut |_: &UncertaintySnapshot| ControlFlow::Continue(()), &AtomicBool::new(false)).unwrap();
+    let shading_before = crashfit::uncertainty::plot::render_svg(&report).unwrap().matches("opacity=\"0.12\"").count();
+    report.diagnostics.met = true;
+    let svg = crashfit::uncertainty::plot::render_svg(&report).unwrap();
+    assert_eq!(svg.matches("90% [").count(), report.params.len());
+    let shading = svg.matches("opacity=\"0.12\"").count();
+    assert_eq!((shading_before, shading), (0, report.params.len()), "one interval band per histogram");
 }
