@@ -44,9 +44,13 @@ pub struct ParamSummary {
     pub low: f64,
     /// Upper end of the central `credible_percent` interval.
     pub high: f64,
-    /// Split R̂ of the parameter.
+    /// Split R̂ of the parameter; `null` when it cannot be computed (fewer than 4 kept draws per
+    /// walker) or is unbounded (walkers that never moved, at different values).
+    #[cfg_attr(feature = "openapi", schema(value_type = Option<f64>))]
     pub rhat: f64,
-    /// Effective sample size of the parameter.
+    /// Effective sample size of the parameter; `null` when it cannot be computed (too few kept
+    /// draws).
+    #[cfg_attr(feature = "openapi", schema(value_type = Option<f64>))]
     pub ess: f64,
 }
 
@@ -63,9 +67,12 @@ pub struct Diagnostics {
     pub min_ess: f64,
     /// Smallest acceptance rate accepted.
     pub min_acceptance: f64,
-    /// The largest split R̂ over the parameters.
+    /// The largest split R̂ over the parameters; `null` when one cannot be computed or is
+    /// unbounded (see `params[].rhat`).
+    #[cfg_attr(feature = "openapi", schema(value_type = Option<f64>))]
     pub max_rhat: f64,
-    /// The smallest ESS over the parameters.
+    /// The smallest ESS over the parameters; `null` when one cannot be computed.
+    #[cfg_attr(feature = "openapi", schema(value_type = Option<f64>))]
     pub smallest_ess: f64,
     /// Share of proposals accepted over the whole run.
     pub acceptance_rate: f64,
@@ -91,17 +98,21 @@ pub struct SampleTable {
     pub columns: Vec<String>,
     /// Steps between kept rows of each walker.
     pub thin: usize,
-    /// The rows, in the columns' order.
+    /// The rows, in the columns' order. A `log_posterior` is `null` where the draw's density was
+    /// never evaluated (a run cancelled while its walkers were starting).
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<Vec<Option<f64>>>))]
     pub rows: Vec<Vec<f64>>,
 }
 
 impl SampleTable {
-    /// The table as CSV (header line, then one line per row).
+    /// The table as CSV (header line, then one line per row; an empty field where the JSON has
+    /// `null`).
     pub fn to_csv(&self) -> String {
         let mut out = self.columns.join(",");
         out.push('\n');
         for row in &self.rows {
-            let line: Vec<String> = row.iter().map(|v| format!("{v}")).collect();
+            let line: Vec<String> =
+                row.iter().map(|v| if v.is_finite() { format!("{v}") } else { String::new() }).collect();
             out.push_str(&line.join(","));
             out.push('\n');
         }

@@ -318,3 +318,69 @@ async fn finished_runs_survive_a_restart_and_a_running_one_comes_back_interrupte
     .await
     .unwrap();
 }
+
+/// Every `null` in `value` (at `path`) sits where `schema` (resolved against the components of
+/// `doc`) admits null. Returns how many nulls were checked.
+fn nulls_admitted(doc: &Value, schema: &Value, value: &Value, path: &str) -> usize {
+    let schema = resolve(doc, schema);
+    let branches: Vec<&Value> = match schema.get("oneOf").or(schema.get("anyOf")) {
+        Some(Value::Array(options)) => options.iter().map(|o| resolve(doc, o)).collect(),
+        _ => vec![schema],
+    };
+    match value {
+        Value::Null => {
+            let admits = |s: &Value| match &s["type"] {
+                Value::String(t) => t == "null",
+                Value::Array(types) => types.iter().any(|t| t == "null"),
+                _ => false,
+            };
+            assert!(branches.iter().any(|b| admits(b)), "null at {path}, where the schema says {schema}");
+            1
+        }
+        Value::Object(map) => {
+            let Some(branch) = branches.iter().find(|b| b.get("properties").is_some()) else { return 0 };
+            map.iter()
+                .map(|(key, v)| match branch["properties"].get(key) {
+                    Some(s) => nulls_admitted(doc, s, v, &format!("{path}/{key}")),
+                    None => panic!("{path}/{key} is not in the schema {branch}"),
+                })
+                .sum()
+        }
+        Value::Array(items) => {
+            let Some(branch) = branches.iter().find(|b| b.get("items").is_some()) else { return 0 };
+            items
+                .iter()
+                .enumerate()
+                .map(|(i, v)| nulls_admitted(doc, &branch["items"], v, &format!("{path}/{i}")))
+                .sum()
+        }
+        _ => 0,
+    }
+}
+
+/// `schema`, or the component its `$ref` names.
+fn resolve<'a>(doc: &'a Value, schema: &'a Value) -> &'a Value {
+    match schema.get("$ref").and_then(Value::as_str) {
+        Some(reference) => {
+            let target = doc.pointer(reference.trim_start_matches('#')).unwrap_or_else(|| panic!("{reference}"));
+            resolve(doc, target)
+        }
+        None => schema,
+    }
+}
+
+/// A run cancelled before its walkers took a step has diagnostics that cannot be computed and
+/// draws whose density was never evaluated: the report says `null` there, and the published
+/// `UncertaintyReport` schema admits it at each such place.
+#[test]
+fn a_report_cancelled_before_sampling_has_nulls_only_where_its_schema_admits_them() {
+    let problem = UncertaintyProblem::new(Case::try_from(small_run()).unwrap()).unwrap();
+    let report = problem.run(&mut |_: &UncertaintySnapshot| ControlFlow::Continue(()), &AtomicBool::new(true)).unwrap();
+    assert_eq!(report.steps, 0);
+    let json = serde_json::to_value(&report).unwrap();
+    assert!(json["diagnostics"]["max_rhat"].is_null(), "{}", json["diagnostics"]);
+    let doc = crashfit::service::openapi();
+    let schema = json!({ "$ref": "#/components/schemas/UncertaintyReport" });
+    let nulls = nulls_admitted(&doc, &schema, &json, "");
+    assert!(nulls >= 1 + report.params.len(), "{nulls} nulls checked");
+}
