@@ -100,9 +100,14 @@ pub struct ServeArgs {
     /// Address to listen on. Loopback by default; `0.0.0.0:8080` exposes the service.
     #[arg(long, default_value = "127.0.0.1:8080")]
     pub addr: std::net::SocketAddr,
-    /// Directory of the job store (created if missing).
+    /// Directory of the SQLite job store (created if missing); unused with --database-url.
     #[arg(long, default_value = "./crashfit-data")]
     pub data_dir: PathBuf,
+    /// Keep the jobs in this PostgreSQL database (`postgres://user:password@host:port/db`)
+    /// instead of SQLite in --data-dir. Migrations are applied at startup; several servers may
+    /// share the database (each runs the jobs it accepted). Never logged with its password.
+    #[arg(long, env = "CRASHFIT_DATABASE_URL", hide_env_values = true)]
+    pub database_url: Option<crate::store::DatabaseUrl>,
     /// Log format (stderr; filter with RUST_LOG, default `info`).
     #[arg(long, value_enum, default_value_t = crate::service::LogFormat::Human)]
     pub log_format: crate::service::LogFormat,
@@ -180,6 +185,7 @@ impl ServeArgs {
     /// The service configuration these options describe.
     pub fn config(&self) -> Result<crate::service::Config, String> {
         let mut config = crate::service::Config::new(&self.data_dir);
+        config.database_url = self.database_url.clone();
         let l = &mut config.limits;
         if let Some(w) = self.workers {
             if w == 0 {

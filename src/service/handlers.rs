@@ -157,11 +157,7 @@ pub async fn simulate(State(state): State<AppState>, JsonBody(bytes): JsonBody) 
 
 /// The stored job of `kind` with this id; 404 for an unknown id (or one of the other kind).
 pub(super) async fn load(state: &AppState, kind: JobKind, id: String) -> Result<JobRecord, ApiError> {
-    let store = state.inner.store.clone();
-    let lookup = id.clone();
-    tokio::task::spawn_blocking(move || store.get(kind, &lookup))
-        .await??
-        .ok_or_else(|| ApiError::NotFound(format!("no {kind} with id {id:?}")))
+    state.inner.store.get(kind, &id).await?.ok_or_else(|| ApiError::NotFound(format!("no {kind} with id {id:?}")))
 }
 
 /// The stored row of a job and, when this process runs it, its live state.
@@ -223,8 +219,7 @@ pub(super) async fn list_page(
                 .ok_or_else(|| ApiError::BadRequest(format!("bad cursor {c:?}")))?,
         ),
     };
-    let store = state.inner.store.clone();
-    let mut rows = tokio::task::spawn_blocking(move || store.list(kind, limit + 1, before)).await??;
+    let mut rows = state.inner.store.list(kind, limit + 1, before).await?;
     let next_cursor = if rows.len() > limit {
         rows.truncate(limit);
         rows.last().map(|r| r.seq.to_string())

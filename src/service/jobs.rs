@@ -36,7 +36,7 @@ use tokio_util::task::TaskTracker;
 use tracing::Instrument;
 
 use crate::fit::{Progress, Snapshot};
-use crate::store::{Finish, JobKind, JobStatus, Store};
+use crate::store::{Finish, JobKind, JobStatus, JobStore};
 use crate::uncertainty::UncertaintySnapshot;
 
 use super::error::{cause_chain, ApiError};
@@ -246,7 +246,7 @@ fn metrics_of(kind: JobKind) -> JobMetrics {
 /// The job manager.
 #[derive(Debug)]
 pub struct Jobs {
-    store: Arc<Store>,
+    store: Arc<dyn JobStore>,
     admission: Arc<Semaphore>,
     workers: Arc<Semaphore>,
     live: Mutex<HashMap<String, Arc<LiveJob>>>,
@@ -259,7 +259,7 @@ pub struct Jobs {
 impl Jobs {
     /// A manager running at most `workers` jobs at once with `queue` more waiting, each job on
     /// its own pool of `job_threads` threads.
-    pub fn new(store: Arc<Store>, workers: usize, queue: usize, retry_after_s: u64, job_threads: usize) -> Self {
+    pub fn new(store: Arc<dyn JobStore>, workers: usize, queue: usize, retry_after_s: u64, job_threads: usize) -> Self {
         let workers = workers.max(1);
         Self {
             store,
@@ -310,9 +310,7 @@ impl Jobs {
             .try_acquire_owned()
             .map_err(|_| ApiError::QueueFull { retry_after_s: self.retry_after_s })?;
         let id = uuid::Uuid::new_v4().to_string();
-        let store = self.store.clone();
-        let row_id = id.clone();
-        tokio::task::spawn_blocking(move || store.insert_queued(kind, &row_id, name.as_deref(), &input_json)).await??;
+        self.store.insert_queued(kind, &id, name.as_deref(), &input_json).await?;
         let (state, _) = watch::channel(LiveState { status: JobStatus::Queued, progress: None, seq: 0, detail: None });
         let live = Arc::new(LiveJob {
             id: id.clone(),
@@ -361,9 +359,8 @@ impl Jobs {
             let progress = live.current().progress.and_then(|p| serde_json::to_string(&p).ok());
             self.persist_end(&live.id, status, Some(SHUT_DOWN_STRAGGLER), progress).await;
             // The job may have stored its own end just before: publish whatever the row says.
-            let (store, kind, id) = (self.store.clone(), live.kind, live.id.clone());
-            let stored = tokio::task::spawn_blocking(move || store.get(kind, &id)).await.ok().and_then(|r| r.ok());
-            match stored.flatten().filter(|r| r.status.is_terminal()) {
+            let stored = self.store.get(live.kind, &live.id).await.ok().flatten();
+            match stored.filter(|r| r.status.is_terminal()) {
                 Some(row) => self.end(&live, row.status, row.detail),
                 None => self.end(&live, status, Some(SHUT_DOWN_STRAGGLER.into())),
             }
@@ -378,13 +375,8 @@ impl Jobs {
         detail: Option<&'static str>,
         progress_json: Option<String>,
     ) {
-        let store = self.store.clone();
-        let id = id.to_string();
-        let finish = move || {
-            let finish = Finish { progress_json: progress_json.as_deref(), ..Finish::without_result(status, detail) };
-            store.finish(&id, &finish)
-        };
-        if let Err(e) = tokio::task::spawn_blocking(finish).await.map_err(ApiError::from).and_then(|r| Ok(r?)) {
+        let finish = Finish { progress_json: progress_json.as_deref(), ..Finish::without_result(status, detail) };
+        if let Err(e) = self.store.finish(id, &finish).await {
             tracing::error!(error = %cause_chain(&e), %status, "cannot persist the end of a job");
         }
     }
@@ -414,7 +406,7 @@ impl Jobs {
             return;
         };
         metrics::gauge!(names.running).increment(1.0);
-        let store = self.store.clone();
+        let store = StoreOnThread { store: self.store.clone(), runtime: tokio::runtime::Handle::current() };
         let job = live.clone();
         let threads = self.job_threads;
         let result = tokio::task::spawn_blocking(move || {
@@ -464,8 +456,29 @@ fn job_pool(id: &str, threads: usize) -> Result<rayon::ThreadPool, rayon::Thread
     rayon::ThreadPoolBuilder::new().num_threads(threads).thread_name(move |i| format!("job-{short}-{i}")).build()
 }
 
+/// The job store as a job's blocking thread (or its rayon pool's) calls it: each call waits on
+/// the service's runtime for the store's answer.
+struct StoreOnThread {
+    store: Arc<dyn JobStore>,
+    runtime: tokio::runtime::Handle,
+}
+
+impl StoreOnThread {
+    fn finish(&self, id: &str, finish: &Finish<'_>) -> Result<bool, crate::store::StoreError> {
+        self.runtime.block_on(self.store.finish(id, finish))
+    }
+
+    fn mark_running(&self, id: &str) -> Result<bool, crate::store::StoreError> {
+        self.runtime.block_on(self.store.mark_running(id))
+    }
+
+    fn save_progress(&self, id: &str, progress_json: &str) -> Result<bool, crate::store::StoreError> {
+        self.runtime.block_on(self.store.save_progress(id, progress_json))
+    }
+}
+
 /// Run one job on a blocking thread and persist its end. Returns the terminal status and detail.
-fn execute(store: &Store, live: &LiveJob, work: Work) -> (JobStatus, Option<String>) {
+fn execute(store: &StoreOnThread, live: &LiveJob, work: Work) -> (JobStatus, Option<String>) {
     let internal = |what: &str, e: &(dyn std::error::Error + 'static)| {
         tracing::error!(error = %cause_chain(e), "internal error while {what}");
         (JobStatus::Failed, Some(format!("internal error while {what} (logged)")))
@@ -535,7 +548,7 @@ fn execute(store: &Store, live: &LiveJob, work: Work) -> (JobStatus, Option<Stri
 /// `Break` once the job is cancelled.
 pub struct ServiceProgress<'a> {
     live: &'a LiveJob,
-    store: &'a Store,
+    store: &'a StoreOnThread,
     last_persist: Instant,
     progress_total: &'static str,
     evaluations: u64,

@@ -9,8 +9,10 @@
 //!
 //! Requests pass the cross-site [`guard`] (loopback `Host` names only when no token is set, no
 //! foreign-origin writes, JSON bodies only) and are served by the bounded connection loop of
-//! [`conn`] (header-read and keep-alive timeouts, a connection cap). The data directory is
-//! locked for the life of the [`Store`]: a second server on it refuses to start.
+//! [`conn`] (header-read and keep-alive timeouts, a connection cap). The jobs live in a
+//! [`JobStore`]: by default the SQLite [`Store`] in the data directory, locked for the life of
+//! the store (a second server on it refuses to start); with [`Config::database_url`] the
+//! PostgreSQL [`PgStore`]. Nothing else in the service knows which.
 //!
 //! On startup, fits that were queued or running when the previous process stopped are marked
 //! `interrupted` and not re-run: a fit's result depends on its wall-clock limit and the machine's
@@ -56,7 +58,7 @@ use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 use utoipa_scalar::{Scalar, Servable};
 
-use crate::store::{Store, StoreError};
+use crate::store::{DatabaseUrl, JobStore, PgOptions, PgStore, Store, StoreError};
 
 pub use error::{ApiError, Problem};
 pub use telemetry::{init_tracing, LogFormat};
@@ -191,8 +193,11 @@ impl Default for Limits {
 /// Everything an [`AppState`] needs.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Config {
-    /// Directory of the job store (created if missing).
+    /// Directory of the job store (created if missing); unused with `database_url`.
     pub data_dir: PathBuf,
+    /// Keep the jobs in this PostgreSQL database instead of SQLite in `data_dir` (opened by
+    /// [`AppState::connect`]). Its `Debug` never shows the password.
+    pub database_url: Option<DatabaseUrl>,
     /// Limits.
     pub limits: Limits,
     /// Bearer token every `/v1` route requires; `None` leaves them open.
@@ -209,6 +214,7 @@ impl Config {
     pub fn new(data_dir: impl Into<PathBuf>) -> Self {
         Self {
             data_dir: data_dir.into(),
+            database_url: None,
             limits: Limits::default(),
             token: None,
             cors_origin: None,
@@ -223,6 +229,9 @@ pub enum ServiceError {
     /// The job store could not be opened.
     #[error("cannot open the job store")]
     Store(#[from] StoreError),
+    /// A PostgreSQL store needs a runtime to open: use [`AppState::connect`].
+    #[error("a PostgreSQL job store is opened with AppState::connect, inside a tokio runtime")]
+    NeedsConnect,
     /// `--cors-origin` is not a valid origin header value.
     #[error("invalid CORS origin {0:?}")]
     CorsOrigin(String),
@@ -249,11 +258,17 @@ pub struct AppState {
 struct Inner {
     config: Config,
     cors_origin: Option<HeaderValue>,
-    store: Arc<Store>,
+    store: Arc<dyn JobStore>,
     jobs: Arc<jobs::Jobs>,
     simulate_permits: Semaphore,
     /// The last store health check: when, and its failure if it failed.
     health: Mutex<Option<(Instant, Option<String>)>>,
+}
+
+fn log_interrupted(interrupted: usize) {
+    if interrupted > 0 {
+        tracing::warn!(interrupted, "jobs left unfinished by a stopped process are marked interrupted");
+    }
 }
 
 /// How long shutdown waits for cancelled jobs to persist their best so far; jobs still running
@@ -266,18 +281,38 @@ const HEALTH_CACHE: Duration = Duration::from_secs(1);
 const HEALTH_TIMEOUT: Duration = Duration::from_secs(2);
 
 impl AppState {
-    /// Open the store in `config.data_dir` (marking fits left unfinished by a previous process
-    /// `interrupted`) and prepare the worker pool. Needs no runtime; handlers run on tokio.
+    /// Open the SQLite store in `config.data_dir` (marking fits left unfinished by a previous
+    /// process `interrupted`) and prepare the worker pool. Needs no runtime; handlers run on
+    /// tokio. A config with a `database_url` is refused: [`AppState::connect`] opens that.
     pub fn open(config: Config) -> Result<Self, ServiceError> {
+        if config.database_url.is_some() {
+            return Err(ServiceError::NeedsConnect);
+        }
+        let (store, interrupted) = Store::open(&config.data_dir)?;
+        log_interrupted(interrupted);
+        Self::with_store(config, Arc::new(store))
+    }
+
+    /// Open the store the config names — PostgreSQL at `database_url` when set, else SQLite in
+    /// `data_dir` — and prepare the worker pool. Makes this process's worker id and logs it.
+    pub async fn connect(config: Config) -> Result<Self, ServiceError> {
+        let Some(url) = config.database_url.clone() else {
+            return Self::open(config);
+        };
+        let options = PgOptions::default();
+        tracing::info!(worker = %options.worker, database = %url, "opening the PostgreSQL job store");
+        let (store, interrupted) = PgStore::open(&url, options).await?;
+        log_interrupted(interrupted);
+        Self::with_store(config, Arc::new(store))
+    }
+
+    /// Serve the jobs of an already opened `store` (whose recovery has run); `config`'s
+    /// `data_dir` and `database_url` are not looked at.
+    pub fn with_store(config: Config, store: Arc<dyn JobStore>) -> Result<Self, ServiceError> {
         let cors_origin = match &config.cors_origin {
             None => None,
             Some(o) => Some(HeaderValue::from_str(o).map_err(|_| ServiceError::CorsOrigin(o.clone()))?),
         };
-        let (store, interrupted) = Store::open(&config.data_dir)?;
-        if interrupted > 0 {
-            tracing::warn!(interrupted, "fits left unfinished by the previous process are marked interrupted");
-        }
-        let store = Arc::new(store);
         let l = &config.limits;
         let jobs =
             Arc::new(jobs::Jobs::new(store.clone(), l.workers, l.queue_capacity, l.retry_after_s, l.job_threads));
@@ -296,10 +331,9 @@ impl AppState {
             }
         }
         let store = self.inner.store.clone();
-        let check = tokio::task::spawn_blocking(move || store.check_health());
+        let check = store.check_health();
         let failure = match tokio::time::timeout(HEALTH_TIMEOUT, check).await {
-            Ok(Ok(Ok(()))) => None,
-            Ok(Ok(Err(e))) => Some(error::cause_chain(&e)),
+            Ok(Ok(())) => None,
             Ok(Err(e)) => Some(error::cause_chain(&e)),
             Err(_) => Some(format!("the store did not answer within {HEALTH_TIMEOUT:?}")),
         };
@@ -316,7 +350,7 @@ impl AppState {
     }
 
     /// The job store.
-    pub fn store(&self) -> &Arc<Store> {
+    pub fn store(&self) -> &Arc<dyn JobStore> {
         &self.inner.store
     }
 
@@ -648,14 +682,13 @@ pub async fn shutdown_signal() {
 pub fn run(addr: SocketAddr, config: Config) -> Result<(), ServiceError> {
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
     let result = runtime.block_on(async move {
-        let state = AppState::open(config)?;
+        let state = AppState::connect(config).await?;
         let listener =
             tokio::net::TcpListener::bind(addr).await.map_err(|source| ServiceError::Bind { addr, source })?;
         let local = listener.local_addr()?;
         tracing::info!(
             addr = %local,
-            data_dir = %state.inner.config.data_dir.display(),
-            store = %state.store().path().display(),
+            store = %state.store().location(),
             "listening"
         );
         if state.inner.config.token.is_none() && !guard::is_loopback_addr(local.ip()) {

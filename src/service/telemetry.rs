@@ -107,8 +107,7 @@ pub async fn render(state: &AppState) -> Result<String, ApiError> {
         (JobKind::Uncertainty, "crashfit_uncertainties_finished"),
     ];
     for (kind, gauge) in finished {
-        let store = state.inner.store.clone();
-        let counts = tokio::task::spawn_blocking(move || store.count_by_status(kind)).await??;
+        let counts = state.inner.store.count_by_status(kind).await?;
         for status in JobStatus::ALL.into_iter().filter(|s| s.is_terminal()) {
             let n = counts.iter().find(|(s, _)| *s == status).map_or(0, |(_, n)| *n);
             metrics::gauge!(gauge, "status" => status.as_str()).set(n as f64);

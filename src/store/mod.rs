@@ -1,6 +1,8 @@
-//! The embedded job store: one SQLite database (rusqlite, bundled) in the service's data
-//! directory, holding every submitted job — fits and studies, told apart by [`JobKind`] — with its
-//! submitted document, status, last progress snapshot, result and timestamps.
+//! The job store behind one trait, [`JobStore`]: by default the embedded SQLite [`Store`], one
+//! database (rusqlite, bundled) in the service's data directory; with `--database-url` the
+//! PostgreSQL [`PgStore`]. Either holds every submitted job — fits, studies and uncertainty runs,
+//! told apart by [`JobKind`] — with its submitted document, status, last progress snapshot,
+//! result and timestamps.
 //!
 //! The database runs in WAL mode with `synchronous = NORMAL`: a committed transaction survives the
 //! process being killed (`kill -9`); only a power loss can drop the last few. Every status change
@@ -19,15 +21,21 @@
 //! dies, however it dies. A store file that is empty, not SQLite, or SQLite without crashfit's
 //! schema is refused with an error, never reset or written to.
 //!
-//! Methods are synchronous and short; async callers run them on the blocking pool.
+//! Its methods are synchronous and short; through the [`JobStore`] trait, which the service
+//! holds as `Arc<dyn JobStore>`, each runs on tokio's blocking pool. The PostgreSQL store
+//! ([`postgres::PgStore`], `crashfit serve --database-url`) implements the same trait.
 
 use std::fs::File;
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 
 use rusqlite::{params, Connection, OptionalExtension};
 use serde::{Deserialize, Serialize};
+
+pub mod postgres;
+
+pub use postgres::{PgOptions, PgStore};
 
 /// File name of the database inside the data directory.
 pub const DATABASE_FILE: &str = "crashfit.sqlite3";
@@ -183,6 +191,31 @@ pub enum StoreError {
         /// The version found.
         found: i64,
     },
+    /// PostgreSQL reported an error.
+    #[error("PostgreSQL error")]
+    Postgres(#[from] tokio_postgres::Error),
+    /// No PostgreSQL connection could be had from the pool.
+    #[error("no PostgreSQL connection: {0}")]
+    Pool(String),
+    /// The database URL cannot be parsed (the message never repeats the password).
+    #[error("invalid database URL {url}: {why}")]
+    BadUrl {
+        /// The URL with its password replaced by `***`.
+        url: String,
+        /// What is wrong with it.
+        why: String,
+    },
+    /// The PostgreSQL database has a migration this crashfit does not know.
+    #[error("the PostgreSQL schema has migration {found}; this crashfit knows up to {known}")]
+    NewerPgSchema {
+        /// The highest migration recorded in `schema_migrations`.
+        found: i32,
+        /// The highest this crashfit ships.
+        known: i32,
+    },
+    /// A blocking store call did not complete (its thread panicked or the runtime stopped).
+    #[error("the store call did not complete: {0}")]
+    Blocking(String),
     /// A stored row holds a value this version cannot read.
     #[error("corrupt row {id}: {what}")]
     Corrupt {
@@ -282,12 +315,22 @@ impl<'a> Finish<'a> {
     }
 }
 
+/// Detail of a job found unfinished when a store opens: the process that ran it is gone.
+pub const INTERRUPTED_ON_OPEN: &str =
+    "the server stopped before this job finished (it is not re-run automatically: resubmit its document)";
+
 const NOW: &str = "strftime('%Y-%m-%dT%H:%M:%fZ', 'now')";
 
-/// The job store. Cheap to share behind an `Arc`; one connection, serialised by a mutex (writes
-/// are small and rare next to a job's run time).
-#[derive(Debug)]
+/// The SQLite job store. Cheap to clone (clones share one connection, serialised by a mutex:
+/// writes are small and rare next to a job's run time); the data directory stays locked until the
+/// last clone is dropped.
+#[derive(Clone, Debug)]
 pub struct Store {
+    inner: Arc<SqliteInner>,
+}
+
+#[derive(Debug)]
+struct SqliteInner {
     conn: Mutex<Connection>,
     path: PathBuf,
     /// The data directory's lock, held while the store is open.
@@ -395,16 +438,14 @@ impl Store {
             "CREATE TABLE IF NOT EXISTS store_health (
                  id INTEGER PRIMARY KEY CHECK (id = 1), token TEXT NOT NULL, checked_at TEXT NOT NULL)",
         )?;
-        let store = Self { conn: Mutex::new(conn), path, _lock: lock };
-        let interrupted = store.interrupt_unfinished(
-            "the server stopped before this job finished (it is not re-run automatically: resubmit its document)",
-        )?;
+        let store = Self { inner: Arc::new(SqliteInner { conn: Mutex::new(conn), path, _lock: lock }) };
+        let interrupted = store.interrupt_unfinished(INTERRUPTED_ON_OPEN)?;
         Ok((store, interrupted))
     }
 
     /// The database file.
     pub fn path(&self) -> &Path {
-        &self.path
+        &self.inner.path
     }
 
     /// A readiness check: write a fresh token into the database and read it back.
@@ -428,7 +469,7 @@ impl Store {
     fn conn(&self) -> std::sync::MutexGuard<'_, Connection> {
         // A panic while holding the lock leaves SQLite consistent (transactions roll back), so a
         // poisoned mutex is still safe to use.
-        self.conn.lock().unwrap_or_else(|p| p.into_inner())
+        self.inner.conn.lock().unwrap_or_else(|p| p.into_inner())
     }
 
     /// Record a new queued job of `kind` with its submitted document.
@@ -585,6 +626,244 @@ impl Store {
         })
         .collect()
     }
+}
+
+/// The operations the service needs from a job store, whichever database holds it: the SQLite
+/// [`Store`] in the data directory (the default) or the PostgreSQL [`PgStore`]
+/// (`--database-url`). The service holds one as `Arc<dyn JobStore>` and never learns which.
+///
+/// Every status change is guarded by the status it leaves, so a late writer (a job already
+/// marked `interrupted` by recovery) cannot overwrite a row; the `bool` answers say whether the
+/// row changed.
+#[async_trait::async_trait]
+pub trait JobStore: Send + Sync + std::fmt::Debug {
+    /// Where the jobs are, for the log: the SQLite file's path, or the database URL without its
+    /// password.
+    fn location(&self) -> String;
+
+    /// A readiness check: write a fresh token and read it back.
+    async fn check_health(&self) -> Result<(), StoreError>;
+
+    /// Record a new queued job of `kind` with its submitted document; returns its `seq`.
+    async fn insert_queued(
+        &self,
+        kind: JobKind,
+        id: &str,
+        name: Option<&str>,
+        input_json: &str,
+    ) -> Result<i64, StoreError>;
+
+    /// `queued → running`; false when the job was no longer queued.
+    async fn mark_running(&self, id: &str) -> Result<bool, StoreError>;
+
+    /// Persist the latest progress of a running job (renewing its lease, where the store has
+    /// leases); false when it is no longer running.
+    async fn save_progress(&self, id: &str, progress_json: &str) -> Result<bool, StoreError>;
+
+    /// Move a queued or running job to its terminal status; false when it had already left those.
+    async fn finish(&self, id: &str, finish: &Finish<'_>) -> Result<bool, StoreError>;
+
+    /// Mark `interrupted` (with `detail`) every queued or running job whose process is gone: with
+    /// SQLite every such job (the data directory's lock proves no other process runs one), with
+    /// PostgreSQL those whose lease has expired. Returns how many.
+    async fn interrupt_unfinished(&self, detail: &str) -> Result<usize, StoreError>;
+
+    /// One job of `kind`, or `None` for an unknown id (or one of the other kind).
+    async fn get(&self, kind: JobKind, id: &str) -> Result<Option<JobRecord>, StoreError>;
+
+    /// Up to `limit` jobs of `kind`, newest first, strictly older than the `before` cursor.
+    async fn list(&self, kind: JobKind, limit: usize, before: Option<i64>)
+        -> Result<Vec<JobSummaryRecord>, StoreError>;
+
+    /// How many jobs of `kind` are in each status (statuses with none are omitted).
+    async fn count_by_status(&self, kind: JobKind) -> Result<Vec<(JobStatus, u64)>, StoreError>;
+}
+
+/// Run a synchronous SQLite call on tokio's blocking pool.
+async fn blocking<T: Send + 'static>(
+    store: &Store,
+    call: impl FnOnce(&Store) -> Result<T, StoreError> + Send + 'static,
+) -> Result<T, StoreError> {
+    let store = store.clone();
+    tokio::task::spawn_blocking(move || call(&store)).await.map_err(|e| StoreError::Blocking(e.to_string()))?
+}
+
+#[async_trait::async_trait]
+impl JobStore for Store {
+    fn location(&self) -> String {
+        self.path().display().to_string()
+    }
+
+    async fn check_health(&self) -> Result<(), StoreError> {
+        blocking(self, |s| s.check_health()).await
+    }
+
+    async fn insert_queued(
+        &self,
+        kind: JobKind,
+        id: &str,
+        name: Option<&str>,
+        input_json: &str,
+    ) -> Result<i64, StoreError> {
+        let (id, name, input_json) = (id.to_string(), name.map(String::from), input_json.to_string());
+        blocking(self, move |s| s.insert_queued(kind, &id, name.as_deref(), &input_json)).await
+    }
+
+    async fn mark_running(&self, id: &str) -> Result<bool, StoreError> {
+        let id = id.to_string();
+        blocking(self, move |s| s.mark_running(&id)).await
+    }
+
+    async fn save_progress(&self, id: &str, progress_json: &str) -> Result<bool, StoreError> {
+        let (id, progress_json) = (id.to_string(), progress_json.to_string());
+        blocking(self, move |s| s.save_progress(&id, &progress_json)).await
+    }
+
+    async fn finish(&self, id: &str, finish: &Finish<'_>) -> Result<bool, StoreError> {
+        let id = id.to_string();
+        let owned = OwnedFinish::from(finish);
+        blocking(self, move |s| s.finish(&id, &owned.as_finish())).await
+    }
+
+    async fn interrupt_unfinished(&self, detail: &str) -> Result<usize, StoreError> {
+        let detail = detail.to_string();
+        blocking(self, move |s| s.interrupt_unfinished(&detail)).await
+    }
+
+    async fn get(&self, kind: JobKind, id: &str) -> Result<Option<JobRecord>, StoreError> {
+        let id = id.to_string();
+        blocking(self, move |s| s.get(kind, &id)).await
+    }
+
+    async fn list(
+        &self,
+        kind: JobKind,
+        limit: usize,
+        before: Option<i64>,
+    ) -> Result<Vec<JobSummaryRecord>, StoreError> {
+        blocking(self, move |s| s.list(kind, limit, before)).await
+    }
+
+    async fn count_by_status(&self, kind: JobKind) -> Result<Vec<(JobStatus, u64)>, StoreError> {
+        blocking(self, move |s| s.count_by_status(kind)).await
+    }
+}
+
+/// A [`Finish`] that owns its text, to cross onto another thread.
+struct OwnedFinish {
+    status: JobStatus,
+    result_json: Option<String>,
+    result_csv: Option<String>,
+    result_svg: Option<String>,
+    error_percent: Option<f64>,
+    progress_json: Option<String>,
+    detail: Option<String>,
+}
+
+impl From<&Finish<'_>> for OwnedFinish {
+    fn from(f: &Finish<'_>) -> Self {
+        Self {
+            status: f.status,
+            result_json: f.result_json.map(String::from),
+            result_csv: f.result_csv.map(String::from),
+            result_svg: f.result_svg.map(String::from),
+            error_percent: f.error_percent,
+            progress_json: f.progress_json.map(String::from),
+            detail: f.detail.map(String::from),
+        }
+    }
+}
+
+impl OwnedFinish {
+    fn as_finish(&self) -> Finish<'_> {
+        Finish {
+            status: self.status,
+            result_json: self.result_json.as_deref(),
+            result_csv: self.result_csv.as_deref(),
+            result_svg: self.result_svg.as_deref(),
+            error_percent: self.error_percent,
+            progress_json: self.progress_json.as_deref(),
+            detail: self.detail.as_deref(),
+        }
+    }
+}
+
+/// A database URL (`postgres://user:password@host:port/db`) whose `Debug` and `Display` never
+/// show its password: both print [`redact_url`]'s form. The URL itself is [`DatabaseUrl::expose`].
+#[derive(Clone, PartialEq, Eq)]
+pub struct DatabaseUrl(String);
+
+impl DatabaseUrl {
+    /// Wrap a URL.
+    pub fn new(url: impl Into<String>) -> Self {
+        Self(url.into())
+    }
+
+    /// The URL with its password, for connecting only.
+    pub fn expose(&self) -> &str {
+        &self.0
+    }
+}
+
+impl std::str::FromStr for DatabaseUrl {
+    type Err = std::convert::Infallible;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Ok(Self::new(s))
+    }
+}
+
+impl std::fmt::Debug for DatabaseUrl {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "DatabaseUrl({:?})", redact_url(&self.0))
+    }
+}
+
+impl std::fmt::Display for DatabaseUrl {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&redact_url(&self.0))
+    }
+}
+
+/// `url` with every password replaced by `***`: the one in `scheme://user:password@host`, and
+/// any `password=` parameter (in a URL's query or a `key=value` connection string).
+pub fn redact_url(url: &str) -> String {
+    let mut out = url.to_string();
+    if let Some(scheme_end) = out.find("://") {
+        let rest = scheme_end + 3;
+        let authority_end = out[rest..].find(['/', '?', '#']).map_or(out.len(), |i| rest + i);
+        if let Some(at) = out[rest..authority_end].rfind('@') {
+            let at = rest + at;
+            if let Some(colon) = out[rest..at].find(':') {
+                out.replace_range(rest + colon + 1..at, "***");
+            }
+        }
+    }
+    let mut result = String::with_capacity(out.len());
+    let mut rest = out.as_str();
+    while let Some(i) = rest.to_ascii_lowercase().find("password=") {
+        let value_start = i + "password=".len();
+        result.push_str(&rest[..value_start]);
+        result.push_str("***");
+        let tail = &rest[value_start..];
+        let value_end = tail.find(['&', ' ', '#']).unwrap_or(tail.len());
+        rest = &tail[value_end..];
+    }
+    result.push_str(rest);
+    result
+}
+
+/// A fresh id for this process as a job store worker: host name, pid and a random suffix
+/// (`host-1234-5f0c2a9e`). Rows a process queues or runs carry it in PostgreSQL's `worker` column.
+pub fn worker_id() -> String {
+    let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .ok()
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .map(|h| h.trim().to_string())
+        .filter(|h| !h.is_empty())
+        .unwrap_or_else(|| "localhost".into());
+    let suffix: String = uuid::Uuid::new_v4().simple().to_string().chars().take(8).collect();
+    format!("{host}-{}-{suffix}", std::process::id())
 }
 
 fn parse_status(id: &str, s: &str) -> Result<JobStatus, StoreError> {
