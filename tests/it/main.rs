@@ -15,6 +15,7 @@ mod runout;
 mod service;
 mod service_studies;
 mod service_uncertainty;
+mod store;
 mod study;
 mod tire;
 mod uncertainty;
