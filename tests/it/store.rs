@@ -4,6 +4,7 @@
 //! Without that variable the PostgreSQL variants print why they are skipped and pass; with
 //! `CRASHFIT_REQUIRE_POSTGRES=1` they fail instead.
 
+use std::io::Write;
 use std::sync::Arc;
 
 use axum::http::StatusCode;
@@ -66,7 +67,11 @@ fn server_url() -> Option<String> {
                 !required,
                 "CRASHFIT_REQUIRE_POSTGRES=1 but CRASHFIT_TEST_DATABASE_URL is not set (see .ci/postgres)"
             );
-            eprintln!("skipped: no PostgreSQL (set CRASHFIT_TEST_DATABASE_URL, see .ci/postgres)");
+            // Straight to stderr, past the test harness's capture, so a plain `cargo test` shows it.
+            let _ = writeln!(
+                std::io::stderr(),
+                "skipped: no PostgreSQL (set CRASHFIT_TEST_DATABASE_URL, see .ci/postgres)"
+            );
             None
         }
     }
