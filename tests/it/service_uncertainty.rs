@@ -382,5 +382,6 @@ fn a_report_cancelled_before_sampling_has_nulls_only_where_its_schema_admits_the
     let doc = crashfit::service::openapi();
     let schema = json!({ "$ref": "#/components/schemas/UncertaintyReport" });
     let nulls = nulls_admitted(&doc, &schema, &json, "");
-    assert!(nulls >= 1 + report.params.len(), "{nulls} nulls checked");
+    // At least the largest R̂ and every parameter's own.
+    assert!(nulls > report.params.len(), "{nulls} nulls checked");
 }
