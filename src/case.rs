@@ -9,13 +9,15 @@ use serde::Serialize;
 use crate::collision::{BrachRatio, CollisionError, CollisionModel, Contact, Outcome, Regime};
 pub use crate::document::case::{
     AfterImpactSpec, AtImpactSpec, BrakeFactorsSpec, CaseSpec, CollisionModelName, CollisionSpec, ImpulseRatioSpec,
-    IntegratorName, MotionSpec, RoadSpec, SimulationSpec, CASE_FORMAT, DEFAULT_ADAPTIVE_TOLERANCE_M,
+    IntegratorName, MotionSpec, ObstacleSpec, RoadSpec, SimulationSpec, CASE_FORMAT, DEFAULT_ADAPTIVE_TOLERANCE_M,
 };
 use crate::document::EvidenceSpec;
 use crate::evidence::Evidence;
 use crate::geom::{unit, Vec2};
+use crate::motion::obstacle::{Outline, CONTACT_SLOP_M, MAX_OBSTACLE_IMPACTS};
 use crate::motion::{
-    BrakeFactors, Controls, InitialState, RunoutError, RunoutResult, RunoutSettings, SteeringProgramme, VehicleModel,
+    BrakeFactors, Controls, InitialState, Obstacle, ObstacleShape, RunoutError, RunoutResult, RunoutSettings,
+    SteeringProgramme, VehicleModel,
 };
 use crate::pipeline::{collision_body, poi_outside_outlines_m, simulate_trial, TrialBuffers, TrialError};
 use crate::validate::{Bounds, Problems};
@@ -54,6 +56,12 @@ pub const MAX_TIME_S: Bounds = Bounds::above(0.0, 120.0);
 pub const TIME_STEP_S: Bounds = Bounds::closed(1e-5, 0.002);
 /// Valid `simulation.trajectory_interval_s`, s; it also cannot be below `time_step_s`.
 pub const TRAJECTORY_INTERVAL_S: Bounds = Bounds::closed(1e-5, 1.0);
+/// Valid `obstacles[].radius_m`, m.
+pub const OBSTACLE_RADIUS_M: Bounds = Bounds::above(0.0, 50.0);
+/// Valid `obstacles[].impulse_ratio`: the Kudlich–Slibar friction bound's range.
+pub const OBSTACLE_IMPULSE_RATIO: Bounds = IMPULSE_RATIO_KUDLICH_SLIBAR;
+/// Most obstacles of a case.
+pub const MAX_OBSTACLES: usize = 100;
 /// Valid `simulation.tolerance_m` (the adaptive integrator's error per step), m.
 pub const TOLERANCE_M: Bounds = Bounds::closed(1e-7, 1e-2);
 
@@ -186,6 +194,8 @@ pub struct Case {
     pub settings: RunoutSettings,
     /// The evidence, validated and in SI.
     pub evidence: Option<Evidence>,
+    /// The fixed obstacles, in `obstacles` order.
+    pub obstacles: Vec<Obstacle>,
 }
 
 impl Case {
@@ -237,6 +247,7 @@ impl Case {
         let collision = spec.collision.as_ref().map(|c| collision_setup(c, &motions));
         let evidence = spec.evidence.as_ref().and_then(|e| build_evidence(&spec, e, &mut Problems::default()));
         let case = Case {
+            obstacles: spec.obstacles.iter().map(obstacle_of).collect(),
             friction: spec.road.friction,
             collision,
             settings: spec.simulation.settings(),
@@ -248,6 +259,93 @@ impl Case {
         check_poi(&case, &mut problems);
         problems.into_result()?;
         Ok(case)
+    }
+}
+
+/// The obstacle of a validated `obstacles[]` entry.
+pub fn obstacle_of(o: &ObstacleSpec) -> Obstacle {
+    let shape = match (o.from_m, o.to_m, o.center_m, o.radius_m) {
+        (Some(a), Some(b), _, _) => ObstacleShape::Segment { from_m: Vec2::from(a), to_m: Vec2::from(b) },
+        (_, _, Some(c), Some(r)) => ObstacleShape::Circle { center_m: Vec2::from(c), radius_m: r },
+        _ => unreachable!("validated: a segment or a circle"),
+    };
+    Obstacle { shape, restitution: o.restitution, impulse_ratio: o.impulse_ratio }
+}
+
+/// Every check of the `obstacles` block: finite numbers, a segment of positive length or a circle
+/// of positive radius, unique ids, the impulse parameters' ranges, and (once the vehicles and
+/// motions are sound, `vehicles_sound`) no vehicle's outline starting inside an obstacle.
+fn validate_obstacles(spec: &CaseSpec, vehicles_sound: bool, problems: &mut Problems) {
+    if spec.obstacles.len() > MAX_OBSTACLES {
+        problems.push("/obstacles", format!("at most {MAX_OBSTACLES} obstacles"));
+        return;
+    }
+    for (i, o) in spec.obstacles.iter().enumerate() {
+        let base = format!("/obstacles/{i}");
+        if o.id.trim().is_empty() {
+            problems.push(format!("{base}/id"), "must not be empty");
+        } else if spec.obstacles[..i].iter().any(|p| p.id == o.id) {
+            problems.push(format!("{base}/id"), format!("duplicate obstacle id \"{}\"", o.id));
+        }
+        let before = problems.0.len();
+        for (name, point) in [("from_m", o.from_m), ("to_m", o.to_m), ("center_m", o.center_m)] {
+            if let Some(p) = point {
+                problems.finite(&format!("{base}/{name}/0"), p[0]);
+                problems.finite(&format!("{base}/{name}/1"), p[1]);
+            }
+        }
+        match (o.from_m, o.to_m, o.center_m, o.radius_m) {
+            (Some(a), Some(b), None, None) => {
+                if problems.0.len() == before && Vec2::from(a) == Vec2::from(b) {
+                    problems.push(format!("{base}/to_m"), "a segment needs two different ends (positive length)");
+                }
+            }
+            (None, None, Some(_), Some(r)) => problems.within(&format!("{base}/radius_m"), r, OBSTACLE_RADIUS_M, "m"),
+            (None, None, Some(_), None) => problems.push(format!("{base}/radius_m"), "a circle needs radius_m"),
+            (None, None, None, Some(_)) => problems.push(format!("{base}/center_m"), "a circle needs center_m"),
+            (Some(_), None, None, None) => problems.push(format!("{base}/to_m"), "a segment needs to_m"),
+            (None, Some(_), None, None) => problems.push(format!("{base}/from_m"), "a segment needs from_m"),
+            (None, None, None, None) => problems.push(
+                base.clone(),
+                "give from_m and to_m (a segment: wall, barrier, kerb line) or center_m and radius_m (a circle: \
+                 pole, tree)",
+            ),
+            _ => problems.push(
+                format!("{base}/center_m"),
+                "an obstacle is either a segment (from_m, to_m) or a circle (center_m, radius_m), not both",
+            ),
+        }
+        problems.within(&format!("{base}/restitution"), o.restitution, RESTITUTION, "");
+        problems.within(&format!("{base}/impulse_ratio"), o.impulse_ratio, OBSTACLE_IMPULSE_RATIO, "");
+    }
+    if !vehicles_sound || problems.0.iter().any(|p| p.pointer.starts_with("/obstacles")) {
+        return;
+    }
+    for (k, m) in spec.motion.iter().enumerate() {
+        let Some(v) = spec.vehicles.iter().find(|v| v.id == m.vehicle) else { continue };
+        let outline = Outline::of(v);
+        let at = &m.at_impact;
+        for (i, o) in spec.obstacles.iter().enumerate() {
+            let obstacle = obstacle_of(o);
+            let probe = crate::motion::obstacle::probe(
+                &outline,
+                &obstacle,
+                i,
+                Vec2::from(at.position_m),
+                at.heading_deg.to_radians(),
+                0.0,
+            );
+            if let Some(p) = probe.filter(|p| p.distance_m < -CONTACT_SLOP_M) {
+                problems.push(
+                    format!("/motion/{k}/at_impact/position_m"),
+                    format!(
+                        "vehicle \"{}\" starts {:.3} m inside obstacle \"{}\" (/obstacles/{i}): a run-out starts \
+                         clear of every obstacle",
+                        m.vehicle, -p.distance_m, o.id
+                    ),
+                );
+            }
+        }
     }
 }
 
@@ -421,6 +519,7 @@ pub fn validate_spec_with(spec: &CaseSpec, problems: &mut Problems, later: impl 
     let motions_sound = !spec.vehicles.is_empty()
         && spec.vehicles.iter().all(|v| spec.motion.iter().any(|m| m.vehicle == v.id))
         && !problems.0.iter().any(|p| p.pointer.starts_with("/vehicles") || p.pointer.starts_with("/motion"));
+    validate_obstacles(spec, motions_sound, problems);
     if motions_sound {
         if let Some(e) = &spec.evidence {
             build_evidence(spec, e, problems);
@@ -533,8 +632,110 @@ pub struct CaseResult {
     pub collision: Option<CollisionOut>,
     /// One run-out per vehicle, in `vehicles` order.
     pub vehicles: Vec<RunoutResult>,
+    /// Every impact in time order: the primary impact first (two-vehicle cases), then the
+    /// vehicles' impacts against the obstacles.
+    pub impacts: Vec<ImpactOut>,
     /// Case-level warnings.
     pub warnings: Vec<String>,
+}
+
+/// What an entry of `impacts` is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(rename_all = "snake_case")]
+pub enum ImpactKind {
+    /// The collision of the two vehicles (the `collision` block).
+    Primary,
+    /// A vehicle against a fixed obstacle.
+    Obstacle,
+}
+
+/// One impact of a simulated case (`impacts[]` of `crashfit.result/1`).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct ImpactOut {
+    /// Time after the primary impact, s (0 for the primary impact itself).
+    pub t_s: f64,
+    /// `primary` or `obstacle`.
+    pub kind: ImpactKind,
+    /// Ids of the vehicles involved: both for the primary impact, one against an obstacle.
+    pub vehicles: Vec<String>,
+    /// Id of the obstacle (`obstacle` impacts).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub obstacle: Option<String>,
+    /// Impulse point [x, y], m, world frame.
+    pub point_m: [f64; 2],
+    /// Direction of the contact normal, degrees CCW from +X, from the first vehicle into the other
+    /// body (the second vehicle, or the obstacle).
+    pub normal_deg: f64,
+    /// Impulse on the other body (vehicle 2, or the obstacle) [x, y], N·s, world frame; the first
+    /// vehicle receives the opposite.
+    pub impulse_ns: [f64; 2],
+    /// Normal and tangential relative contact velocity before the impact, m/s (normal > 0
+    /// approaching).
+    pub approach_velocity_mps: [f64; 2],
+    /// Kinetic energy dissipated, J (≥ 0).
+    pub energy_loss_j: f64,
+    /// |ΔV| of each vehicle in `vehicles`, in that order, m/s.
+    pub delta_v_mps: Vec<f64>,
+    /// Plausibility warnings (the collision model's, and `grazing_normal`).
+    pub warnings: Vec<String>,
+}
+
+fn normal_deg(n: Vec2) -> f64 {
+    n.y.atan2(n.x).to_degrees()
+}
+
+/// The `impacts` list of a simulated case: the primary impact, then every obstacle impact of
+/// every vehicle in time order (ties in vehicle order).
+fn impacts_out(case: &Case, collision: Option<&CollisionOut>, buffers: &TrialBuffers) -> Vec<ImpactOut> {
+    let mut out = Vec::new();
+    if let (Some(setup), Some(c)) = (&case.collision, collision) {
+        out.push(ImpactOut {
+            t_s: 0.0,
+            kind: ImpactKind::Primary,
+            vehicles: c.vehicles.iter().map(|v| v.vehicle.clone()).collect(),
+            obstacle: None,
+            point_m: [setup.contact.point_m.x, setup.contact.point_m.y],
+            normal_deg: normal_deg(setup.contact.normal),
+            impulse_ns: c.impulse_ns,
+            approach_velocity_mps: c.approach_velocity_mps,
+            energy_loss_j: c.energy_loss_j,
+            delta_v_mps: c.vehicles.iter().map(|v| v.delta_v_mps).collect(),
+            warnings: c.warnings.clone(),
+        });
+    }
+    let mut obstacle_impacts: Vec<(usize, &crate::motion::ObstacleImpact)> = buffers
+        .runouts
+        .iter()
+        .enumerate()
+        .take(case.motions.len())
+        .flat_map(|(k, r)| r.impacts.iter().map(move |i| (k, i)))
+        .collect();
+    obstacle_impacts.sort_by(|a, b| a.1.t_s.total_cmp(&b.1.t_s).then(a.0.cmp(&b.0)));
+    for (k, i) in obstacle_impacts {
+        let mut warnings: Vec<String> = i.warnings.iter().map(|w| w.as_str().to_string()).collect();
+        let plane_angle = i.approach_speed_mps.abs().atan2(i.tangential_speed_mps.abs()).to_degrees();
+        if plane_angle < GRAZING_ANGLE_DEG {
+            warnings.push(format!(
+                "grazing_normal: the contact velocity is within {plane_angle:.1}° of the obstacle's surface"
+            ));
+        }
+        out.push(ImpactOut {
+            t_s: i.t_s,
+            kind: ImpactKind::Obstacle,
+            vehicles: vec![case.spec.vehicles[k].id.clone()],
+            obstacle: Some(case.spec.obstacles[i.obstacle].id.clone()),
+            point_m: [i.point_m.x, i.point_m.y],
+            normal_deg: normal_deg(i.normal),
+            impulse_ns: [i.impulse_ns.x, i.impulse_ns.y],
+            approach_velocity_mps: [i.approach_speed_mps, i.tangential_speed_mps],
+            energy_loss_j: i.energy_loss_j,
+            delta_v_mps: vec![i.delta_velocity_mps.norm()],
+            warnings,
+        });
+    }
+    out
 }
 
 /// POI farther than this outside either vehicle's outline raises `poi_outside_outline`, m: the
@@ -741,6 +942,17 @@ pub fn simulate_case(case: &Case) -> Result<CaseResult, CaseError> {
         (Some(setup), Some(outcome)) => (Some(collision_out(case, outcome)), collision_warnings(case, setup, outcome)),
         _ => (None, Vec::new()),
     };
+    let mut warnings = warnings;
+    for (spec, summary) in case.spec.vehicles.iter().zip(&trial.runouts) {
+        if summary.impact_cap_reached {
+            warnings.push(format!(
+                "obstacle_impact_cap: {} reached {MAX_OBSTACLE_IMPACTS} obstacle impacts; later contacts were \
+                 resolved as plastic resting contacts",
+                spec.id
+            ));
+        }
+    }
+    let impacts = impacts_out(case, collision.as_ref(), &buffers);
     let vehicles = case
         .spec
         .vehicles
@@ -749,7 +961,7 @@ pub fn simulate_case(case: &Case) -> Result<CaseResult, CaseError> {
         .zip(trial.runouts.iter().zip(&buffers.runouts))
         .map(|((spec, m), (summary, runout))| RunoutResult::new(&spec.id, &m.model, case.friction, summary, runout))
         .collect();
-    Ok(CaseResult { format: RESULT_FORMAT, name: case.spec.name.clone(), collision, vehicles, warnings })
+    Ok(CaseResult { format: RESULT_FORMAT, name: case.spec.name.clone(), collision, vehicles, impacts, warnings })
 }
 
 /// Parse and validate a case given as JSON text, with every problem in one answer (unknown keys

@@ -13,7 +13,7 @@ use crate::case::{Case, CollisionSetup, VehicleMotion};
 use crate::collision::{collide, Body, CollisionError, Outcome};
 use crate::evidence::{EvidenceScratch, SimulatedVehicle};
 use crate::geom::{world_to_body, Vec2};
-use crate::motion::{simulate_runout, InitialState, RunoutBuffers, RunoutError, RunoutSettings, RunoutSummary};
+use crate::motion::{simulate_runout_with, InitialState, RunoutBuffers, RunoutError, RunoutSettings, RunoutSummary};
 
 /// Reusable output storage of a trial: one run-out buffer per vehicle. Keep one per thread so
 /// that repeated trials do not allocate once the buffers have grown.
@@ -103,9 +103,16 @@ pub fn simulate_trial_observed(
         trial.collision = Some(outcome);
     }
     for (k, m) in case.motions.iter().enumerate() {
-        let summary =
-            simulate_runout(&m.model, case.friction, &trial.starts[k], &m.controls, settings, &mut buffers.runouts[k])
-                .map_err(|source| TrialError::Runout { vehicle: k, source })?;
+        let summary = simulate_runout_with(
+            &m.model,
+            case.friction,
+            &trial.starts[k],
+            &m.controls,
+            settings,
+            &case.obstacles,
+            &mut buffers.runouts[k],
+        )
+        .map_err(|source| TrialError::Runout { vehicle: k, source })?;
         trial.runouts.push(summary);
         if k + 1 < n && observe(&trial, buffers).is_break() {
             break;

@@ -152,6 +152,34 @@ pub struct CollisionSpec {
     pub impulse_ratio: ImpulseRatioSpec,
 }
 
+/// A fixed obstacle (`obstacles[]`): a segment (wall, barrier, kerb line) given by `from_m` and
+/// `to_m`, or a circle (pole, tree) given by `center_m` and `radius_m`. Infinitely massive; a
+/// vehicle's outline that reaches it receives a Kudlich–Slibar impulse (physics.md §9).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct ObstacleSpec {
+    /// Unique id, named by `impacts[].obstacle` and by `fit.vary[].obstacle`.
+    pub id: String,
+    /// Segment: one end [x, y], m, world frame.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub from_m: Option<[f64; 2]>,
+    /// Segment: the other end [x, y], m (the segment has positive length).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub to_m: Option<[f64; 2]>,
+    /// Circle: centre [x, y], m, world frame.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub center_m: Option<[f64; 2]>,
+    /// Circle: radius, m. Valid (0, 50].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub radius_m: Option<f64>,
+    /// Restitution e of an impact against the obstacle. Valid [0, 1].
+    pub restitution: f64,
+    /// Kudlich–Slibar impulse ratio (friction bound µ on |J_t|/J_n) of an impact against the
+    /// obstacle. Valid [0, 5].
+    pub impulse_ratio: f64,
+}
+
 /// How run-outs are integrated (`simulation.integrator`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
@@ -244,6 +272,9 @@ pub struct CaseSpec {
     pub collision: Option<CollisionSpec>,
     /// Motion inputs, one per vehicle.
     pub motion: Vec<MotionSpec>,
+    /// Fixed obstacles the vehicles may run into after impact (walls, barriers, poles, trees).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub obstacles: Vec<ObstacleSpec>,
     /// Numerical settings.
     #[serde(default)]
     pub simulation: SimulationSpec,

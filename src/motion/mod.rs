@@ -7,15 +7,17 @@
 pub mod controls;
 pub mod marks;
 pub mod model;
+pub mod obstacle;
 pub mod output;
 pub mod runout;
 pub mod summary;
 
 pub use controls::{BrakeFactors, Controls, SteeringProgramme};
 pub use model::VehicleModel;
+pub use obstacle::{Obstacle, ObstacleImpact, ObstacleShape, Outline};
 pub use output::RunoutResult;
 pub use runout::{
-    simulate_runout, InitialState, Integrator, RunoutBuffers, RunoutError, RunoutSettings, TrajectorySample,
-    WheelPathPoint,
+    simulate_runout, simulate_runout_with, InitialState, Integrator, RunoutBuffers, RunoutError, RunoutSettings,
+    TrajectorySample, WheelPathPoint,
 };
 pub use summary::{EnergyBalance, RunoutState, RunoutSummary};

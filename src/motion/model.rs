@@ -62,6 +62,8 @@ pub struct VehicleModel {
     pub max_wheel_radius_m: f64,
     /// Tyre law.
     pub tire: TireModel,
+    /// The outline rectangle (contact with fixed obstacles).
+    pub outline: crate::motion::obstacle::Outline,
 }
 
 impl VehicleModel {
@@ -80,6 +82,7 @@ impl VehicleModel {
             max_road_wheel_rad: spec.max_road_wheel_deg.to_radians(),
             max_wheel_radius_m: spec.max_wheel_radius_m(),
             tire: spec.tire.model(),
+            outline: crate::motion::obstacle::Outline::of(spec),
         }
     }
 

@@ -7,6 +7,10 @@ use crate::motion::model::{
     derivative, idx, StageInputs, StageReport, State, Steer, VehicleModel, LOAD_CONVERGENCE_MPS2, LOAD_ITERATIONS,
     N_STATES,
 };
+use crate::motion::obstacle::{
+    clearance_bound_m, contact_impulse, deepest_m, probe, vehicle_body, Obstacle, ObstacleImpact, CONTACT_SLOP_M,
+    LANDING_ITERATIONS, MAX_NEAR_TRAVEL_M, MAX_OBSTACLE_IMPACTS, MIN_LANDING_STEP_S, RESTING_APPROACH_MPS,
+};
 use crate::motion::summary::{RunoutState, RunoutSummary};
 
 /// Rest threshold v_rest on the CG speed and on |ω|·ρ_max, m/s.
@@ -137,6 +141,8 @@ pub struct RunoutBuffers {
     /// Per wheel ([`crate::vehicle::Wheel::ALL`] order): contact path sampled every
     /// [`WHEEL_PATH_SPACING_M`] of travel and at every change of mark state.
     pub wheel_paths: [Vec<WheelPathPoint>; 4],
+    /// The impacts against fixed obstacles, in time order.
+    pub impacts: Vec<ObstacleImpact>,
 }
 
 impl RunoutBuffers {
@@ -147,6 +153,7 @@ impl RunoutBuffers {
         for path in &mut self.wheel_paths {
             path.clear();
         }
+        self.impacts.clear();
     }
 }
 
@@ -158,6 +165,14 @@ pub enum RunoutError {
     InvalidNumeric {
         /// Simulated time of the failure, s.
         time_s: f64,
+    },
+    /// An impulse against an obstacle failed a §2.5 invariant or was degenerate.
+    #[error("the impact against obstacle {obstacle} at t = {time_s} s could not be resolved")]
+    ObstacleImpact {
+        /// Simulated time of the failure, s.
+        time_s: f64,
+        /// Index of the obstacle.
+        obstacle: usize,
     },
 }
 
@@ -173,6 +188,21 @@ pub fn simulate_runout(
     initial: &InitialState,
     controls: &Controls,
     settings: &RunoutSettings,
+    buffers: &mut RunoutBuffers,
+) -> Result<RunoutSummary, RunoutError> {
+    simulate_runout_with(vehicle, friction, initial, controls, settings, &[], buffers)
+}
+
+/// As [`simulate_runout`], among fixed `obstacles` (physics.md §9): steps are landed on each
+/// contact and the contact's impulse applied there; the impacts go to
+/// [`RunoutBuffers::impacts`]. With no obstacles this is exactly [`simulate_runout`].
+pub fn simulate_runout_with(
+    vehicle: &VehicleModel,
+    friction: f64,
+    initial: &InitialState,
+    controls: &Controls,
+    settings: &RunoutSettings,
+    obstacles: &[Obstacle],
     buffers: &mut RunoutBuffers,
 ) -> Result<RunoutSummary, RunoutError> {
     buffers.reset(settings);
@@ -213,6 +243,7 @@ pub fn simulate_runout(
     let mut rest_reached = false;
     let mut peak_yaw = y[idx::OMEGA].abs();
     let mut wheel_lift = false;
+    let mut contacts = Contacts { obstacles, resting: 0, cap_reached: false, energy_loss_j: 0.0 };
 
     loop {
         let delta0 = steering.angle_at(t);
@@ -240,15 +271,61 @@ pub fn simulate_runout(
         }
 
         clock.pass_breakpoints_up_to(t);
+        // Near an obstacle, steps are short enough that no outline point travels more than
+        // MAX_NEAR_TRAVEL_M, and each is landed on the contact it would step through.
+        let near_limit = contacts.step_limit(vehicle, &y, adaptive.as_ref().map_or(dt, |a| a.h_trial));
+        let deepest = |y: &State| {
+            deepest_m(&vehicle.outline, obstacles, Vec2::new(y[idx::X], y[idx::Y]), y[idx::PSI], CONTACT_SLOP_M)
+        };
         let (y_next, t_next) = match adaptive.as_mut() {
             None => {
-                let t_next = clock.step_end(t, dt);
-                (rk4_step(&inputs, &y, &k1, t, t_next, &steering, &extrapolation), t_next)
+                let t_end = clock.step_end(t, near_limit.map_or(dt, |h| h.min(dt)));
+                let first = rk4_step(&inputs, &y, &k1, t, t_end, &steering, &extrapolation);
+                if near_limit.is_some() {
+                    let retake = |h: f64| rk4_step(&inputs, &y, &k1, t, t + h, &steering, &extrapolation);
+                    let (y_end, h) = land(t_end - t, first, |s| s, retake, deepest);
+                    (y_end, if h == t_end - t { t_end } else { t + h })
+                } else {
+                    (first, t_end)
+                }
             }
             Some(stepper) => {
                 let start_report = report;
-                let (accepted, t_next) =
-                    stepper.step(&inputs, &y, &k1, t, &clock, &steering, &extrapolation, &mut report);
+                let (mut accepted, mut t_next) = stepper.step(
+                    &inputs,
+                    &y,
+                    &k1,
+                    t,
+                    &clock,
+                    &steering,
+                    &extrapolation,
+                    near_limit.unwrap_or(f64::INFINITY),
+                    &mut report,
+                );
+                if near_limit.is_some() {
+                    let scale = stepper.error_scale;
+                    let retake = |h: f64| {
+                        let mut scratch = start_report;
+                        bogacki_shampine_step(&inputs, &y, &k1, h, &steering, t, &extrapolation, &scale, &mut scratch)
+                    };
+                    let h0 = t_next - t;
+                    let (_, h) = land(h0, accepted, |s| &s.y, retake, deepest);
+                    if h != h0 {
+                        // Take the landed step once more, filling the report the next step reads.
+                        accepted = bogacki_shampine_step(
+                            &inputs,
+                            &y,
+                            &k1,
+                            h,
+                            &steering,
+                            t,
+                            &extrapolation,
+                            &scale,
+                            &mut report,
+                        );
+                        t_next = t + h;
+                    }
+                }
                 let h = t_next - t;
                 let dense = Hermite { y0: &y, f0: &k1, y1: &accepted.y, f1: &accepted.f_end, t0: t, h };
                 while sampler.due_before(t_next) {
@@ -278,6 +355,12 @@ pub fn simulate_runout(
         if !y.iter().all(|v| v.is_finite()) {
             return Err(RunoutError::InvalidNumeric { time_s: t });
         }
+        if near_limit.is_some() && contacts.resolve(vehicle, &mut y, t, &mut buffers.impacts)? {
+            // The impulse changed the state: the next step starts from a fresh first stage.
+            if let Some(stepper) = adaptive.as_mut() {
+                stepper.first_stage = None;
+            }
+        }
         peak_yaw = peak_yaw.max(y[idx::OMEGA].abs());
         if rest.at_rest_after(&y) {
             y[idx::VX] = 0.0;
@@ -306,7 +389,152 @@ pub fn simulate_runout(
         peak_yaw_rate_rps: peak_yaw,
         wheel_lift,
         steps,
+        obstacle_impacts: buffers.impacts.len(),
+        resting_contacts: contacts.resting,
+        impact_cap_reached: contacts.cap_reached,
+        obstacle_energy_loss_j: contacts.energy_loss_j,
     })
+}
+
+/// The run-out's contacts with the fixed obstacles (physics.md §9).
+struct Contacts<'a> {
+    obstacles: &'a [Obstacle],
+    /// Resting contacts resolved (plastic impulses not recorded as impacts).
+    resting: u64,
+    /// An impact was resolved as resting because [`MAX_OBSTACLE_IMPACTS`] were recorded.
+    cap_reached: bool,
+    /// Kinetic energy dissipated by every obstacle impulse, J.
+    energy_loss_j: f64,
+}
+
+impl Contacts<'_> {
+    /// The longest step from `y` when an obstacle may be reached within `h` s (a step then moves
+    /// no outline point by more than [`MAX_NEAR_TRAVEL_M`]); `None` when none can be, or there are
+    /// no obstacles.
+    fn step_limit(&self, vehicle: &VehicleModel, y: &State, h: f64) -> Option<f64> {
+        if self.obstacles.is_empty() {
+            return None;
+        }
+        let outline = &vehicle.outline;
+        let speed = y[idx::VX].hypot(y[idx::VY]) + y[idx::OMEGA].abs() * outline.radius_m();
+        let clearance = clearance_bound_m(outline, self.obstacles, Vec2::new(y[idx::X], y[idx::Y]));
+        // Tyre forces cannot add speed: the travel over h is at most speed·h.
+        if clearance > speed * h + 2.0 * CONTACT_SLOP_M {
+            return None;
+        }
+        Some(if speed > 0.0 { (MAX_NEAR_TRAVEL_M / speed).max(MIN_LANDING_STEP_S) } else { h })
+    }
+
+    /// Resolve every contact of the state `y` at `t`: the impulse of an approaching contact
+    /// (recorded in `impacts` unless resting) and the position correction of a penetration.
+    /// Returns whether the state changed.
+    fn resolve(
+        &mut self,
+        vehicle: &VehicleModel,
+        y: &mut State,
+        t: f64,
+        impacts: &mut Vec<ObstacleImpact>,
+    ) -> Result<bool, RunoutError> {
+        let mut changed = false;
+        for (i, obstacle) in self.obstacles.iter().enumerate() {
+            let position = Vec2::new(y[idx::X], y[idx::Y]);
+            let Some(p) = probe(&vehicle.outline, obstacle, i, position, y[idx::PSI], CONTACT_SLOP_M) else {
+                continue;
+            };
+            let body = vehicle_body(
+                vehicle.mass_kg,
+                vehicle.yaw_inertia_kgm2,
+                position,
+                y[idx::PSI],
+                Vec2::new(y[idx::VX], y[idx::VY]),
+                y[idx::OMEGA],
+            );
+            let r = p.point_m - position;
+            let v_c = body.velocity_mps + body.yaw_rate_rps * crate::geom::perp(r);
+            let approach = v_c.dot(&p.normal);
+            if approach > 0.0 {
+                let impact = approach > RESTING_APPROACH_MPS && impacts.len() < MAX_OBSTACLE_IMPACTS;
+                if approach > RESTING_APPROACH_MPS && !impact {
+                    self.cap_reached = true;
+                }
+                let e = if impact { obstacle.restitution } else { 0.0 };
+                let outcome = contact_impulse(&body, obstacle, &p, e)
+                    .map_err(|_| RunoutError::ObstacleImpact { time_s: t, obstacle: i })?;
+                if let Some(o) = outcome {
+                    let after = &o.vehicles[0];
+                    y[idx::VX] = after.velocity_mps.x;
+                    y[idx::VY] = after.velocity_mps.y;
+                    y[idx::OMEGA] = after.yaw_rate_rps;
+                    self.energy_loss_j += o.energy_loss_j;
+                    changed = true;
+                    if impact {
+                        impacts.push(ObstacleImpact {
+                            t_s: t,
+                            obstacle: i,
+                            point_m: p.point_m,
+                            position_m: position,
+                            velocity_before_mps: body.velocity_mps,
+                            yaw_rate_before_rps: body.yaw_rate_rps,
+                            normal: p.normal,
+                            impulse_ns: o.impulse_ns,
+                            approach_speed_mps: o.normal_velocity_mps,
+                            tangential_speed_mps: o.tangential_velocity_mps,
+                            energy_loss_j: o.energy_loss_j,
+                            delta_velocity_mps: after.delta_velocity_mps,
+                            delta_yaw_rate_rps: after.delta_yaw_rate_rps,
+                            regime: o.regime,
+                            warnings: o.warnings,
+                        });
+                    } else {
+                        self.resting += 1;
+                    }
+                }
+            }
+            if p.distance_m < 0.0 {
+                // Back out along the normal: a translation, no velocity added.
+                y[idx::X] += p.distance_m * p.normal.x;
+                y[idx::Y] += p.distance_m * p.normal.y;
+                changed = true;
+            }
+        }
+        Ok(changed)
+    }
+}
+
+/// Shorten a step of length `h` whose end `first` lies deeper than [`CONTACT_SLOP_M`] inside an
+/// obstacle (`deepest` of its state) by bisection, until it ends within the slop of the contact.
+/// Returns the step and its length; a contact not landed on within [`LANDING_ITERATIONS`] keeps
+/// the longest step that ended outside, or the full step (the position correction then acts).
+fn land<T>(
+    h: f64,
+    first: T,
+    state: impl Fn(&T) -> &State,
+    mut retake: impl FnMut(f64) -> T,
+    deepest: impl Fn(&State) -> f64,
+) -> (T, f64) {
+    if deepest(state(&first)) >= -CONTACT_SLOP_M {
+        return (first, h);
+    }
+    let (mut lo, mut hi) = (0.0, h);
+    let mut best = None;
+    for _ in 0..LANDING_ITERATIONS {
+        let mid = 0.5 * (lo + hi);
+        if mid < MIN_LANDING_STEP_S {
+            break;
+        }
+        let trial = retake(mid);
+        let d = deepest(state(&trial));
+        if d < -CONTACT_SLOP_M {
+            hi = mid;
+        } else {
+            best = Some((trial, mid));
+            lo = mid;
+            if d <= CONTACT_SLOP_M {
+                break;
+            }
+        }
+    }
+    best.unwrap_or((first, h))
 }
 
 /// The integrator's state vector at the start of a run-out (path lengths and work zero).
@@ -501,13 +729,14 @@ impl AdaptiveStepper {
         clock: &StepClock<'_>,
         steering: &RoadWheel<'_>,
         at: &Extrapolation,
+        h_limit: f64,
         report: &mut StageReport,
     ) -> (TrialStep, f64) {
         let (accepted, t_next) = loop {
-            let t_next = clock.step_end(t, self.h_trial);
+            let t_next = clock.step_end(t, self.h_trial.min(h_limit));
             let h = t_next - t;
             let step = bogacki_shampine_step(inputs, y, k1, h, steering, t, at, &self.error_scale, report);
-            if step.error <= 1.0 || self.h_trial <= ADAPTIVE_MIN_STEP_S {
+            if step.error <= 1.0 || self.h_trial <= ADAPTIVE_MIN_STEP_S || h < ADAPTIVE_MIN_STEP_S {
                 break (step, t_next);
             }
             self.h_trial = (h * (REJECT_SAFETY * step.error.powf(-1.0 / 3.0)).max(0.2)).max(ADAPTIVE_MIN_STEP_S);

@@ -75,6 +75,16 @@ pub struct RunoutSummary {
     pub wheel_lift: bool,
     /// Accepted integration steps (of either integrator).
     pub steps: u64,
+    /// Impacts against fixed obstacles recorded (at most
+    /// [`MAX_OBSTACLE_IMPACTS`](crate::motion::obstacle::MAX_OBSTACLE_IMPACTS)).
+    pub obstacle_impacts: usize,
+    /// Resting contacts resolved (plastic impulses below the resting approach speed, not
+    /// recorded as impacts).
+    pub resting_contacts: u64,
+    /// An impact was resolved as resting because the cap of recorded impacts was reached.
+    pub impact_cap_reached: bool,
+    /// Kinetic energy dissipated by every obstacle impulse (impacts and resting contacts), J.
+    pub obstacle_energy_loss_j: f64,
 }
 
 /// The paper's Eq. (3) energy balance over a whole run-out.

@@ -8,6 +8,7 @@ mod common;
 mod evidence;
 mod fit;
 mod fuzz;
+mod obstacle;
 mod pipeline;
 mod recovery;
 mod reliability;
