@@ -22,9 +22,16 @@ use crate::vehicle::VehicleSpec;
 /// in contact; a step that ends deeper than this inside an obstacle is shortened (bisection) until
 /// it ends within it.
 pub const CONTACT_SLOP_M: f64 = 0.005;
-/// Normal approach speed of the contact point below which a contact is resting, m/s: its approach
-/// is removed by a plastic (e = 0) impulse that is not reported as an impact.
+/// Normal approach speed of the contact point below which a contact is resting, m/s, together
+/// with [`RESTING_ACCELERATION_MPS2`]: a contact approaching slower than
+/// `RESTING_APPROACH_MPS + RESTING_ACCELERATION_MPS2·h` after a step of h s is resting, and its
+/// approach is removed by a plastic (e = 0) impulse that is not reported as an impact.
 pub const RESTING_APPROACH_MPS: f64 = 0.05;
+/// The contact-point acceleration the tyre forces of a vehicle pressed against an obstacle can
+/// reach, m/s² (4 g: µ up to 2 at the CG plus the yaw acceleration at a corner): over one step
+/// they build up an approach of at most this times the step, which is a lasting contact's
+/// force, not an impact.
+pub const RESTING_ACCELERATION_MPS2: f64 = 40.0;
 /// Most obstacle impacts recorded in one run-out. Later contacts are all treated as resting
 /// (plastic, unrecorded) and the result carries an `obstacle_impact_cap` warning.
 pub const MAX_OBSTACLE_IMPACTS: usize = 32;

@@ -9,7 +9,8 @@ use crate::motion::model::{
 };
 use crate::motion::obstacle::{
     clearance_bound_m, contact_impulse, deepest_m, probe, vehicle_body, Obstacle, ObstacleImpact, CONTACT_SLOP_M,
-    LANDING_ITERATIONS, MAX_NEAR_TRAVEL_M, MAX_OBSTACLE_IMPACTS, MIN_LANDING_STEP_S, RESTING_APPROACH_MPS,
+    LANDING_ITERATIONS, MAX_NEAR_TRAVEL_M, MAX_OBSTACLE_IMPACTS, MIN_LANDING_STEP_S, RESTING_ACCELERATION_MPS2,
+    RESTING_APPROACH_MPS,
 };
 use crate::motion::summary::{RunoutState, RunoutSummary};
 
@@ -243,7 +244,8 @@ pub fn simulate_runout_with(
     let mut rest_reached = false;
     let mut peak_yaw = y[idx::OMEGA].abs();
     let mut wheel_lift = false;
-    let mut contacts = Contacts { obstacles, resting: 0, cap_reached: false, energy_loss_j: 0.0 };
+    let mut contacts =
+        Contacts { obstacles, resting: 0, resting_steps: 0, touching: 0, cap_reached: false, energy_loss_j: 0.0 };
 
     loop {
         let delta0 = steering.angle_at(t);
@@ -349,13 +351,14 @@ pub fn simulate_runout_with(
             }
         };
         accelerations.accept_step(&extrapolation, t_next - t);
+        let t_prev = t;
         y = y_next;
         t = t_next;
         steps += 1;
         if !y.iter().all(|v| v.is_finite()) {
             return Err(RunoutError::InvalidNumeric { time_s: t });
         }
-        if near_limit.is_some() && contacts.resolve(vehicle, &mut y, t, &mut buffers.impacts)? {
+        if near_limit.is_some() && contacts.resolve(vehicle, &mut y, t, t - t_prev, &mut buffers.impacts)? {
             // The impulse changed the state: the next step starts from a fresh first stage.
             if let Some(stepper) = adaptive.as_mut() {
                 stepper.first_stage = None;
@@ -391,6 +394,7 @@ pub fn simulate_runout_with(
         steps,
         obstacle_impacts: buffers.impacts.len(),
         resting_contacts: contacts.resting,
+        resting_contact_steps: contacts.resting_steps,
         impact_cap_reached: contacts.cap_reached,
         obstacle_energy_loss_j: contacts.energy_loss_j,
     })
@@ -399,8 +403,14 @@ pub fn simulate_runout_with(
 /// The run-out's contacts with the fixed obstacles (physics.md §9).
 struct Contacts<'a> {
     obstacles: &'a [Obstacle],
-    /// Resting contacts resolved (plastic impulses not recorded as impacts).
+    /// Resting contacts: spells of steps in contact with one obstacle during which its approach
+    /// was removed (plastic impulses, not recorded as impacts).
     resting: u64,
+    /// Steps at whose end a resting contact's approach was removed (the wall's normal force,
+    /// discretised).
+    resting_steps: u64,
+    /// Bit i: the vehicle ended the last step in contact with obstacle i (within the slop).
+    touching: u128,
     /// An impact was resolved as resting because [`MAX_OBSTACLE_IMPACTS`] were recorded.
     cap_reached: bool,
     /// Kinetic energy dissipated by every obstacle impulse, J.
@@ -425,22 +435,28 @@ impl Contacts<'_> {
         Some(if speed > 0.0 { (MAX_NEAR_TRAVEL_M / speed).max(MIN_LANDING_STEP_S) } else { h })
     }
 
-    /// Resolve every contact of the state `y` at `t`: the impulse of an approaching contact
-    /// (recorded in `impacts` unless resting) and the position correction of a penetration.
-    /// Returns whether the state changed.
+    /// Resolve every contact of the state `y` at `t`, after a step of `h` s: the impulse of an
+    /// approaching contact (recorded in `impacts` unless resting) and the position correction of
+    /// a penetration. Returns whether the state changed.
     fn resolve(
         &mut self,
         vehicle: &VehicleModel,
         y: &mut State,
         t: f64,
+        h: f64,
         impacts: &mut Vec<ObstacleImpact>,
     ) -> Result<bool, RunoutError> {
+        let resting_below = RESTING_APPROACH_MPS + RESTING_ACCELERATION_MPS2 * h;
         let mut changed = false;
+        let was_touching = self.touching;
+        self.touching = 0;
         for (i, obstacle) in self.obstacles.iter().enumerate() {
             let position = Vec2::new(y[idx::X], y[idx::Y]);
             let Some(p) = probe(&vehicle.outline, obstacle, i, position, y[idx::PSI], CONTACT_SLOP_M) else {
                 continue;
             };
+            let bit = 1u128 << i.min(127);
+            self.touching |= bit;
             let body = vehicle_body(
                 vehicle.mass_kg,
                 vehicle.yaw_inertia_kgm2,
@@ -453,8 +469,8 @@ impl Contacts<'_> {
             let v_c = body.velocity_mps + body.yaw_rate_rps * crate::geom::perp(r);
             let approach = v_c.dot(&p.normal);
             if approach > 0.0 {
-                let impact = approach > RESTING_APPROACH_MPS && impacts.len() < MAX_OBSTACLE_IMPACTS;
-                if approach > RESTING_APPROACH_MPS && !impact {
+                let impact = approach > resting_below && impacts.len() < MAX_OBSTACLE_IMPACTS;
+                if approach > resting_below && !impact {
                     self.cap_reached = true;
                 }
                 let e = if impact { obstacle.restitution } else { 0.0 };
@@ -486,7 +502,11 @@ impl Contacts<'_> {
                             warnings: o.warnings,
                         });
                     } else {
-                        self.resting += 1;
+                        // One resting contact lasts while the vehicle stays in contact.
+                        if was_touching & bit == 0 || self.resting == 0 {
+                            self.resting += 1;
+                        }
+                        self.resting_steps += 1;
                     }
                 }
             }

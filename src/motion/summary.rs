@@ -78,9 +78,13 @@ pub struct RunoutSummary {
     /// Impacts against fixed obstacles recorded (at most
     /// [`MAX_OBSTACLE_IMPACTS`](crate::motion::obstacle::MAX_OBSTACLE_IMPACTS)).
     pub obstacle_impacts: usize,
-    /// Resting contacts resolved (plastic impulses below the resting approach speed, not
-    /// recorded as impacts).
+    /// Resting contacts: spells of consecutive steps in contact with one obstacle whose approach,
+    /// below the resting approach speed, was removed by plastic impulses (not recorded as
+    /// impacts).
     pub resting_contacts: u64,
+    /// Steps at whose end a resting contact's approach was removed: the obstacle's normal force,
+    /// discretised.
+    pub resting_contact_steps: u64,
     /// An impact was resolved as resting because the cap of recorded impacts was reached.
     pub impact_cap_reached: bool,
     /// Kinetic energy dissipated by every obstacle impulse (impacts and resting contacts), J.

@@ -273,40 +273,58 @@ fn random_runouts_never_enter_obstacles_nor_gain_energy() {
     assert!(impacts_seen > 100, "only {impacts_seen} impacts in the set");
 }
 
-/// A car sliding sideways along and into a wall comes to rest against it: few impulses (the
-/// impact, and resting contacts that only remove the approach), no energy gain, not sunk in.
+/// Lasting contact: a car sliding into a wall at 10°, and a car steered into the wall that scrapes
+/// along it, come to rest at the wall with few impulses (impacts, and resting contacts that only
+/// remove the approach), no energy gain over any step, and not sunk in.
 #[test]
 fn sliding_into_a_wall_comes_to_rest_against_it_without_chatter() {
-    // Heading along the wall, moving at 10° into it, the left side 0.3 m from the wall.
     let half_w = 0.89;
     let wall_y = half_w + 0.3;
-    let obstacles = json!([{ "id": "wall", "from_m": [-50.0, wall_y], "to_m": [80.0, wall_y],
+    let obstacles = json!([{ "id": "wall", "from_m": [-50.0, wall_y], "to_m": [150.0, wall_y],
                              "restitution": 0.0, "impulse_ratio": 0.5 }]);
-    for (integrator, mut spec) in both_integrators(skid_among(15.0, 0.0, obstacles.clone())) {
-        spec.motion[0].at_impact.course_deg = Some(10.0);
-        let (case, t, buffers) = trial(spec);
-        let summary = &t.runouts[0];
-        assert!(summary.rest_reached, "{integrator}");
-        let impulses = summary.obstacle_impacts as u64 + summary.resting_contacts;
-        println!("{integrator}: {} impacts, {} resting contacts", summary.obstacle_impacts, summary.resting_contacts);
-        assert!(summary.obstacle_impacts >= 1 && impulses <= 20, "{integrator}: {impulses} impulses");
-        let outline = case.motions[0].model.outline;
-        let wall = Obstacle::Wall { point: Vec2::new(0.0, wall_y), normal: Vec2::new(0.0, 1.0) };
-        let end = &summary.end;
-        let depth = penetration_m(&outline, end.position_m, end.heading_rad, &wall);
-        assert!(depth <= CONTACT_SLOP_M, "{integrator}: {depth} m in");
-        // Next to the wall at rest (the wall's friction turned it a little away): within 10 cm.
-        let gap = outline
-            .corners_m(end.position_m, end.heading_rad)
-            .iter()
-            .map(|c| wall_y - c.y)
-            .fold(f64::INFINITY, f64::min);
-        println!("{integrator}: rest {gap:.4} m from the wall, heading {:.2}°", end.heading_rad.to_degrees());
-        assert!(gap < 0.10, "{integrator}: {gap} m from the wall");
-        for s in buffers.runouts[0].trajectory.windows(2) {
+    let mut sliding = skid_among(15.0, 0.0, obstacles.clone());
+    sliding.motion[0].at_impact.course_deg = Some(10.0);
+    let mut steered = skid_among(8.0, 3.0, obstacles.clone());
+    let b = &mut steered.motion[0].after_impact;
+    b.brake_factors = serde_json::from_value(json!({ "front_left": 0.2, "front_right": 0.2, "rear_left": 0.2,
+                                                     "rear_right": 0.2 }))
+    .unwrap();
+    b.steering_wheel_deg = vec![[0.0, 0.0], [0.3, 90.0]];
+    for (label, spec) in [("sliding", sliding), ("steered", steered)] {
+        for (integrator, spec) in both_integrators(spec) {
+            let (case, t, buffers) = trial(spec);
+            let summary = &t.runouts[0];
+            assert!(summary.rest_reached, "{label} {integrator}");
+            let impulses = summary.obstacle_impacts as u64 + summary.resting_contacts;
+            let outline = case.motions[0].model.outline;
+            let end = &summary.end;
+            let gap = outline
+                .corners_m(end.position_m, end.heading_rad)
+                .iter()
+                .map(|c| wall_y - c.y)
+                .fold(f64::INFINITY, f64::min);
+            println!(
+                "{label} {integrator}: {} impacts, {} resting contacts over {} steps (of {}), rest {gap:.4} m from the wall, \
+                 heading {:.2}°, at t = {:.2} s",
+                summary.obstacle_impacts,
+                summary.resting_contacts,
+                summary.resting_contact_steps,
+                summary.steps,
+                end.heading_rad.to_degrees(),
+                summary.end_time_s
+            );
+            assert!(summary.obstacle_impacts >= 1 && impulses <= 10, "{label} {integrator}: {impulses} impulses");
+            // At the wall (the wall's friction may turn it a little away): within 10 cm, not sunk in.
+            assert!((-CONTACT_SLOP_M..0.10).contains(&gap), "{label} {integrator}: {gap} m from the wall");
             let ke =
                 |s: &crashfit::motion::TrajectorySample| kinetic_energy(1361.0, 2034.0, s.velocity_mps, s.yaw_rate_rps);
-            assert!(ke(&s[1]) <= ke(&s[0]) * (1.0 + 1e-9) + 1e-9, "{integrator}: energy rose at {}", s[1].t_s);
+            for s in buffers.runouts[0].trajectory.windows(2) {
+                assert!(
+                    ke(&s[1]) <= ke(&s[0]) * (1.0 + 1e-9) + 1e-9,
+                    "{label} {integrator}: energy rose at {}",
+                    s[1].t_s
+                );
+            }
         }
     }
 }
