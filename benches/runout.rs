@@ -3,7 +3,11 @@
 //! search's; and the posterior's cost per evaluation (Throughput = evaluations) on the paper's
 //! fit (c) with friction uncertain, as the sampler drives it.
 //!
-//! `cargo bench --bench runout` (`-- posterior` for the posterior alone)
+//! The `obstacle` group runs the straight skid into a wall (RK4 and adaptive), against the same
+//! skid with no obstacle, and the flagship with a barrier across the E250's run-out.
+//!
+//! `cargo bench --bench runout` (`-- posterior` for the posterior alone, `-- obstacle` for the
+//! obstacle cases)
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 
@@ -90,5 +94,41 @@ fn posterior(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, runouts, full_case, posterior);
+fn obstacles(c: &mut Criterion) {
+    let wall = crashfit::motion::Obstacle {
+        shape: crashfit::motion::ObstacleShape::Segment {
+            from_m: crashfit::geom::Vec2::new(5.0, -10.0),
+            to_m: crashfit::geom::Vec2::new(5.0, 10.0),
+        },
+        restitution: 0.3,
+        impulse_ratio: 0.5,
+    };
+    let mut group = c.benchmark_group("obstacle");
+    for (label, integrator) in INTEGRATORS {
+        for (with, obstacles) in [("none", vec![]), ("wall", vec![wall])] {
+            let mut case = load("straight_skid.json");
+            case.settings.integrator = integrator;
+            case.obstacles = obstacles;
+            group.bench_function(format!("straight_skid_{with}/{label}"), |b| {
+                b.iter(|| crashfit::case::simulate_case(&case).expect("run"))
+            });
+        }
+    }
+    // The flagship with a barrier 4 m short of where the E250 (vehicle 1) comes to rest.
+    let mut case = load("flagship.json");
+    let result = crashfit::case::simulate_case(&case).expect("run");
+    let rest = crashfit::geom::Vec2::from(result.vehicles[0].rest.position_m);
+    let start = case.motions[0].state.position_m;
+    let dir = (rest - start).normalize();
+    let at = rest - 4.0 * dir;
+    let along = crashfit::geom::perp(dir) * 20.0;
+    case.obstacles = vec![crashfit::motion::Obstacle {
+        shape: crashfit::motion::ObstacleShape::Segment { from_m: at - along, to_m: at + along },
+        ..wall
+    }];
+    group.bench_function("flagship_barrier/rk4", |b| b.iter(|| crashfit::case::simulate_case(&case).expect("run")));
+    group.finish();
+}
+
+criterion_group!(benches, runouts, full_case, posterior, obstacles);
 criterion_main!(benches);

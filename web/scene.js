@@ -80,6 +80,20 @@ export class Scene {
     const colour = (id) => VEHICLE_COLOURS[(vehicles.get(id)?.index ?? 0) % VEHICLE_COLOURS.length];
 
     this.#drawRestSpread(vehicles, colour, bounds);
+    // Fixed obstacles: segments as thick lines, circles as discs.
+    const obstacles = el("g", { class: "obstacles" }, this.world);
+    for (const o of caseDoc?.obstacles ?? []) {
+      if (o.from_m && o.to_m) {
+        bounds.add(o.from_m);
+        bounds.add(o.to_m);
+        titled(el("line", { x1: o.from_m[0], y1: o.from_m[1], x2: o.to_m[0], y2: o.to_m[1], class: "obstacle-segment", "data-kind": "obstacle", "data-obstacle": o.id }, obstacles),
+          `obstacle ${o.id} (wall, e ${o.restitution}, µ ${o.impulse_ratio})`);
+      } else if (o.center_m && o.radius_m) {
+        bounds.add(o.center_m);
+        titled(el("circle", { cx: o.center_m[0], cy: o.center_m[1], r: o.radius_m, class: "obstacle-circle", "data-kind": "obstacle", "data-obstacle": o.id }, obstacles),
+          `obstacle ${o.id} (pole, e ${o.restitution}, µ ${o.impulse_ratio})`);
+      }
+    }
     const sim = el("g", { class: "simulated" }, this.world);
     const evidence = el("g", { class: "evidence" }, this.world);
 
@@ -144,6 +158,15 @@ export class Scene {
       el("circle", { cx: poi[0], cy: poi[1], r: 0.35 }, g);
       el("path", { d: `M${poi[0] - 0.6},${poi[1]} H${poi[0] + 0.6} M${poi[0]},${poi[1] - 0.6} V${poi[1] + 0.6}` }, g);
       titled(g, "collision (impulse) point");
+    }
+    // Each obstacle impact: a marker at its impulse point.
+    for (const impact of result?.impacts ?? []) {
+      if (impact.kind !== "obstacle") continue;
+      const [x, y] = impact.point_m;
+      const g = el("g", { "data-kind": "obstacle-impact", "data-obstacle": impact.obstacle, "data-vehicle": impact.vehicles[0], "data-t": impact.t_s, class: "obstacle-impact" }, sim);
+      el("circle", { cx: x, cy: y, r: 0.3 }, g);
+      el("path", { d: `M${x - 0.45},${y - 0.45} L${x + 0.45},${y + 0.45} M${x - 0.45},${y + 0.45} L${x + 0.45},${y - 0.45}` }, g);
+      titled(g, `${impact.vehicles[0]} hits ${impact.obstacle} at ${fmt(impact.t_s)} s, ΔV ${fmt(impact.delta_v_mps[0])} m/s`);
     }
     this.bounds = bounds.empty() ? null : bounds;
     if (fit) this.fitToContent();

@@ -154,7 +154,7 @@ pub struct CollisionSpec {
 
 /// A fixed obstacle (`obstacles[]`): a segment (wall, barrier, kerb line) given by `from_m` and
 /// `to_m`, or a circle (pole, tree) given by `center_m` and `radius_m`. Infinitely massive; a
-/// vehicle's outline that reaches it receives a Kudlich–Slibar impulse (physics.md §9).
+/// vehicle's outline that reaches it receives a Kudlich–Slibar impulse (physics.md §12).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]

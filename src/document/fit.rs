@@ -76,11 +76,15 @@ pub enum ParamKind {
     BrakeFactor,
     /// Road friction coefficient µ, dimensionless.
     Friction,
+    /// Restitution e of an obstacle (the entry names its `obstacle`).
+    ObstacleRestitution,
+    /// Kudlich–Slibar impulse ratio µ of an obstacle (the entry names its `obstacle`).
+    ObstacleImpulseRatio,
 }
 
 impl ParamKind {
     /// Every kind, in declaration order.
-    pub const ALL: [ParamKind; 11] = [
+    pub const ALL: [ParamKind; 13] = [
         ParamKind::SpeedMps,
         ParamKind::CourseDeg,
         ParamKind::YawRateDps,
@@ -92,6 +96,8 @@ impl ParamKind {
         ParamKind::SteeringRiseS,
         ParamKind::BrakeFactor,
         ParamKind::Friction,
+        ParamKind::ObstacleRestitution,
+        ParamKind::ObstacleImpulseRatio,
     ];
 
     /// The kind with this JSON name.
@@ -117,6 +123,11 @@ impl ParamKind {
         )
     }
 
+    /// True when an entry names an `obstacle`.
+    pub fn per_obstacle(self) -> bool {
+        matches!(self, ParamKind::ObstacleRestitution | ParamKind::ObstacleImpulseRatio)
+    }
+
     /// True when the parameter belongs to the collision, so the case needs a `collision` block.
     pub fn needs_collision(self) -> bool {
         matches!(
@@ -138,6 +149,8 @@ impl ParamKind {
             ParamKind::SteeringRiseS => (0.01, 5.0),
             ParamKind::BrakeFactor => (0.0, 1.0),
             ParamKind::Friction => (0.01, 2.0),
+            ParamKind::ObstacleRestitution => (0.0, 1.0),
+            ParamKind::ObstacleImpulseRatio => (0.0, 5.0),
         }
     }
 }
@@ -155,6 +168,9 @@ pub struct VarySpec {
     /// Wheel, for `brake_factor`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub wheel: Option<Wheel>,
+    /// Obstacle id (`obstacles[].id`), for `obstacle_restitution` and `obstacle_impulse_ratio`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub obstacle: Option<String>,
     /// Lower bound, in the parameter's unit.
     pub min: f64,
     /// Upper bound, in the parameter's unit; must exceed `min`.

@@ -90,6 +90,8 @@ pub struct Param {
     pub vehicle: Option<usize>,
     /// Wheel (brake factors).
     pub wheel: Option<Wheel>,
+    /// Obstacle index (obstacle parameters).
+    pub obstacle: Option<usize>,
     /// Bounds in physical units.
     pub min: f64,
     /// Upper bound.
@@ -135,16 +137,36 @@ impl ParameterSpace {
             let p = format!("{base}/{i}");
             let vehicle =
                 resolve_entry(v.param, v.vehicle.as_deref(), v.wheel, spec, &p, "/vehicles", problems).flatten();
+            let obstacle = match (&v.obstacle, v.param.per_obstacle()) {
+                (Some(id), true) => {
+                    let index = spec.obstacles.iter().position(|o| &o.id == id);
+                    if index.is_none() {
+                        problems.push(format!("{p}/obstacle"), format!("no obstacle with id \"{id}\" in /obstacles"));
+                    }
+                    index
+                }
+                (None, true) => {
+                    problems.push(format!("{p}/obstacle"), format!("{} needs an obstacle", v.param.name()));
+                    None
+                }
+                (Some(_), false) => {
+                    problems.push(format!("{p}/obstacle"), format!("{} is not per obstacle", v.param.name()));
+                    None
+                }
+                (None, false) => None,
+            };
             let (lo, hi) = v.param.limits();
             problems.range(&format!("{p}/min"), v.min, lo, hi, "");
             problems.range(&format!("{p}/max"), v.max, lo, hi, "");
             if v.min.is_finite() && v.max.is_finite() && v.max <= v.min {
                 problems.push(format!("{p}/max"), format!("empty bounds: max {} must exceed min {}", v.max, v.min));
             }
-            if params.iter().any(|q: &Param| q.kind == v.param && q.vehicle == vehicle && q.wheel == v.wheel) {
+            if params.iter().any(|q: &Param| {
+                q.kind == v.param && q.vehicle == vehicle && q.wheel == v.wheel && q.obstacle == obstacle
+            }) {
                 problems.push(format!("{p}/param"), "this parameter is varied twice");
             }
-            params.push(Param { kind: v.param, vehicle, wheel: v.wheel, min: v.min, max: v.max });
+            params.push(Param { kind: v.param, vehicle, wheel: v.wheel, obstacle, min: v.min, max: v.max });
         }
         (problems.0.len() == before).then_some(Self { params })
     }
@@ -197,6 +219,8 @@ impl ParameterSpace {
                     m.controls.brake_factors.0[p.wheel.expect("validated").index()] = v;
                 }
                 ParamKind::Friction => case.friction = v,
+                ParamKind::ObstacleRestitution => case.obstacles[p.obstacle.expect("resolved")].restitution = v,
+                ParamKind::ObstacleImpulseRatio => case.obstacles[p.obstacle.expect("resolved")].impulse_ratio = v,
             }
         }
         for (m, (speed, course)) in case.motions.iter_mut().zip(speed_course) {
@@ -230,6 +254,10 @@ impl ParameterSpace {
                     }
                 }
                 (ParamKind::Friction, _) => out.road.friction = v,
+                (ParamKind::ObstacleRestitution, _) => out.obstacles[p.obstacle.expect("resolved")].restitution = v,
+                (ParamKind::ObstacleImpulseRatio, _) => {
+                    out.obstacles[p.obstacle.expect("resolved")].impulse_ratio = v
+                }
                 (ParamKind::Restitution, _) => out.collision.as_mut().expect("validated").restitution = v,
                 (ParamKind::ImpulseRatio, _) => {
                     let c = out.collision.as_mut().expect("validated");

@@ -1,4 +1,4 @@
-//! Fixed obstacles of the run-out (physics.md §9): walls, barriers and kerb lines as segments,
+//! Fixed obstacles of the run-out (physics.md §12): walls, barriers and kerb lines as segments,
 //! poles and trees as circles, each of infinite mass.
 //!
 //! Contact between a vehicle's outline rectangle and an obstacle is found with parry's convex
@@ -37,7 +37,7 @@ pub const RESTING_ACCELERATION_MPS2: f64 = 40.0;
 pub const MAX_OBSTACLE_IMPACTS: usize = 32;
 /// Mass and yaw inertia of the body that stands for an obstacle in the impulse computation, kg
 /// and kg·m²: 1/m = 10⁻³⁰ vanishes against any vehicle's 1/m in double precision, so the
-/// compliance matrix is the fixed-body one (physics.md §9.2).
+/// compliance matrix is the fixed-body one (physics.md §12.2).
 pub const OBSTACLE_MASS_KG: f64 = 1e30;
 /// Most distance any outline point may travel in one step while the vehicle is near an obstacle,
 /// m: the step is shortened to it, so that no corner cuts through an obstacle unseen.
@@ -268,7 +268,7 @@ pub fn vehicle_body(
 }
 
 /// The impulse of a contact `probe` on `vehicle` against `obstacle` with restitution `e`
-/// (physics.md §9.2): the collision module's Kudlich–Slibar solution against a fixed body at the
+/// (physics.md §12.2): the collision module's Kudlich–Slibar solution against a fixed body at the
 /// contact point (every §2.5 invariant checked, energy never gained). `Ok(None)` when the contact
 /// point is not approaching.
 pub fn contact_impulse(

@@ -194,7 +194,7 @@ pub fn simulate_runout(
     simulate_runout_with(vehicle, friction, initial, controls, settings, &[], buffers)
 }
 
-/// As [`simulate_runout`], among fixed `obstacles` (physics.md §9): steps are landed on each
+/// As [`simulate_runout`], among fixed `obstacles` (physics.md §12): steps are landed on each
 /// contact and the contact's impulse applied there; the impacts go to
 /// [`RunoutBuffers::impacts`]. With no obstacles this is exactly [`simulate_runout`].
 pub fn simulate_runout_with(
@@ -400,7 +400,7 @@ pub fn simulate_runout_with(
     })
 }
 
-/// The run-out's contacts with the fixed obstacles (physics.md §9).
+/// The run-out's contacts with the fixed obstacles (physics.md §12).
 struct Contacts<'a> {
     obstacles: &'a [Obstacle],
     /// Resting contacts: spells of steps in contact with one obstacle during which its approach

@@ -165,6 +165,10 @@ pub fn resolve(
     base: &str,
     problems: &mut Problems,
 ) -> Option<ResolvedParam> {
+    if param.fit_kind().is_some_and(ParamKind::per_obstacle) {
+        problems.push(format!("{base}/param"), format!("{} is varied by fits only", param.name()));
+        return None;
+    }
     let index = resolve_entry(param, vehicle, wheel, spec, base, "/case/vehicles", problems)?;
     let mut column = param.name().to_string();
     if let Some(i) = index {
@@ -202,7 +206,7 @@ impl Applier {
         let mut fit_index = Vec::new();
         for (i, p) in params.iter().enumerate() {
             if let Some(kind) = p.param.fit_kind() {
-                fit.push(Param { kind, vehicle: p.vehicle, wheel: p.wheel, min: p.min, max: p.max });
+                fit.push(Param { kind, vehicle: p.vehicle, wheel: p.wheel, obstacle: None, min: p.min, max: p.max });
                 fit_index.push(i);
             }
         }

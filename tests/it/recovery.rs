@@ -470,3 +470,61 @@ fn recovery_suite_finds_impact_speeds_within_one_mph() {
     assert_eq!(timed_out, 0, "{timed_out} fits hit the time limit, so the result depends on the machine:\n{table}");
     assert!(recovered >= REQUIRED_RECOVERIES, "only {recovered} of 10 cases recovered both speeds:\n{table}");
 }
+
+/// A wall across vehicle 1's run-out: the first truth case with a barrier (restitution 0.3) at
+/// 60 % of the way from vehicle 1's impact position to where it would have come to rest. The
+/// evidence is the two rest poses only; the fit varies both speeds over the suite's ranges and the
+/// wall's restitution over [0, 0.6], from far-off starts, and must find both impact speeds within
+/// 1 mph.
+#[test]
+fn recovery_with_a_wall_finds_impact_speeds_within_one_mph() {
+    let t = truths().into_iter().next().unwrap();
+    let free = run(truth_spec(&t));
+    let start = Vec2::from(truth_spec(&t).motion_of(0).at_impact.position_m);
+    let rest = Vec2::from(free.vehicles[0].rest.position_m);
+    let dir = (rest - start).normalize();
+    let at = start + 0.6 * (rest - start);
+    let along = crashfit::geom::perp(dir) * 20.0;
+    let wall = json!([{ "id": "barrier", "from_m": [at.x - along.x, at.y - along.y],
+                        "to_m": [at.x + along.x, at.y + along.y], "restitution": 0.3, "impulse_ratio": 0.4 }]);
+    let mut truth_case = truth_spec(&t);
+    truth_case.obstacles = serde_json::from_value(wall).unwrap();
+    let truth = run(truth_case.clone());
+    assert!(
+        truth.impacts.iter().any(|i| i.obstacle.as_deref() == Some("barrier")),
+        "the truth does not reach the wall: {:?}",
+        truth.impacts
+    );
+    let mut spec = truth_case;
+    for (i, (m, s)) in spec.motion.iter_mut().zip(&t.sides).enumerate() {
+        m.at_impact.speed_mps = far_start_mph(s.speed_mph, SPEED_RANGE_MPH[i]) * MPS_PER_MPH;
+    }
+    spec.obstacles[0].restitution = 0.05;
+    let mut evidence = evidence_json(&truth);
+    evidence.as_object_mut().unwrap().remove("intermediate");
+    spec.evidence = Some(serde_json::from_value(evidence).unwrap());
+    let speed = |i: usize| {
+        let (lo, hi) = SPEED_RANGE_MPH[i];
+        json!({ "param": "speed_mps", "vehicle": t.sides[i].vehicle.id, "min": lo * MPS_PER_MPH, "max": hi * MPS_PER_MPH })
+    };
+    spec.fit = Some(
+        serde_json::from_value(json!({
+            "vary": [speed(0), speed(1),
+                     { "param": "obstacle_restitution", "obstacle": "barrier", "min": 0.0, "max": 0.6 }],
+            "seed": SEED,
+            "max_evaluations": max_evaluations(),
+            "time_limit_s": TIME_LIMIT_S
+        }))
+        .unwrap(),
+    );
+    let case = Case::try_from(spec).unwrap_or_else(|p| panic!("{p}"));
+    let report = FitProblem::new(case).unwrap_or_else(|p| panic!("{p}")).run(&mut ()).unwrap();
+    for s in &t.sides {
+        let fitted = speed_of(&report, &s.vehicle.id) / MPS_PER_MPH;
+        println!("{}: truth {} mph, fitted {fitted:.2} mph", s.vehicle.id, s.speed_mph);
+        assert!((fitted - s.speed_mph).abs() <= RECOVERY_TOLERANCE_MPH, "{}: {fitted} vs {}", s.vehicle.id, s.speed_mph);
+    }
+    let e = report.params.iter().find(|p| p.param == "obstacle_restitution").unwrap().value;
+    println!("restitution: truth 0.3, fitted {e:.3}; {} evaluations, stopped {:?}", report.evaluations, report.stopped);
+    assert_ne!(report.stopped, Stopped::TimeLimit);
+}
