@@ -255,9 +255,7 @@ impl ParameterSpace {
                 }
                 (ParamKind::Friction, _) => out.road.friction = v,
                 (ParamKind::ObstacleRestitution, _) => out.obstacles[p.obstacle.expect("resolved")].restitution = v,
-                (ParamKind::ObstacleImpulseRatio, _) => {
-                    out.obstacles[p.obstacle.expect("resolved")].impulse_ratio = v
-                }
+                (ParamKind::ObstacleImpulseRatio, _) => out.obstacles[p.obstacle.expect("resolved")].impulse_ratio = v,
                 (ParamKind::Restitution, _) => out.collision.as_mut().expect("validated").restitution = v,
                 (ParamKind::ImpulseRatio, _) => {
                     let c = out.collision.as_mut().expect("validated");

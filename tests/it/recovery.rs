@@ -471,7 +471,7 @@ fn recovery_suite_finds_impact_speeds_within_one_mph() {
     assert!(recovered >= REQUIRED_RECOVERIES, "only {recovered} of 10 cases recovered both speeds:\n{table}");
 }
 
-/// A wall across vehicle 1's run-out: the first truth case with a barrier (restitution 0.3) at
+/// A wall across vehicle 1's run-out: the first truth case with a 6 m barrier (restitution 0.3) at
 /// 60 % of the way from vehicle 1's impact position to where it would have come to rest. The
 /// evidence is the two rest poses only; the fit varies both speeds over the suite's ranges and the
 /// wall's restitution over [0, 0.6], from far-off starts, and must find both impact speeds within
@@ -480,21 +480,27 @@ fn recovery_suite_finds_impact_speeds_within_one_mph() {
 fn recovery_with_a_wall_finds_impact_speeds_within_one_mph() {
     let t = truths().into_iter().next().unwrap();
     let free = run(truth_spec(&t));
-    let start = Vec2::from(truth_spec(&t).motion_of(0).at_impact.position_m);
-    let rest = Vec2::from(free.vehicles[0].rest.position_m);
-    let dir = (rest - start).normalize();
-    let at = start + 0.6 * (rest - start);
-    let along = crashfit::geom::perp(dir) * 20.0;
-    let wall = json!([{ "id": "barrier", "from_m": [at.x - along.x, at.y - along.y],
-                        "to_m": [at.x + along.x, at.y + along.y], "restitution": 0.3, "impulse_ratio": 0.4 }]);
-    let mut truth_case = truth_spec(&t);
-    truth_case.obstacles = serde_json::from_value(wall).unwrap();
-    let truth = run(truth_case.clone());
-    assert!(
-        truth.impacts.iter().any(|i| i.obstacle.as_deref() == Some("barrier")),
-        "the truth does not reach the wall: {:?}",
-        truth.impacts
-    );
+    // The barrier stands across vehicle 1's path at the first of these shares of its time to rest
+    // where it clears both vehicles at impact and vehicle 1 reaches it.
+    let (truth_case, truth) = [0.5, 0.6, 0.7, 0.8]
+        .into_iter()
+        .find_map(|share| {
+            let v = &free.vehicles[0];
+            let t_at = share * v.rest.time_s;
+            let k = v.trajectory.iter().position(|s| s.t_s >= t_at).unwrap().min(v.trajectory.len() - 2);
+            let (p0, p1) = (Vec2::from(v.trajectory[k].position_m), Vec2::from(v.trajectory[k + 1].position_m));
+            let dir = (p1 - p0).normalize();
+            let at = p0 + 2.5 * dir;
+            let along = crashfit::geom::perp(dir) * 3.0;
+            let wall = json!([{ "id": "barrier", "from_m": [at.x - along.x, at.y - along.y],
+                                "to_m": [at.x + along.x, at.y + along.y], "restitution": 0.3, "impulse_ratio": 0.4 }]);
+            let mut spec = truth_spec(&t);
+            spec.obstacles = serde_json::from_value(wall).unwrap();
+            let case = Case::try_from(spec.clone()).ok()?;
+            let result = crashfit::case::simulate_case(&case).ok()?;
+            result.impacts.iter().any(|i| i.obstacle.as_deref() == Some("barrier")).then_some((spec, result))
+        })
+        .expect("a barrier position that vehicle 1 reaches");
     let mut spec = truth_case;
     for (i, (m, s)) in spec.motion.iter_mut().zip(&t.sides).enumerate() {
         m.at_impact.speed_mps = far_start_mph(s.speed_mph, SPEED_RANGE_MPH[i]) * MPS_PER_MPH;
@@ -522,7 +528,12 @@ fn recovery_with_a_wall_finds_impact_speeds_within_one_mph() {
     for s in &t.sides {
         let fitted = speed_of(&report, &s.vehicle.id) / MPS_PER_MPH;
         println!("{}: truth {} mph, fitted {fitted:.2} mph", s.vehicle.id, s.speed_mph);
-        assert!((fitted - s.speed_mph).abs() <= RECOVERY_TOLERANCE_MPH, "{}: {fitted} vs {}", s.vehicle.id, s.speed_mph);
+        assert!(
+            (fitted - s.speed_mph).abs() <= RECOVERY_TOLERANCE_MPH,
+            "{}: {fitted} vs {}",
+            s.vehicle.id,
+            s.speed_mph
+        );
     }
     let e = report.params.iter().find(|p| p.param == "obstacle_restitution").unwrap().value;
     println!("restitution: truth 0.3, fitted {e:.3}; {} evaluations, stopped {:?}", report.evaluations, report.stopped);
