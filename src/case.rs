@@ -725,7 +725,10 @@ fn impacts_out(case: &Case, collision: Option<&CollisionOut>, buffers: &TrialBuf
             t_s: i.t_s,
             kind: ImpactKind::Obstacle,
             vehicles: vec![case.spec.vehicles[k].id.clone()],
-            obstacle: Some(case.spec.obstacles[i.obstacle].id.clone()),
+            // A case built in code may carry obstacles its document does not list: named by index.
+            obstacle: Some(
+                case.spec.obstacles.get(i.obstacle).map_or_else(|| format!("#{}", i.obstacle), |o| o.id.clone()),
+            ),
             point_m: [i.point_m.x, i.point_m.y],
             normal_deg: normal_deg(i.normal),
             impulse_ns: [i.impulse_ns.x, i.impulse_ns.y],
