@@ -75,6 +75,20 @@ pub struct RunoutSummary {
     pub wheel_lift: bool,
     /// Accepted integration steps (of either integrator).
     pub steps: u64,
+    /// Impacts against fixed obstacles recorded (at most
+    /// [`MAX_OBSTACLE_IMPACTS`](crate::motion::obstacle::MAX_OBSTACLE_IMPACTS)).
+    pub obstacle_impacts: usize,
+    /// Resting contacts: spells of consecutive steps in contact with one obstacle whose approach,
+    /// below the resting approach speed, was removed by plastic impulses (not recorded as
+    /// impacts).
+    pub resting_contacts: u64,
+    /// Steps at whose end a resting contact's approach was removed: the obstacle's normal force,
+    /// discretised.
+    pub resting_contact_steps: u64,
+    /// An impact was resolved as resting because the cap of recorded impacts was reached.
+    pub impact_cap_reached: bool,
+    /// Kinetic energy dissipated by every obstacle impulse (impacts and resting contacts), J.
+    pub obstacle_energy_loss_j: f64,
 }
 
 /// The paper's Eq. (3) energy balance over a whole run-out.
