@@ -12,6 +12,8 @@ use crashfit::collision::{
 use crashfit::geom::{body_to_world, cross, perp, unit, Vec2};
 use proptest::prelude::*;
 
+use crate::common::SplitMix64;
+
 // ---------------------------------------------------------------------------------------------
 // Helpers
 // ---------------------------------------------------------------------------------------------
@@ -678,21 +680,6 @@ fn bad_inputs_are_errors() {
 // ---------------------------------------------------------------------------------------------
 
 /// splitmix64 (Steele et al.), uniform f64 in [0, 1).
-struct SplitMix64(u64);
-
-impl SplitMix64 {
-    fn next_f64(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn range(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * self.next_f64()
-    }
-}
-
 /// Raw §3.3 draw: per vehicle mass, radius of gyration, CG offset from C, velocity, yaw rate,
 /// heading; then the normal angle, C, e ∈ [0, 0.5], µ ∈ [0, 1.2] and a fraction f ∈ [0, 1].
 #[derive(Clone, Copy, Debug)]

@@ -12,29 +12,8 @@ use axum::Router;
 use crashfit::service::app;
 use serde_json::{json, Map, Value};
 
-use crate::common::fixture_text;
+use crate::common::{fixture_text, SplitMix64};
 use crate::service::{config, send, state, TempDir};
-
-/// splitmix64: small, seedable, and the same on every platform.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    fn below(&mut self, n: usize) -> usize {
-        (self.next() % n.max(1) as u64) as usize
-    }
-
-    fn pick<'a, T>(&mut self, items: &'a [T]) -> &'a T {
-        &items[self.below(items.len())]
-    }
-}
 
 /// A step from a value to one of its children.
 #[derive(Clone, Debug)]
@@ -87,7 +66,7 @@ const NUMBER_LIKE: [&str; 7] = ["NaN", "Infinity", "-Infinity", "1e999", "", "0x
 const RAW: &str = "\u{0}raw:";
 
 /// One mutation of `doc`; returns text-level extras: a duplicated key at a path, trailing text.
-fn mutate(doc: &mut Value, rng: &mut Rng, extras: &mut Extras) {
+fn mutate(doc: &mut Value, rng: &mut SplitMix64, extras: &mut Extras) {
     let all = paths(doc);
     let path = rng.pick(&all).clone();
     let replacement = match rng.below(10) {
@@ -320,7 +299,7 @@ async fn mutants_of_every_fixture_get_a_client_error_naming_a_field_and_never_a_
     let mut config = config(&dir);
     config.limits.workers = 1;
     let app = app(state(config));
-    let mut rng = Rng(seed());
+    let mut rng = SplitMix64(seed());
     let mut tally = Tally::default();
     let mut failures = Vec::new();
     let mut mutants = 0;

@@ -10,7 +10,7 @@ use crashfit::pipeline::{simulate_trial, TrialBuffers};
 use crashfit::units::G;
 use serde_json::json;
 
-use crate::common::{fixture_spec, run};
+use crate::common::{fixture_spec, run, SplitMix64};
 
 const MU: f64 = 0.75;
 
@@ -188,28 +188,13 @@ enum Obstacle {
     },
 }
 
-/// SplitMix64, uniform in [0, 1).
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn range(&mut self, a: f64, b: f64) -> f64 {
-        a + (b - a) * self.next()
-    }
-}
-
 /// 240 seeded random run-outs (speed 3–30 m/s, any heading, yaw rate ±120 °/s, random brakes,
 /// both integrators) towards a random long wall or pole ahead: at no accepted step (every step is
 /// a trajectory sample here) does a vehicle enter an obstacle by more than 5 cm, and no impulse
 /// gains energy (1e-9 relative).
 #[test]
 fn random_runouts_never_enter_obstacles_nor_gain_energy() {
-    let mut rng = Rng(2024);
+    let mut rng = SplitMix64(2024);
     let base = fixture_spec("straight_skid.json");
     let (m, iz) = (base.vehicles[0].mass_kg, base.vehicles[0].yaw_inertia_kgm2);
     let mut impacts_seen = 0;
@@ -220,7 +205,7 @@ fn random_runouts_never_enter_obstacles_nor_gain_energy() {
         let distance = rng.range(3.5, 15.0);
         let e = rng.range(0.0, 0.6);
         let mu = rng.range(0.0, 1.0);
-        let (json_obstacle, obstacle) = if rng.next() < 0.5 {
+        let (json_obstacle, obstacle) = if rng.next_f64() < 0.5 {
             let point = distance * ahead;
             let tilt = rng.range(-1.0, 1.0);
             let normal = crashfit::geom::unit(ahead.y.atan2(ahead.x) + tilt);
@@ -243,7 +228,8 @@ fn random_runouts_never_enter_obstacles_nor_gain_energy() {
         spec.motion[0].at_impact.course_deg = Some(heading + rng.range(-30.0, 30.0));
         spec.motion[0].at_impact.yaw_rate_dps = rng.range(-120.0, 120.0);
         let b = &mut spec.motion[0].after_impact.brake_factors;
-        (b.front_left, b.front_right, b.rear_left, b.rear_right) = (rng.next(), rng.next(), rng.next(), rng.next());
+        (b.front_left, b.front_right, b.rear_left, b.rear_right) =
+            (rng.next_f64(), rng.next_f64(), rng.next_f64(), rng.next_f64());
         spec.simulation.trajectory_interval_s = spec.simulation.time_step_s;
         spec.simulation.max_time_s = 8.0;
         if k % 2 == 1 {
