@@ -951,11 +951,17 @@ fn migrate(conn: &Connection) -> Result<(), StoreError> {
 mod tests {
     use super::*;
 
-    #[test]
-    fn a_version_1_data_dir_opens_with_its_fits_intact() {
-        let dir = std::env::temp_dir().join(format!("crashfit-store-v1-{}", std::process::id()));
+    /// An empty data dir of this process for the migration test `tag`.
+    fn empty_data_dir(tag: &str) -> std::path::PathBuf {
+        let dir = std::env::temp_dir().join(format!("crashfit-store-{tag}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    #[test]
+    fn a_version_1_data_dir_opens_with_its_fits_intact() {
+        let dir = empty_data_dir("v1");
         {
             // What crashfit wrote before studies were jobs: schema 1, one finished fit.
             let conn = Connection::open(dir.join(DATABASE_FILE)).unwrap();
@@ -985,9 +991,7 @@ mod tests {
 
     #[test]
     fn a_version_2_data_dir_keeps_its_jobs_and_sequence_and_takes_uncertainty_runs() {
-        let dir = std::env::temp_dir().join(format!("crashfit-store-v2-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = empty_data_dir("v2");
         {
             // What crashfit wrote before uncertainty runs were jobs: schema 2, a fit and a study.
             let conn = Connection::open(dir.join(DATABASE_FILE)).unwrap();
