@@ -32,6 +32,7 @@ pub mod result;
 pub mod sample;
 pub mod spec;
 
+use std::ops::Range;
 use std::time::Instant;
 
 use rayon::prelude::*;
@@ -243,18 +244,47 @@ impl Study {
             r.trend = self.trend(&r);
             return r;
         }
+        let chunk = self.run_chunk(0..self.run_count(), progress);
+        self.merge_chunks(std::slice::from_ref(&chunk), started.elapsed().as_secs_f64())
+            .expect("one chunk of every run merges")
+    }
+
+    /// Whether the study can be split into chunks of runs ([`Study::run_chunk`]): grid and Monte
+    /// Carlo studies, whose runs depend only on their index. An evidence-uncertainty study runs as
+    /// one piece (its refits need the nominal fit first).
+    pub fn is_shardable(&self) -> bool {
+        !matches!(self.plan, Plan::Evidence(_))
+    }
+
+    /// The study's runs cut into consecutive ranges of at most `runs_per_chunk` runs, in order.
+    pub fn chunk_ranges(&self, runs_per_chunk: usize) -> Vec<Range<usize>> {
         let total = self.run_count();
+        let size = runs_per_chunk.max(1);
+        (0..total.div_ceil(size)).map(|k| k * size..((k + 1) * size).min(total)).collect()
+    }
+
+    /// Run the runs `runs` of a grid or Monte Carlo study (any process may run any chunk; each run
+    /// depends only on its index). Progress snapshots count this chunk's finished runs; breaking
+    /// keeps the finished prefix of the range. An evidence-uncertainty study gives an empty,
+    /// cancelled chunk: it is not shardable ([`Study::is_shardable`]).
+    pub fn run_chunk(&self, runs: Range<usize>, progress: &mut dyn Progress) -> StudyChunk {
+        let started = Instant::now();
+        let runs = runs.start.min(self.run_count())..runs.end.min(self.run_count());
+        let total = runs.len();
+        if !self.is_shardable() {
+            return self.chunk_of(runs.start, Vec::new(), StudyStopped::Cancelled);
+        }
         let threads = rayon::current_num_threads().max(1);
         let mut records: Vec<RunRecord> = Vec::with_capacity(total);
         let mut batch = 4 * threads;
         let mut stopped = StudyStopped::Completed;
         let mut best: Option<(f64, usize)> = None;
         while records.len() < total {
-            let start = records.len();
-            let end = (start + batch).min(total);
+            let start = runs.start + records.len();
+            let end = (start + batch).min(runs.end);
             let t0 = Instant::now();
             // A cancel or deadline seen before a run starts skips it and the rest of the batch:
-            // only the finished prefix is kept, so rows stay runs 0 … completed − 1.
+            // only the finished prefix is kept, so rows stay runs start … start + completed − 1.
             let asked = std::sync::Mutex::new(&mut *progress);
             let stop = || asked.lock().is_ok_and(|p| p.cancel_requested());
             let done: Vec<Option<RunRecord>> =
@@ -264,7 +294,7 @@ impl Study {
             for (k, r) in done.iter().enumerate() {
                 if let Some(e) = r.error_percent {
                     if best.is_none_or(|(b, _)| e < b) {
-                        best = Some((e, start + k));
+                        best = Some((e, records.len() + k));
                     }
                 }
             }
@@ -286,14 +316,15 @@ impl Study {
                 break;
             }
         }
-        self.assemble(records, stopped, started)
+        self.chunk_of(runs.start, records, stopped)
     }
 
-    fn assemble(&self, records: Vec<RunRecord>, stopped: StudyStopped, started: Instant) -> StudyResult {
+    /// The table cells of finished runs, as a chunk starting at run `start`.
+    fn chunk_of(&self, start: usize, records: Vec<RunRecord>, stopped: StudyStopped) -> StudyChunk {
         let mut clamped = vec![0usize; self.applier.params.len()];
         let mut failures = Vec::new();
         let n_out = self.columns.len() - self.applier.params.len();
-        let rows: Vec<Vec<Option<f64>>> = records
+        let rows = records
             .into_iter()
             .enumerate()
             .map(|(i, r)| {
@@ -309,14 +340,48 @@ impl Study {
                         }
                     }
                     Err(message) => {
-                        failures.push(RunFailure { run: i, message });
+                        failures.push(RunFailure { run: start + i, message });
                         row.extend(std::iter::repeat_n(None, n_out));
                     }
                 }
                 row
             })
             .collect();
-        let elapsed = started.elapsed().as_secs_f64();
+        StudyChunk { start, rows, failures, clamped, stopped }
+    }
+
+    /// The study's result from its chunks, as [`Study::run`] would give it in one process for the
+    /// same seed: `chunks` in any order, covering runs 0, 1, … without gaps or overlaps (each
+    /// checked against this study's table). A chunk cut short ends the table there: the rows stay
+    /// runs 0 … completed − 1, and the result is `cancelled` unless every run finished.
+    /// `elapsed_s` is the wall time to report.
+    pub fn merge_chunks(&self, chunks: &[StudyChunk], elapsed_s: f64) -> Result<StudyResult, ChunkMergeError> {
+        let mut order: Vec<&StudyChunk> = chunks.iter().collect();
+        order.sort_by_key(|c| c.start);
+        let width = self.columns.len();
+        let mut rows = Vec::with_capacity(self.run_count());
+        let mut failures = Vec::new();
+        let mut clamped = vec![0usize; self.applier.params.len()];
+        for chunk in order {
+            if chunk.start != rows.len() {
+                return Err(ChunkMergeError::NotContiguous { expected: rows.len(), found: chunk.start });
+            }
+            if chunk.rows.iter().any(|r| r.len() != width) || chunk.clamped.len() != clamped.len() {
+                return Err(ChunkMergeError::WrongShape { start: chunk.start });
+            }
+            if chunk.start + chunk.rows.len() > self.run_count() {
+                return Err(ChunkMergeError::TooManyRuns { start: chunk.start });
+            }
+            rows.extend(chunk.rows.iter().cloned());
+            failures.extend(chunk.failures.iter().cloned());
+            for (c, n) in clamped.iter_mut().zip(&chunk.clamped) {
+                *c += n;
+            }
+            if chunk.stopped != StudyStopped::Completed {
+                break;
+            }
+        }
+        let stopped = if rows.len() == self.run_count() { StudyStopped::Completed } else { StudyStopped::Cancelled };
         let mut result = StudyResult {
             format: STUDY_RESULT_FORMAT,
             name: self.spec.name.clone(),
@@ -334,7 +399,7 @@ impl Study {
             stopped,
             summary: result::summarise(&self.columns, &rows),
             columns: self.columns.clone(),
-            runs_per_s: if elapsed > 0.0 { rows.len() as f64 / elapsed } else { 0.0 },
+            runs_per_s: if elapsed_s > 0.0 { rows.len() as f64 / elapsed_s } else { 0.0 },
             rows,
             failures,
             clamped: self
@@ -348,10 +413,10 @@ impl Study {
             trend: None,
             nominal: None,
             plot: self.spec.plot.clone(),
-            elapsed_s: elapsed,
+            elapsed_s,
         };
         result.trend = self.trend(&result);
-        result
+        Ok(result)
     }
 
     fn trend(&self, result: &StudyResult) -> Option<TrendResult> {
@@ -388,6 +453,48 @@ struct RunRecord {
     /// Output values (output-major, then vehicle), or why the run failed.
     outcome: Result<Vec<f64>, String>,
     error_percent: Option<f64>,
+}
+
+/// A shard of a grid or Monte Carlo study's table: the rows of runs `start … start + rows.len() − 1`
+/// as [`Study::run_chunk`] computed them, for [`Study::merge_chunks`]. It round-trips through JSON
+/// exactly (serde_json's `float_roundtrip`), so a chunk can be run in another process.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StudyChunk {
+    /// Index of the chunk's first run.
+    pub start: usize,
+    /// The finished runs' table rows, in run order (empty cells are `null`).
+    pub rows: Vec<Vec<Option<f64>>>,
+    /// The runs that could not be simulated, by run index in the whole study.
+    pub failures: Vec<RunFailure>,
+    /// Per study parameter, how many of the chunk's normal draws were clamped into range.
+    pub clamped: Vec<usize>,
+    /// `completed` when every run of the range finished; `cancelled` when it was cut short.
+    pub stopped: StudyStopped,
+}
+
+/// Why chunks do not merge into their study's table.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum ChunkMergeError {
+    /// A gap or an overlap between chunks.
+    #[error("the chunks leave runs out or repeat them: run {expected} was next, a chunk starts at {found}")]
+    NotContiguous {
+        /// The next run the table needed.
+        expected: usize,
+        /// Where the next chunk starts.
+        found: usize,
+    },
+    /// A chunk's rows or clamp counts do not fit this study's columns or parameters.
+    #[error("the chunk starting at run {start} does not have this study's columns")]
+    WrongShape {
+        /// Its first run.
+        start: usize,
+    },
+    /// A chunk reaches past the study's last run.
+    #[error("the chunk starting at run {start} goes past the study's last run")]
+    TooManyRuns {
+        /// Its first run.
+        start: usize,
+    },
 }
 
 /// Simulate a run through the pipeline and read the outputs (and the evidence error when the

@@ -516,3 +516,66 @@ fn base_case_is_checked_like_any_case() {
     let plain = simulate_case(&Case::try_from(fixture_spec("spin_check.json")).unwrap()).unwrap();
     assert_eq!(r.rows[0][1], Some(plain.vehicles[0].travel_m));
 }
+
+/// The JSON of a study result without its wall-time fields, which differ between any two runs.
+fn result_json_without_timing(r: &StudyResult) -> String {
+    let mut v = serde_json::to_value(r).unwrap();
+    for key in ["elapsed_s", "runs_per_s"] {
+        v.as_object_mut().unwrap().remove(key);
+    }
+    v.to_string()
+}
+
+#[test]
+fn chunks_run_apart_and_sent_as_json_merge_into_the_single_run_result() {
+    // Monte Carlo with clamped draws and a grid: chunks of uneven size, each run on its own pool,
+    // serialised and read back as another process would, merged out of order.
+    let mut clamping = monte_carlo_doc(97);
+    clamping["monte_carlo"]["draws"][1] = serde_json::json!(
+        { "param": "yaw_rate_dps", "vehicle": "car", "distribution": "normal", "mean": 3500.0, "sd": 200.0 });
+    for doc in [clamping, fig3_small()] {
+        let s = study(doc).unwrap();
+        assert!(s.is_shardable());
+        let whole = s.run(&mut ());
+        let ranges = s.chunk_ranges((s.run_count() / 3).max(2));
+        assert!(ranges.len() >= 2, "{ranges:?}");
+        assert_eq!(ranges.iter().map(|r| r.len()).sum::<usize>(), s.run_count());
+        let mut chunks: Vec<crashfit::study::StudyChunk> = ranges
+            .iter()
+            .enumerate()
+            .map(|(k, r)| {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(1 + k % 2).build().unwrap();
+                let chunk = pool.install(|| s.run_chunk(r.clone(), &mut ()));
+                serde_json::from_str(&serde_json::to_string(&chunk).unwrap()).unwrap()
+            })
+            .collect();
+        chunks.reverse();
+        let merged = s.merge_chunks(&chunks, 1.0).unwrap();
+        assert_eq!(merged.to_csv(), whole.to_csv());
+        assert_eq!(result_json_without_timing(&merged), result_json_without_timing(&whole));
+        assert_eq!(merged.stopped, StudyStopped::Completed);
+
+        // A missing chunk is refused, not merged into a table with a hole.
+        let gap: Vec<_> = chunks.iter().filter(|c| c.start != ranges[1].start).cloned().collect();
+        assert!(s.merge_chunks(&gap, 1.0).is_err());
+        // A repeated one too.
+        let mut twice = chunks.clone();
+        twice.push(chunks[0].clone());
+        assert!(s.merge_chunks(&twice, 1.0).is_err());
+    }
+}
+
+#[test]
+fn a_cancelled_chunk_ends_the_merged_table_at_its_finished_prefix() {
+    let s = study(monte_carlo_doc(400)).unwrap();
+    let whole = s.run(&mut ());
+    let ranges = s.chunk_ranges(200);
+    let first = s.run_chunk(ranges[0].clone(), &mut ());
+    let cut = s.run_chunk(ranges[1].clone(), &mut |_: &Snapshot| ControlFlow::Break(()));
+    assert_eq!(cut.stopped, StudyStopped::Cancelled);
+    assert!(!cut.rows.is_empty() && cut.rows.len() < 200);
+    let merged = s.merge_chunks(&[first, cut.clone()], 1.0).unwrap();
+    assert_eq!(merged.stopped, StudyStopped::Cancelled);
+    assert_eq!(merged.completed, 200 + cut.rows.len());
+    assert_eq!(merged.rows[..], whole.rows[..merged.completed]);
+}
