@@ -75,6 +75,7 @@ const FIXTURES: &[Fixture] = &[
     Fixture { name: "spin_check_cg_height", json: include_str!("../../fixtures/spin_check_cg_height.json") },
     Fixture { name: "braked_steered", json: include_str!("../../fixtures/braked_steered.json") },
     Fixture { name: "straight_skid", json: include_str!("../../fixtures/straight_skid.json") },
+    Fixture { name: "barrier_and_pole", json: include_str!("../../fixtures/barrier_and_pole.json") },
 ];
 
 /// One shipped example case.

@@ -720,6 +720,7 @@ async fn drive(driver: &Path) {
     c.screenshot().await.map(|png| std::fs::write(out.join("narrow.png"), png)).expect("screenshot").unwrap();
 
     c.set_window_size(1280, 800).await.expect("resize");
+    obstacle_scene(&c, &http, &base, &out).await;
     server.stop().await;
 
     // A server with a token: the page asks for it, then sends it on every call, the fit's event
@@ -760,4 +761,42 @@ async fn drive(driver: &Path) {
     c.close().await.expect("close the browser");
     guarded.stop().await;
     eprintln!("web page test: {:.1} s; screenshots in {}", started.elapsed().as_secs_f64(), out.display());
+}
+
+/// A run-out among fixed obstacles: the page draws each obstacle and marks each impact at the
+/// impulse point the API reports, for the vehicle and obstacle it names.
+async fn obstacle_scene(c: &Client, http: &reqwest::Client, base: &str, out: &Path) {
+    const SCENE: &str = "barrier_and_pole";
+    let loads = c.execute("return Number(document.getElementById('case-name').dataset.loads)", vec![]).await.unwrap();
+    c.find(Locator::Id("fixture-select")).await.unwrap().select_by_value(SCENE).await.expect("select");
+    c.find(Locator::Id("fixture-load")).await.unwrap().click().await.expect("load");
+    let loaded = format!(
+        "const n = document.getElementById('case-name');
+         return n.dataset.source === 'fixture:{SCENE}' && Number(n.dataset.loads) > {loads}"
+    );
+    wait_js(c, "the obstacle scene to load", &loaded, STEP_TIMEOUT).await;
+    until_simulated(c, "the obstacle scene's simulation").await;
+
+    let case: Value = serde_json::from_str(&fixture_text(&format!("{SCENE}.json"))).unwrap();
+    let result = json_of(http.post(format!("{base}/v1/simulate")).json(&case)).await;
+    let expected: Vec<&Value> =
+        result["impacts"].as_array().unwrap().iter().filter(|i| i["kind"] == "obstacle").collect();
+    assert!(expected.len() >= 2, "the scene's car meets the barrier and the pole: {}", result["impacts"]);
+    let counts = drawn(c).await;
+    assert_eq!(count(&counts, "obstacle"), case["obstacles"].as_array().unwrap().len() as u64, "{counts}");
+    assert_eq!(count(&counts, "obstacle-impact:car"), expected.len() as u64, "{counts}");
+    let shown = c
+        .execute(
+            "return [...document.querySelectorAll('#scene [data-kind=obstacle-impact]')]
+               .map(n => ({ obstacle: n.dataset.obstacle, t: Number(n.dataset.t) }))",
+            vec![],
+        )
+        .await
+        .unwrap();
+    for (marker, impact) in shown.as_array().unwrap().iter().zip(&expected) {
+        assert_eq!(marker["obstacle"], impact["obstacle"], "{shown}");
+        assert!((marker["t"].as_f64().unwrap() - impact["t_s"].as_f64().unwrap()).abs() < 1e-9, "{shown}");
+    }
+    assert_close(shown_rest(c, "car").await, api_rest(http, base, &case, "car").await, "the obstacle scene");
+    c.screenshot().await.map(|png| std::fs::write(out.join("obstacles.png"), png)).expect("screenshot").unwrap();
 }
