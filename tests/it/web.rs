@@ -437,15 +437,7 @@ async fn drive(driver: &Path) {
     // The page opens on the first example; let that finish before loading ours.
     wait_js(&c, "the first example", "return document.getElementById('case-name').dataset.loads", STEP_TIMEOUT).await;
     until_simulated(&c, "the first example's simulation").await;
-    let loads = c.execute("return Number(document.getElementById('case-name').dataset.loads)", vec![]).await.unwrap();
-    c.find(Locator::Id("fixture-select")).await.unwrap().select_by_value(FIXTURE).await.expect("select");
-    c.find(Locator::Id("fixture-load")).await.unwrap().click().await.expect("load");
-    let loaded = format!(
-        "const n = document.getElementById('case-name');
-         return n.dataset.source === 'fixture:{FIXTURE}' && Number(n.dataset.loads) > {loads}"
-    );
-    wait_js(&c, "the fixture to load", &loaded, STEP_TIMEOUT).await;
-    until_simulated(&c, "the first simulation").await;
+    load_example(&c, FIXTURE).await;
 
     // Both vehicles simulated, and every evidence item of the case drawn.
     let case: Value = serde_json::from_str(&fixture_text(&format!("{FIXTURE}.json"))).unwrap();
@@ -763,19 +755,24 @@ async fn drive(driver: &Path) {
     eprintln!("web page test: {:.1} s; screenshots in {}", started.elapsed().as_secs_f64(), out.display());
 }
 
+/// Load the example case `name` from the page's list and wait until its simulation is shown.
+async fn load_example(c: &Client, name: &str) {
+    let loads = c.execute("return Number(document.getElementById('case-name').dataset.loads)", vec![]).await.unwrap();
+    c.find(Locator::Id("fixture-select")).await.unwrap().select_by_value(name).await.expect("select");
+    c.find(Locator::Id("fixture-load")).await.unwrap().click().await.expect("load");
+    let loaded = format!(
+        "const n = document.getElementById('case-name');
+         return n.dataset.source === 'fixture:{name}' && Number(n.dataset.loads) > {loads}"
+    );
+    wait_js(c, &format!("the example {name} to load"), &loaded, STEP_TIMEOUT).await;
+    until_simulated(c, &format!("the simulation of {name}")).await;
+}
+
 /// A run-out among fixed obstacles: the page draws each obstacle and marks each impact at the
 /// impulse point the API reports, for the vehicle and obstacle it names.
 async fn obstacle_scene(c: &Client, http: &reqwest::Client, base: &str, out: &Path) {
     const SCENE: &str = "barrier_and_pole";
-    let loads = c.execute("return Number(document.getElementById('case-name').dataset.loads)", vec![]).await.unwrap();
-    c.find(Locator::Id("fixture-select")).await.unwrap().select_by_value(SCENE).await.expect("select");
-    c.find(Locator::Id("fixture-load")).await.unwrap().click().await.expect("load");
-    let loaded = format!(
-        "const n = document.getElementById('case-name');
-         return n.dataset.source === 'fixture:{SCENE}' && Number(n.dataset.loads) > {loads}"
-    );
-    wait_js(c, "the obstacle scene to load", &loaded, STEP_TIMEOUT).await;
-    until_simulated(c, "the obstacle scene's simulation").await;
+    load_example(c, SCENE).await;
 
     let case: Value = serde_json::from_str(&fixture_text(&format!("{SCENE}.json"))).unwrap();
     let result = json_of(http.post(format!("{base}/v1/simulate")).json(&case)).await;
