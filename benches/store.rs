@@ -4,12 +4,16 @@
 //! (default 300) through the `JobStore` trait, as the service calls it, and the median and mean
 //! wall time per call are printed in milliseconds.
 //!
+//! The claim path of a worker on a shared store is measured too: `claim` (the oldest queued job,
+//! `FOR UPDATE SKIP LOCKED` on PostgreSQL), `save_progress_of` (once a second while a job runs),
+//! `renew` (twice a second: the lease and the cancel flag) and `finish_of`.
+//!
 //! `cargo bench --bench store`.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use crashfit::store::{DatabaseUrl, Finish, JobKind, JobStatus, JobStore, PgOptions, PgStore, Store};
+use crashfit::store::{DatabaseUrl, Finish, JobKind, JobStatus, JobStore, PgOptions, PgStore, Renewal, Store};
 
 fn main() {
     let jobs: usize = std::env::var("CRASHFIT_BENCH_JOBS").ok().and_then(|n| n.parse().ok()).unwrap_or(300);
@@ -96,12 +100,47 @@ async fn measure(backend: &str, store: Arc<dyn JobStore>, jobs: usize) {
     }
     times.push(("get", t));
 
+    // The claim path a worker takes: claim the oldest queued job, save its progress, finish it.
+    let claim_ids: Vec<String> = (0..jobs).map(|i| format!("claim-{i}")).collect();
+    for id in &claim_ids {
+        store.insert_queued(JobKind::Fit, id, Some("bench"), &input).await.unwrap();
+    }
+    let mut t = Vec::with_capacity(jobs);
+    let mut claims = Vec::with_capacity(jobs);
+    for _ in &claim_ids {
+        let start = Instant::now();
+        claims.push(store.claim().await.unwrap().expect("a queued job"));
+        t.push(start.elapsed());
+    }
+    times.push(("claim", t));
+    let mut t = Vec::with_capacity(jobs);
+    for c in &claims {
+        let start = Instant::now();
+        assert!(store.save_progress_of(&c.id, c.attempt, &progress).await.unwrap());
+        t.push(start.elapsed());
+    }
+    times.push(("save_progress_of", t));
+    let mut t = Vec::with_capacity(jobs);
+    for c in &claims {
+        let start = Instant::now();
+        assert!(matches!(store.renew(&c.id, c.attempt).await.unwrap(), Renewal::Held { .. }));
+        t.push(start.elapsed());
+    }
+    times.push(("renew", t));
+    let mut t = Vec::with_capacity(jobs);
+    for c in &claims {
+        let start = Instant::now();
+        assert!(store.finish_of(&c.id, c.attempt, &finish).await.unwrap());
+        t.push(start.elapsed());
+    }
+    times.push(("finish_of", t));
+
     for (op, mut t) in times {
         t.sort();
         let ms = |d: Duration| d.as_secs_f64() * 1e3;
         let mean = t.iter().map(|&d| ms(d)).sum::<f64>() / t.len() as f64;
         println!(
-            "{backend:>8} {op:<14} median {:7.3} ms  mean {:7.3} ms  p95 {:7.3} ms  ({} calls)",
+            "{backend:>8} {op:<16} median {:7.3} ms  mean {:7.3} ms  p95 {:7.3} ms  ({} calls)",
             ms(t[t.len() / 2]),
             mean,
             ms(t[t.len() * 95 / 100]),

@@ -80,6 +80,10 @@ pub enum Command {
     /// Run the HTTP service (`/v1/simulate`, `/v1/fits`, `/docs`, ...) until SIGTERM or SIGINT.
     #[cfg(feature = "service")]
     Serve(ServeArgs),
+    /// Run queued jobs from a shared PostgreSQL job store, with no HTTP listener (scale the
+    /// compute apart from the API), until SIGTERM or SIGINT.
+    #[cfg(feature = "service")]
+    Worker(WorkerArgs),
     /// Print the HTTP service's OpenAPI document on stdout (`api/openapi.json`).
     #[cfg(feature = "service")]
     Openapi,
@@ -104,10 +108,18 @@ pub struct ServeArgs {
     #[arg(long, default_value = "./crashfit-data")]
     pub data_dir: PathBuf,
     /// Keep the jobs in this PostgreSQL database (`postgres://user:password@host:port/db`)
-    /// instead of SQLite in --data-dir. Migrations are applied at startup; several servers may
-    /// share the database (each runs the jobs it accepted). Never logged with its password.
+    /// instead of SQLite in --data-dir. Migrations are applied at startup; several servers and
+    /// `crashfit worker`s may share the database, and any of them runs any queued job. Never
+    /// logged with its password.
     #[arg(long, env = "CRASHFIT_DATABASE_URL", hide_env_values = true)]
     pub database_url: Option<crate::store::DatabaseUrl>,
+    /// Lease of a running job on PostgreSQL, s: a job whose process dies is re-queued for another
+    /// worker this long after the last renewal.
+    #[arg(long, default_value_t = crate::service::DEFAULT_LEASE.as_secs_f64())]
+    pub lease_s: f64,
+    /// Starts a job gets on PostgreSQL before an expired lease ends it `failed`.
+    #[arg(long, default_value_t = crate::store::DEFAULT_MAX_ATTEMPTS)]
+    pub max_attempts: u32,
     /// Log format (stderr; filter with RUST_LOG, default `info`).
     #[arg(long, value_enum, default_value_t = crate::service::LogFormat::Human)]
     pub log_format: crate::service::LogFormat,
@@ -119,7 +131,8 @@ pub struct ServeArgs {
     /// /openapi.json, /docs and the web page (/, /web/*) stay open.
     #[arg(long, env = "CRASHFIT_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
-    /// Jobs (fits, studies and uncertainty runs) running at once [default: the number of cores].
+    /// Jobs (fits, studies and uncertainty runs) running at once [default: the number of cores];
+    /// 0 runs none (an API-only instance in front of `crashfit worker`s on PostgreSQL).
     #[arg(long)]
     pub workers: Option<usize>,
     /// Jobs that may wait for a worker before POST /v1/fits or /v1/studies answers 503.
@@ -188,8 +201,8 @@ impl ServeArgs {
         config.database_url = self.database_url.clone();
         let l = &mut config.limits;
         if let Some(w) = self.workers {
-            if w == 0 {
-                return Err("--workers must be at least 1".into());
+            if w == 0 && self.database_url.is_none() {
+                return Err("--workers 0 needs --database-url: with SQLite no other process runs the jobs".into());
             }
             l.workers = w;
         }
@@ -223,6 +236,75 @@ impl ServeArgs {
         }
         config.token = self.token.clone();
         config.cors_origin = self.cors_origin.clone();
+        config.lease = lease(self.lease_s)?;
+        config.max_attempts = attempts(self.max_attempts)?;
+        Ok(config)
+    }
+}
+
+#[cfg(feature = "service")]
+fn lease(seconds: f64) -> Result<std::time::Duration, String> {
+    std::time::Duration::try_from_secs_f64(seconds)
+        .ok()
+        .filter(|d| *d >= std::time::Duration::from_millis(500))
+        .ok_or_else(|| "--lease-s must be at least 0.5 s".to_string())
+}
+
+#[cfg(feature = "service")]
+fn attempts(n: u32) -> Result<u32, String> {
+    if n == 0 {
+        return Err("--max-attempts must be at least 1".into());
+    }
+    Ok(n)
+}
+
+/// Options of `crashfit worker`: the store, the workers and their threads. The job limits are the
+/// defaults of `crashfit serve` ([`crate::service::Limits::default`]); a claimed job is validated
+/// against them again before it runs.
+#[cfg(feature = "service")]
+#[derive(Debug, clap::Args)]
+pub struct WorkerArgs {
+    /// The shared PostgreSQL job store (`postgres://user:password@host:port/db`). Never logged
+    /// with its password.
+    #[arg(long, env = "CRASHFIT_DATABASE_URL", hide_env_values = true)]
+    pub database_url: crate::store::DatabaseUrl,
+    /// Jobs running at once [default: the number of cores].
+    #[arg(long)]
+    pub workers: Option<usize>,
+    /// Threads of each running job's own pool [default: the number of cores].
+    #[arg(long)]
+    pub job_threads: Option<usize>,
+    /// Lease of a running job, s (as `crashfit serve --lease-s`).
+    #[arg(long, default_value_t = crate::service::DEFAULT_LEASE.as_secs_f64())]
+    pub lease_s: f64,
+    /// Starts a job gets before an expired lease ends it `failed`.
+    #[arg(long, default_value_t = crate::store::DEFAULT_MAX_ATTEMPTS)]
+    pub max_attempts: u32,
+    /// Log format (stderr; filter with RUST_LOG, default `info`).
+    #[arg(long, value_enum, default_value_t = crate::service::LogFormat::Human)]
+    pub log_format: crate::service::LogFormat,
+}
+
+#[cfg(feature = "service")]
+impl WorkerArgs {
+    /// The service configuration these options describe.
+    pub fn config(&self) -> Result<crate::service::Config, String> {
+        let mut config = crate::service::Config::new("./crashfit-data");
+        config.database_url = Some(self.database_url.clone());
+        if let Some(w) = self.workers {
+            if w == 0 {
+                return Err("--workers must be at least 1".into());
+            }
+            config.limits.workers = w;
+        }
+        if let Some(n) = self.job_threads {
+            if n == 0 {
+                return Err("--job-threads must be at least 1".into());
+            }
+            config.limits.job_threads = n;
+        }
+        config.lease = lease(self.lease_s)?;
+        config.max_attempts = attempts(self.max_attempts)?;
         Ok(config)
     }
 }
@@ -304,6 +386,18 @@ pub fn run(cli: Cli) -> ExitCode {
                 Err(e) => return fail(EXIT_INVALID, &e),
             };
             match crate::service::run(args.addr, config) {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) => fail(EXIT_INTERNAL, &crate::service::error::cause_chain(&e)),
+            }
+        }
+        #[cfg(feature = "service")]
+        Command::Worker(args) => {
+            crate::service::init_tracing(args.log_format);
+            let config = match args.config() {
+                Ok(c) => c,
+                Err(e) => return fail(EXIT_INVALID, &e),
+            };
+            match crate::service::run_worker(config) {
                 Ok(()) => ExitCode::SUCCESS,
                 Err(e) => fail(EXIT_INTERNAL, &crate::service::error::cause_chain(&e)),
             }

@@ -17,7 +17,7 @@ use crate::validate::Problems;
 use super::body::{parse_case, JsonBody};
 use super::error::responses::{BodyProblems, JobProblems, ListProblems, QueueProblems};
 use super::error::{ApiError, Problem};
-use super::jobs::{result_json, JobFailure, JobOutput, LiveJob, Work};
+use super::jobs::{result_json, CancelOutcome, JobFailure, JobOutput, LiveJob, Work};
 use super::model::{CreateParams, FitList, FitResource, Health, JobEvent, JobResource, JobState, ListParams};
 use super::{sse, AppState, Limits};
 
@@ -233,23 +233,29 @@ pub(super) async fn list_page(
 /// true when it did. 404 for an unknown id, 409 for a job that has finished (or that another
 /// process on this data directory owns).
 pub(super) async fn cancel_job(state: &AppState, kind: JobKind, id: &str) -> Result<bool, ApiError> {
-    let Some(live) = state.inner.jobs.cancel(kind, id) else {
-        let record = load(state, kind, id.to_string()).await?;
-        return Err(ApiError::Conflict(if record.status.is_terminal() {
-            format!("{kind} {} has already finished (status {})", record.id, record.status)
-        } else {
-            format!("{kind} {} is {} in another server process on this data directory", record.id, record.status)
-        }));
-    };
-    Ok(live.wait_terminal(state.limits().cancel_wait).await)
+    match state.inner.jobs.cancel(kind, id, state.limits().cancel_wait).await? {
+        CancelOutcome::Stopping(stopped) => Ok(stopped),
+        CancelOutcome::AlreadyFinished(status) => {
+            Err(ApiError::Conflict(format!("{kind} {id} has already finished (status {status})")))
+        }
+        CancelOutcome::Unknown => Err(ApiError::NotFound(format!("no {kind} with id {id:?}"))),
+    }
 }
 
 /// The event stream of a job of `kind`, from its stored state or live when this process runs it.
 pub(super) async fn job_events(state: &AppState, kind: JobKind, id: String) -> Result<Response, ApiError> {
     let live: Option<std::sync::Arc<LiveJob>> = state.inner.jobs.live(kind, &id);
-    let record = load(state, kind, id).await?;
+    let record = load(state, kind, id.clone()).await?;
     let (job, _) = JobState::new(record, live.as_ref().map(|l| l.current()).as_ref());
-    Ok(sse::events(JobEvent::of(&job), live, state.inner.jobs.shutdown_token().clone()).into_response())
+    let store = state.inner.store.clone();
+    let poll: sse::Poll = std::sync::Arc::new(move || {
+        let (store, id) = (store.clone(), id.clone());
+        Box::pin(async move {
+            let record = store.get(kind, &id).await.ok().flatten()?;
+            Some(JobEvent::of(&JobState::new(record, None).0))
+        })
+    });
+    Ok(sse::events(JobEvent::of(&job), live, poll, state.inner.jobs.shutdown_token().clone()).into_response())
 }
 
 /// A job ready to queue: its work, and the submitted document's text and `name`.
@@ -276,7 +282,8 @@ pub(super) async fn create_job<R: JobResource>(
     let limits = state.limits().clone();
     let Submission { work, input_json, name } = tokio::task::spawn_blocking(move || prepare(&bytes, &limits)).await??;
     let live: std::sync::Arc<LiveJob> = state.inner.jobs.submit(R::KIND, work, input_json, name).await?;
-    let finished = params.wait && live.wait_terminal(state.limits().wait_timeout).await;
+    let finished = params.wait
+        && state.inner.jobs.wait_terminal(R::KIND, &live.id, Some(live.clone()), state.limits().wait_timeout).await;
     let resource = resource::<R>(state, live.id.clone()).await?;
     job_response(if finished { StatusCode::OK } else { StatusCode::ACCEPTED }, &resource)
 }
@@ -307,18 +314,32 @@ pub async fn create_fit(
     query: Result<Query<CreateParams>, QueryRejection>,
     JsonBody(bytes): JsonBody,
 ) -> Result<Response, ApiError> {
-    create_job::<FitResource>(&state, query, bytes, |bytes, limits| {
-        let (case, input_json) = parse_case(bytes, |spec, problems| case_caps(limits, spec, "", problems))?;
-        let problem = FitProblem::new(case).map_err(ApiError::Invalid)?;
-        let name = problem.case.spec.name.clone();
-        let max_bytes = limits.max_response_bytes;
-        let work: Work = Box::new(move |progress| {
-            fit_work(&problem, progress)?
-                .within(max_bytes, "raise simulation.trajectory_interval_s or shorten max_time_s")
-        });
-        Ok(Submission { work, input_json, name })
-    })
-    .await
+    create_job::<FitResource>(&state, query, bytes, prepare_fit).await
+}
+
+/// Parse and validate a fit's case against `limits` into its work: `POST /v1/fits`, and a worker
+/// rebuilding a fit it claimed.
+pub(super) fn prepare_fit(bytes: &[u8], limits: &Limits) -> Result<Submission, ApiError> {
+    let (case, input_json) = parse_case(bytes, |spec, problems| case_caps(limits, spec, "", problems))?;
+    let problem = FitProblem::new(case).map_err(ApiError::Invalid)?;
+    let name = problem.case.spec.name.clone();
+    let max_bytes = limits.max_response_bytes;
+    let work: Work = Box::new(move |progress| {
+        fit_work(&problem, progress)?.within(max_bytes, "raise simulation.trajectory_interval_s or shorten max_time_s")
+    });
+    Ok(Submission { work, input_json, name })
+}
+
+/// The work of a job of `kind` from its submitted document, through the same parsing and
+/// validation as its `POST` (a worker rebuilding a job it claimed); `Err` says why the document
+/// no longer passes (e.g. this process's caps are lower than those of the one that accepted it).
+pub fn prepare(kind: JobKind, document: &[u8], limits: &Limits) -> Result<Work, String> {
+    let submission = match kind {
+        JobKind::Fit => prepare_fit(document, limits),
+        JobKind::Study => super::studies::prepare_study(document, limits),
+        JobKind::Uncertainty => super::uncertainties::prepare_uncertainty(document, limits),
+    };
+    submission.map(|s| s.work).map_err(|e| format!("the submitted document does not pass this worker's checks: {e}"))
 }
 
 /// List fits, newest first.
@@ -448,6 +469,7 @@ pub async fn healthz(State(state): State<AppState>) -> Response {
         version: env!("CARGO_PKG_VERSION").into(),
         // The cause is logged; an open endpoint does not show it.
         store: if store.is_ok() { "ok" } else { "failing" }.into(),
+        worker: state.inner.store.worker().to_string(),
     };
     let code = if status == "ok" { StatusCode::OK } else { StatusCode::SERVICE_UNAVAILABLE };
     (code, Json(health)).into_response()
@@ -464,7 +486,9 @@ pub async fn healthz(State(state): State<AppState>) -> Response {
 /// `crashfit_studies_finished_total{status}` and `crashfit_study_runs_total`; for uncertainty runs
 /// `crashfit_uncertainties_queued`, `crashfit_uncertainties_running`,
 /// `crashfit_uncertainties_finished{status}`, `crashfit_uncertainties_finished_total{status}` and
-/// `crashfit_uncertainty_evaluations_total`.
+/// `crashfit_uncertainty_evaluations_total`; for the shared queue `crashfit_queue_depth` (queued
+/// jobs in the store, from every process), `crashfit_jobs_running` (jobs running in this process)
+/// and `crashfit_lease_expiries_total` (expired leases this process's reaper handled).
 #[utoipa::path(
     get,
     path = "/metrics",

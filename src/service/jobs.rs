@@ -1,15 +1,28 @@
-//! Jobs — fits, studies and uncertainty runs — with admission into one bounded queue, one worker pool sized to the
-//! cores, cancellation, live progress for `GET` and SSE, and a store write at every transition.
+//! Jobs — fits, studies and uncertainty runs — accepted into the store's queue and claimed by
+//! whichever process has a free worker, with cancellation, live progress for `GET` and SSE, and a
+//! store write at every transition.
 //!
-//! Every accepted job holds an *admission* permit (workers + queue capacity in total) from
-//! submission to its end, so "is the queue full" has a deterministic answer; it then waits for
-//! one of the *worker* permits (a FIFO semaphore) and runs on the blocking pool with its tracing
-//! span. Cancellation is a [`CancellationToken`] per job, a child of the server's shutdown token:
-//! the progress adapter answers `Break` once it fires, and the job returns what it has so far.
+//! A `POST` holds an *admission* permit of this process (workers + queue capacity in total) from
+//! submission to the job's end (or until another process claims it), so "is the queue full" has a
+//! deterministic answer; it stores the job as `queued` and keeps its prepared [`Work`]. Each
+//! process with workers runs one *claim loop*: while a worker permit is free it claims the oldest
+//! queued job from the store ([`JobStore::claim`]), woken at once by a local submit or a finished
+//! job, by a PostgreSQL notification, and otherwise every [`CLAIM_POLL`]. A job accepted here runs
+//! its prepared work; one accepted by another process is rebuilt from its kind and document
+//! through the same parsing and validation as its `POST` ([`Rebuild`]). With SQLite only this
+//! process queues and claims, so jobs run in submission order exactly as before.
 //!
-//! What a job computes is a [`Work`] closure over the service's [`ServiceProgress`] adapter (the
-//! core's [`Progress`] for fits and studies, [`ServiceProgress::report_uncertainty`] for an
-//! uncertainty run); the kinds differ only in that closure and in the [`JobKind`] stored with them.
+//! While a job runs, its worker renews its lease every [`CONTROL_EVERY`] and reads the row's
+//! `cancel_requested` (a `DELETE` on any instance); progress saves and the finish are guarded by
+//! worker id and attempt ([`JobStore::finish_of`]), so a job re-queued after its lease expired is
+//! never completed by its first worker too. Every process on a shared store reaps expired leases
+//! every [`REAP_EVERY`] (re-queued up to the store's attempt limit, then `failed`).
+//!
+//! Cancellation is a [`CancellationToken`] per job, a child of the server's shutdown token: the
+//! progress adapter answers `Break` once it fires, and the job returns what it has so far. What a
+//! job computes is a [`Work`] closure over the service's [`ServiceProgress`] adapter (the core's
+//! [`Progress`] for fits and studies, [`ServiceProgress::report_uncertainty`] for an uncertainty
+//! run); the kinds differ only in that closure and in the [`JobKind`] stored with them.
 //!
 //! Each running job has its own rayon pool of `job_threads` threads (by default one per core),
 //! built when it starts and dropped when it ends. One pool shared by all jobs let a single job
@@ -19,30 +32,50 @@
 //! the first finished. With a pool per job the operating system shares the cores between the
 //! running jobs, and each job's stages poll its cancellation before every evaluation (or study run).
 //!
-//! Shutdown cancels every job, waits up to a grace period for them to store what they have, and
-//! then records any job still going as `interrupted` (or `cancelled`, when a `DELETE` came first)
-//! with its last progress, so that no row stays `queued` or `running` and every event stream gets
-//! its `done`.
+//! Shutdown stops claiming, cancels every running job, waits up to a grace period for them to
+//! store what they have, and then records any job still going as `interrupted` (or `cancelled`,
+//! when a `DELETE` came first) with its last progress. Jobs accepted here and still queued end
+//! `interrupted` with SQLite, and stay queued for the other processes on a shared store.
 
 use std::collections::HashMap;
 use std::ops::ControlFlow;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use tokio::sync::{watch, OwnedSemaphorePermit, Semaphore};
+use tokio::sync::{watch, Notify, OwnedSemaphorePermit, Semaphore};
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
-use tracing::Instrument;
 
 use crate::fit::{Progress, Snapshot};
-use crate::store::{Finish, JobKind, JobStatus, JobStore};
+use crate::store::{Claim, Finish, JobKind, JobStatus, JobStore, Renewal};
 use crate::uncertainty::UncertaintySnapshot;
 
 use super::error::{cause_chain, ApiError};
 
 /// How often a running job's progress is written to the store (the rest only go to watchers).
 const PERSIST_PROGRESS_EVERY: Duration = Duration::from_secs(1);
+
+/// How often an idle claim loop looks for queued jobs without being woken (a local submit, a
+/// finished job or a PostgreSQL notification wake it at once).
+pub const CLAIM_POLL: Duration = Duration::from_secs(1);
+
+/// How often a running job's worker renews its lease and reads whether a cancel was requested
+/// from another process: a `DELETE` anywhere reaches it within this.
+pub const CONTROL_EVERY: Duration = Duration::from_millis(500);
+
+/// How often each process on a shared store reaps expired leases and checks on the jobs it
+/// accepted that another process may have claimed.
+pub const REAP_EVERY: Duration = Duration::from_secs(1);
+
+/// How often an event stream or a wait follows a job that another process runs, by its row.
+pub const EVENTS_POLL: Duration = Duration::from_millis(250);
+
+/// Counter of expired leases this process's reaper handled.
+pub const LEASE_EXPIRIES: &str = "crashfit_lease_expiries_total";
+
+/// Gauge of jobs running in this process, of every kind.
+pub const RUNNING: &str = "crashfit_jobs_running";
 
 /// Detail of a running job the server stopped; its result holds what it had found.
 const SHUT_DOWN_RUNNING: &str = "the server shut down; the result holds what was found before it stopped";
@@ -161,10 +194,37 @@ pub struct LiveJob {
     user_cancelled: AtomicBool,
     /// Set once the terminal state is published; later publications are ignored.
     ended: AtomicBool,
+    /// This process's claim loop took it (it runs here).
+    claimed: AtomicBool,
+    /// Another process's worker runs it: this entry no longer follows it, the store does.
+    handed_off: AtomicBool,
+    /// Counted out of the `…_queued` gauge already.
+    left_queue: AtomicBool,
+    /// The attempt this process runs (0 until claimed).
+    attempt: AtomicU32,
+    /// The place in this process's admission (workers + queue) of a job accepted here.
+    admission: Mutex<Option<OwnedSemaphorePermit>>,
     state: watch::Sender<LiveState>,
 }
 
 impl LiveJob {
+    fn new(id: String, kind: JobKind, cancel: CancellationToken, admission: Option<OwnedSemaphorePermit>) -> Self {
+        let (state, _) = watch::channel(LiveState { status: JobStatus::Queued, progress: None, seq: 0, detail: None });
+        Self {
+            id,
+            kind,
+            cancel,
+            user_cancelled: AtomicBool::new(false),
+            ended: AtomicBool::new(false),
+            claimed: AtomicBool::new(false),
+            handed_off: AtomicBool::new(false),
+            left_queue: AtomicBool::new(false),
+            attempt: AtomicU32::new(0),
+            admission: Mutex::new(admission),
+            state,
+        }
+    }
+
     /// The current state.
     pub fn current(&self) -> LiveState {
         self.state.borrow().clone()
@@ -173,6 +233,11 @@ impl LiveJob {
     /// Watch the state.
     pub fn subscribe(&self) -> watch::Receiver<LiveState> {
         self.state.subscribe()
+    }
+
+    /// True once another process's worker runs this job: follow its stored row instead.
+    pub fn handed_off(&self) -> bool {
+        self.handed_off.load(Ordering::SeqCst)
     }
 
     fn publish(&self, status: JobStatus, progress: Option<JobProgress>, detail: Option<String>) {
@@ -194,6 +259,10 @@ impl LiveJob {
         });
     }
 
+    fn release_admission(&self) {
+        self.admission.lock().unwrap_or_else(|p| p.into_inner()).take();
+    }
+
     /// The terminal status a job that ends without running to its end takes: `cancelled` after a
     /// `DELETE`, else `interrupted` (the server is shutting down).
     fn stopped_status(&self) -> JobStatus {
@@ -202,13 +271,6 @@ impl LiveJob {
         } else {
             JobStatus::Interrupted
         }
-    }
-
-    /// Wait until the job reaches a terminal status or `timeout` passes; true if it did.
-    pub async fn wait_terminal(&self, timeout: Duration) -> bool {
-        let mut rx = self.subscribe();
-        let reached = tokio::time::timeout(timeout, rx.wait_for(|s| s.status.is_terminal())).await;
-        reached.is_ok_and(|r| r.is_ok())
     }
 }
 
@@ -243,39 +305,122 @@ fn metrics_of(kind: JobKind) -> JobMetrics {
     }
 }
 
+/// Rebuild a job's work from its kind and submitted document, through the same parsing and
+/// validation as its `POST`; `Err` is the message a job that no longer validates fails with.
+pub type Rebuild = Arc<dyn Fn(JobKind, &str) -> Result<Work, String> + Send + Sync>;
+
+/// How the jobs of this process take part in the store's queue.
+#[derive(Clone)]
+pub struct JobsOptions {
+    /// Jobs running at once in this process; 0 runs none (an API-only instance).
+    pub workers: usize,
+    /// Jobs accepted here that may wait for a worker beyond `workers`.
+    pub queue: usize,
+    /// `Retry-After` of a 503 for a full queue, s.
+    pub retry_after_s: u64,
+    /// Threads of each running job's own pool.
+    pub job_threads: usize,
+    /// Starts a job gets before an expired lease fails it.
+    pub max_attempts: u32,
+    /// Builds the work of a job claimed without its prepared work (accepted by another process).
+    pub rebuild: Rebuild,
+}
+
+impl std::fmt::Debug for JobsOptions {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("JobsOptions")
+            .field("workers", &self.workers)
+            .field("queue", &self.queue)
+            .field("job_threads", &self.job_threads)
+            .field("max_attempts", &self.max_attempts)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The prepared work of jobs accepted here and not yet claimed.
+#[derive(Default)]
+struct Pending(Mutex<HashMap<String, Work>>);
+
+impl std::fmt::Debug for Pending {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Pending(..)")
+    }
+}
+
+impl Pending {
+    fn map(&self) -> std::sync::MutexGuard<'_, HashMap<String, Work>> {
+        self.0.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+/// What a `DELETE` found ([`Jobs::cancel`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CancelOutcome {
+    /// The cancel reached the job; true when it had stopped within the wait.
+    Stopping(bool),
+    /// It had already ended with this status.
+    AlreadyFinished(JobStatus),
+    /// No such job.
+    Unknown,
+}
+
 /// The job manager.
 #[derive(Debug)]
 pub struct Jobs {
     store: Arc<dyn JobStore>,
+    options: JobsOptions,
     admission: Arc<Semaphore>,
     workers: Arc<Semaphore>,
     live: Mutex<HashMap<String, Arc<LiveJob>>>,
+    pending: Pending,
     tracker: TaskTracker,
     shutdown: CancellationToken,
-    retry_after_s: u64,
-    job_threads: usize,
+    /// Wakes the claim loop: a job was queued here.
+    wake: Notify,
+    started: AtomicBool,
 }
 
 impl Jobs {
-    /// A manager running at most `workers` jobs at once with `queue` more waiting, each job on
-    /// its own pool of `job_threads` threads.
-    pub fn new(store: Arc<dyn JobStore>, workers: usize, queue: usize, retry_after_s: u64, job_threads: usize) -> Self {
-        let workers = workers.max(1);
+    /// A manager running at most `options.workers` jobs at once with `options.queue` more
+    /// accepted here and waiting, each job on its own pool of `job_threads` threads.
+    pub fn new(store: Arc<dyn JobStore>, mut options: JobsOptions) -> Self {
+        options.job_threads = options.job_threads.max(1);
+        options.max_attempts = options.max_attempts.max(1);
         Self {
             store,
-            admission: Arc::new(Semaphore::new(workers + queue)),
-            workers: Arc::new(Semaphore::new(workers)),
+            admission: Arc::new(Semaphore::new(options.workers + options.queue)),
+            workers: Arc::new(Semaphore::new(options.workers)),
+            options,
             live: Mutex::new(HashMap::new()),
+            pending: Pending::default(),
             tracker: TaskTracker::new(),
             shutdown: CancellationToken::new(),
-            retry_after_s,
-            job_threads: job_threads.max(1),
+            wake: Notify::new(),
+            started: AtomicBool::new(false),
         }
+    }
+
+    /// Start the claim loop (when this process has workers) and the upkeep loop (reaping expired
+    /// leases, following jobs accepted here that another process claimed). Needs a tokio runtime;
+    /// later calls do nothing.
+    pub fn start(self: &Arc<Self>) {
+        if tokio::runtime::Handle::try_current().is_err() || self.started.swap(true, Ordering::SeqCst) {
+            return;
+        }
+        if self.options.workers > 0 {
+            tokio::spawn(self.clone().claim_loop());
+        }
+        tokio::spawn(self.clone().upkeep_loop());
     }
 
     /// The token cancelled when the server shuts down.
     pub fn shutdown_token(&self) -> &CancellationToken {
         &self.shutdown
+    }
+
+    /// The job store.
+    pub fn store(&self) -> &Arc<dyn JobStore> {
+        &self.store
     }
 
     fn live_map(&self) -> std::sync::MutexGuard<'_, HashMap<String, Arc<LiveJob>>> {
@@ -292,8 +437,14 @@ impl Jobs {
         self.live_map().values().filter(|l| l.kind == kind).map(|l| l.current()).collect()
     }
 
-    /// Accept a job: persist it as queued with its submitted document and schedule `work`. Fails
-    /// with 503 when the queue is full or the server is stopping.
+    /// Jobs running in this process.
+    pub fn running_here(&self) -> usize {
+        self.live_map().values().filter(|l| l.claimed.load(Ordering::SeqCst)).count()
+    }
+
+    /// Accept a job: persist it as queued with its submitted document and keep `work` for this
+    /// process's claim loop (another process's worker rebuilds it from the document). Fails with
+    /// 503 when this process's queue is full or it is stopping.
     pub async fn submit(
         self: &Arc<Self>,
         kind: JobKind,
@@ -301,6 +452,7 @@ impl Jobs {
         input_json: String,
         name: Option<String>,
     ) -> Result<Arc<LiveJob>, ApiError> {
+        self.start();
         if self.shutdown.is_cancelled() {
             return Err(ApiError::ShuttingDown);
         }
@@ -308,56 +460,160 @@ impl Jobs {
             .admission
             .clone()
             .try_acquire_owned()
-            .map_err(|_| ApiError::QueueFull { retry_after_s: self.retry_after_s })?;
+            .map_err(|_| ApiError::QueueFull { retry_after_s: self.options.retry_after_s })?;
         let id = uuid::Uuid::new_v4().to_string();
-        self.store.insert_queued(kind, &id, name.as_deref(), &input_json).await?;
-        let (state, _) = watch::channel(LiveState { status: JobStatus::Queued, progress: None, seq: 0, detail: None });
-        let live = Arc::new(LiveJob {
-            id: id.clone(),
-            kind,
-            cancel: self.shutdown.child_token(),
-            user_cancelled: AtomicBool::new(false),
-            ended: AtomicBool::new(false),
-            state,
-        });
+        let live = Arc::new(LiveJob::new(id.clone(), kind, self.shutdown.child_token(), Some(permit)));
+        // Known here before the row exists, so that this process's claim finds both.
         self.live_map().insert(id.clone(), live.clone());
+        self.pending.map().insert(id.clone(), work);
         metrics::gauge!(metrics_of(kind).queued).increment(1.0);
-        let span = tracing::info_span!(parent: None, "job", kind = %kind, job_id = %id);
-        span.follows_from(tracing::Span::current());
-        tracing::info!(parent: &span, "{kind} queued");
-        let jobs = self.clone();
-        let job_live = live.clone();
-        self.tracker.spawn(jobs.run(job_live, work, permit, span.clone()).instrument(span));
+        if let Err(e) = self.store.insert_queued(kind, &id, name.as_deref(), &input_json).await {
+            self.leave_queue(&live);
+            self.forget(&live);
+            return Err(e.into());
+        }
+        tracing::info!(kind = %kind, job_id = %id, "{kind} queued");
+        self.wake.notify_one();
         Ok(live)
     }
 
-    /// Ask a live, unfinished job of `kind` to stop (`DELETE`); `None` when there is none.
-    pub fn cancel(&self, kind: JobKind, id: &str) -> Option<Arc<LiveJob>> {
-        let live = self.live(kind, id)?;
-        if live.current().status.is_terminal() {
-            return None;
+    fn leave_queue(&self, live: &LiveJob) {
+        if !live.left_queue.swap(true, Ordering::SeqCst) {
+            metrics::gauge!(metrics_of(live.kind).queued).decrement(1.0);
         }
-        live.user_cancelled.store(true, Ordering::SeqCst);
-        live.cancel.cancel();
-        Some(live)
     }
 
-    /// Stop: refuse new jobs, cancel queued and running ones (each persists what it has so far)
-    /// and wait up to `grace` for them. A job still going after that is recorded as it stands
-    /// (`interrupted` with its last progress, or `cancelled` after a `DELETE`) and its watchers
-    /// get their final state; its thread may run on briefly but can no longer change its row.
+    /// Drop this process's hold on a job: its admission, its prepared work, its live entry.
+    fn forget(&self, live: &LiveJob) {
+        live.release_admission();
+        self.pending.map().remove(&live.id);
+        let mut map = self.live_map();
+        if map.get(&live.id).is_some_and(|l| std::ptr::eq(l.as_ref(), live)) {
+            map.remove(&live.id);
+        }
+    }
+
+    /// Another process's worker took a job accepted here: its watchers follow the stored row.
+    fn hand_off(&self, live: &LiveJob) {
+        if live.handed_off.swap(true, Ordering::SeqCst) {
+            return;
+        }
+        self.leave_queue(live);
+        self.forget(live);
+        // Wake the watchers so they notice.
+        live.send(live.current().status, None, None);
+    }
+
+    /// `DELETE` of a job of `kind` from this process, whichever process runs it: a queued job is
+    /// cancelled at once; a running one here stops before its next evaluation, and one running in
+    /// another process when its worker next renews its lease. Waits up to `wait` for it to stop.
+    pub async fn cancel(self: &Arc<Self>, kind: JobKind, id: &str, wait: Duration) -> Result<CancelOutcome, ApiError> {
+        if let Some(live) = self.live(kind, id).filter(|l| !l.current().status.is_terminal()) {
+            live.user_cancelled.store(true, Ordering::SeqCst);
+            live.cancel.cancel();
+            if !live.claimed.load(Ordering::SeqCst) {
+                if let crate::store::CancelRequest::Cancelled = self.store.request_cancel(kind, id).await? {
+                    self.leave_queue(&live);
+                    // Its place in the queue is free before anyone can see it ended: a client
+                    // that cancels a queued job and submits another at once is not refused.
+                    live.release_admission();
+                    self.end(&live, JobStatus::Cancelled, None);
+                    return Ok(CancelOutcome::Stopping(true));
+                }
+            }
+            return Ok(CancelOutcome::Stopping(self.wait_terminal(kind, id, Some(live), wait).await));
+        }
+        Ok(match self.store.request_cancel(kind, id).await? {
+            crate::store::CancelRequest::Cancelled => CancelOutcome::Stopping(true),
+            crate::store::CancelRequest::Requested => {
+                CancelOutcome::Stopping(self.wait_terminal(kind, id, None, wait).await)
+            }
+            crate::store::CancelRequest::Finished(status) => CancelOutcome::AlreadyFinished(status),
+            crate::store::CancelRequest::Unknown => CancelOutcome::Unknown,
+        })
+    }
+
+    /// Wait until job `id` reaches a terminal status or `timeout` passes; true if it did. A job
+    /// this process runs is followed live; any other through its stored row, every
+    /// [`EVENTS_POLL`].
+    pub async fn wait_terminal(&self, kind: JobKind, id: &str, live: Option<Arc<LiveJob>>, timeout: Duration) -> bool {
+        let deadline = tokio::time::Instant::now() + timeout;
+        loop {
+            let now = tokio::time::Instant::now();
+            let step = EVENTS_POLL.min(deadline.saturating_duration_since(now));
+            match live.as_ref().filter(|l| !l.handed_off()) {
+                Some(l) => {
+                    let mut rx = l.subscribe();
+                    let wait = if self.store.shared() { step } else { deadline.saturating_duration_since(now) };
+                    if tokio::time::timeout(wait, rx.wait_for(|s| s.status.is_terminal()))
+                        .await
+                        .is_ok_and(|r| r.is_ok())
+                    {
+                        return true;
+                    }
+                    if !self.store.shared() {
+                        return false;
+                    }
+                }
+                None => tokio::time::sleep(step).await,
+            }
+            if let Ok(Some(row)) = self.store.get(kind, id).await {
+                if row.status.is_terminal() {
+                    return true;
+                }
+            }
+            if tokio::time::Instant::now() >= deadline {
+                return false;
+            }
+        }
+    }
+
+    /// Stop: refuse new jobs, stop claiming, cancel running ones (each persists what it has so
+    /// far) and wait up to `grace` for them. Jobs accepted here and still queued end `interrupted`
+    /// on SQLite (no other process will run them) and stay queued on a shared store, for another
+    /// process's worker. A job still going after `grace` is recorded as it stands (`interrupted`
+    /// with its last progress, or `cancelled` after a `DELETE`) and its watchers get their final
+    /// state; its thread may run on briefly but can no longer change its row.
     pub async fn shutdown(&self, grace: Duration) {
         self.shutdown.cancel();
+        let queued: Vec<Arc<LiveJob>> =
+            self.live_map().values().filter(|l| !l.claimed.load(Ordering::SeqCst)).cloned().collect();
+        for live in queued {
+            if self.store.shared() && !live.user_cancelled.load(Ordering::SeqCst) {
+                self.hand_off(&live);
+                continue;
+            }
+            let status = live.stopped_status();
+            let detail = (status == JobStatus::Interrupted).then_some(SHUT_DOWN_QUEUED);
+            match self.store.end_queued(&live.id, status, detail).await {
+                Ok(true) => {
+                    self.leave_queue(&live);
+                    live.release_admission();
+                    self.end(&live, status, detail.map(String::from));
+                }
+                // Claimed just now: its run ends it.
+                Ok(false) => {}
+                Err(e) => tracing::error!(error = %cause_chain(&e), "cannot persist the end of a queued job"),
+            }
+        }
         self.tracker.close();
         if tokio::time::timeout(grace, self.tracker.wait()).await.is_ok() {
             return;
         }
-        let stragglers: Vec<Arc<LiveJob>> = self.live_map().values().cloned().collect();
+        let stragglers: Vec<Arc<LiveJob>> =
+            self.live_map().values().filter(|l| l.claimed.load(Ordering::SeqCst)).cloned().collect();
         tracing::warn!(?grace, jobs = stragglers.len(), "jobs still running after the shutdown grace period");
         for live in stragglers {
             let status = live.stopped_status();
             let progress = live.current().progress.and_then(|p| serde_json::to_string(&p).ok());
-            self.persist_end(&live.id, status, Some(SHUT_DOWN_STRAGGLER), progress).await;
+            let finish = Finish {
+                progress_json: progress.as_deref(),
+                ..Finish::without_result(status, Some(SHUT_DOWN_STRAGGLER))
+            };
+            let attempt = live.attempt.load(Ordering::SeqCst);
+            if let Err(e) = self.store.finish_of(&live.id, attempt, &finish).await {
+                tracing::error!(error = %cause_chain(&e), %status, "cannot persist the end of a job");
+            }
             // The job may have stored its own end just before: publish whatever the row says.
             let stored = self.store.get(live.kind, &live.id).await.ok().flatten();
             match stored.filter(|r| r.status.is_terminal()) {
@@ -367,49 +623,128 @@ impl Jobs {
         }
     }
 
-    /// Persist a terminal state without a result from the async side; a failure to is logged.
-    async fn persist_end(
-        &self,
-        id: &str,
-        status: JobStatus,
-        detail: Option<&'static str>,
-        progress_json: Option<String>,
-    ) {
-        let finish = Finish { progress_json: progress_json.as_deref(), ..Finish::without_result(status, detail) };
-        if let Err(e) = self.store.finish(id, &finish).await {
-            tracing::error!(error = %cause_chain(&e), %status, "cannot persist the end of a job");
+    /// Claim queued jobs while this process has a free worker: at once after a local submit or a
+    /// finished job, on a store notification (PostgreSQL `LISTEN`), and every [`CLAIM_POLL`].
+    async fn claim_loop(self: Arc<Self>) {
+        loop {
+            let permit = tokio::select! {
+                biased;
+                _ = self.shutdown.cancelled() => return,
+                permit = self.workers.clone().acquire_owned() => match permit {
+                    Ok(p) => p,
+                    Err(_) => return,
+                },
+            };
+            if self.shutdown.is_cancelled() {
+                return;
+            }
+            match self.store.claim().await {
+                Ok(Some(claim)) => {
+                    let jobs = self.clone();
+                    self.tracker.spawn(jobs.run(claim, permit));
+                }
+                Ok(None) => {
+                    drop(permit);
+                    tokio::select! {
+                        _ = self.shutdown.cancelled() => return,
+                        _ = self.wake.notified() => {}
+                        _ = self.store.wait_for_queued(CLAIM_POLL) => {}
+                    }
+                }
+                Err(e) => {
+                    drop(permit);
+                    tracing::warn!(error = %cause_chain(&e), "cannot claim a queued job");
+                    tokio::select! {
+                        _ = self.shutdown.cancelled() => return,
+                        _ = tokio::time::sleep(CLAIM_POLL) => {}
+                    }
+                }
+            }
         }
     }
 
-    async fn run(
-        self: Arc<Self>,
-        live: Arc<LiveJob>,
-        work: Work,
-        admission: OwnedSemaphorePermit,
-        span: tracing::Span,
-    ) {
-        let names = metrics_of(live.kind);
-        let worker = tokio::select! {
-            biased;
-            _ = live.cancel.cancelled() => None,
-            permit = self.workers.clone().acquire_owned() => permit.ok(),
-        };
-        metrics::gauge!(names.queued).decrement(1.0);
-        let Some(_worker) = worker else {
-            let status = live.stopped_status();
-            let detail = (status == JobStatus::Interrupted).then_some(SHUT_DOWN_QUEUED);
-            self.persist_end(&live.id, status, detail, None).await;
-            // Its place in the queue is free before anyone can see it ended: a client that
-            // cancels a queued job and submits another at once is not refused.
-            drop(admission);
-            self.end(&live, status, detail.map(String::from));
+    /// Every [`REAP_EVERY`] on a shared store: re-queue (or fail) running jobs whose lease
+    /// expired, counting them, and follow jobs accepted here that another process claimed.
+    async fn upkeep_loop(self: Arc<Self>) {
+        if !self.store.shared() {
             return;
+        }
+        loop {
+            tokio::select! {
+                _ = self.shutdown.cancelled() => return,
+                _ = tokio::time::sleep(REAP_EVERY) => {}
+            }
+            match self.store.reap_expired(self.options.max_attempts).await {
+                Ok(reaped) => {
+                    if reaped.total() > 0 {
+                        metrics::counter!(LEASE_EXPIRIES).increment(reaped.total());
+                    }
+                    if reaped.requeued > 0 {
+                        self.wake.notify_one();
+                    }
+                }
+                Err(e) => tracing::warn!(error = %cause_chain(&e), "cannot reap expired leases"),
+            }
+            let waiting: Vec<Arc<LiveJob>> = self
+                .live_map()
+                .values()
+                .filter(|l| !l.claimed.load(Ordering::SeqCst) && !l.ended.load(Ordering::SeqCst))
+                .cloned()
+                .collect();
+            for live in waiting {
+                let Ok(Some(row)) = self.store.get(live.kind, &live.id).await else { continue };
+                if row.status.is_terminal() {
+                    self.leave_queue(&live);
+                    live.release_admission();
+                    self.end(&live, row.status, row.detail);
+                } else if row.status == JobStatus::Running && row.worker.as_deref() != Some(self.store.worker()) {
+                    self.hand_off(&live);
+                }
+            }
+        }
+    }
+
+    /// Run a job this process claimed, then publish its end.
+    async fn run(self: Arc<Self>, claim: Claim, _worker: OwnedSemaphorePermit) {
+        let local = self.live_map().get(&claim.id).cloned().filter(|l| !l.handed_off());
+        let live = match local {
+            Some(l) => l,
+            None => {
+                let l = Arc::new(LiveJob::new(claim.id.clone(), claim.kind, self.shutdown.child_token(), None));
+                // It counts in no queue of this process.
+                l.left_queue.store(true, Ordering::SeqCst);
+                self.live_map().insert(claim.id.clone(), l.clone());
+                l
+            }
         };
+        live.attempt.store(claim.attempt, Ordering::SeqCst);
+        live.claimed.store(true, Ordering::SeqCst);
+        self.leave_queue(&live);
+        let work = self.pending.map().remove(&claim.id);
+        let kind = claim.kind;
+        let span = tracing::info_span!(parent: None, "job", kind = %kind, job_id = %claim.id, attempt = claim.attempt);
+        tracing::info!(parent: &span, worker = %self.store.worker(), "{kind} claimed");
+        let names = metrics_of(kind);
         metrics::gauge!(names.running).increment(1.0);
-        let store = StoreOnThread { store: self.store.clone(), runtime: tokio::runtime::Handle::current() };
+        metrics::gauge!(RUNNING).increment(1.0);
+        let stop_control = CancellationToken::new();
+        tokio::spawn(control(self.store.clone(), live.clone(), claim.attempt, stop_control.clone()));
+        let store = StoreOnThread {
+            store: self.store.clone(),
+            runtime: tokio::runtime::Handle::current(),
+            attempt: claim.attempt,
+        };
         let job = live.clone();
-        let threads = self.job_threads;
+        let threads = self.options.job_threads;
+        let rebuild = self.options.rebuild.clone();
+        let input_json = claim.input_json;
+        let thread_span = span.clone();
         let result = tokio::task::spawn_blocking(move || {
+            let span = thread_span;
+            let work = match work {
+                Some(w) => Ok(w),
+                None => span.in_scope(|| rebuild(kind, &input_json)),
+            };
             let run = || span.in_scope(|| execute(&store, &job, work));
             match job_pool(&job.id, threads) {
                 Ok(pool) => pool.install(run),
@@ -420,18 +755,36 @@ impl Jobs {
             }
         })
         .await;
+        stop_control.cancel();
         metrics::gauge!(names.running).decrement(1.0);
+        metrics::gauge!(RUNNING).decrement(1.0);
+        let _entered = span.enter();
         let (status, detail) = match result {
-            Ok(end) => end,
+            Ok(Ended::Stored(status, detail)) => (status, detail),
+            Ok(Ended::Lost) => {
+                // Re-queued after its lease expired, or ended by another process: the row says.
+                match self.store.get(kind, &live.id).await.ok().flatten() {
+                    Some(row) if row.status.is_terminal() => (row.status, row.detail),
+                    _ => {
+                        tracing::warn!("the job's lease was lost; another attempt runs it");
+                        drop(_entered);
+                        self.hand_off(&live);
+                        return;
+                    }
+                }
+            }
             Err(e) => {
                 // A panicking job fails alone; its cause goes to the log, not to the client.
                 tracing::error!(error = %cause_chain(&e), "job worker panicked");
                 let detail = "internal error while running (logged)";
-                self.persist_end(&live.id, JobStatus::Failed, Some(detail), None).await;
+                let finish = Finish::without_result(JobStatus::Failed, Some(detail));
+                if let Err(e) = self.store.finish_of(&live.id, claim.attempt, &finish).await {
+                    tracing::error!(error = %cause_chain(&e), "cannot persist the end of a job");
+                }
                 (JobStatus::Failed, Some(detail.to_string()))
             }
         };
-        drop(admission);
+        live.release_admission();
         self.end(&live, status, detail);
     }
 
@@ -441,14 +794,41 @@ impl Jobs {
         if live.ended.swap(true, Ordering::SeqCst) {
             return;
         }
+        self.forget(live);
         live.send(status, None, detail);
-        metrics::counter!(metrics_of(live.kind).finished_total, "status" => status.as_str()).increment(1);
-        tracing::info!(%status, "{} finished", live.kind);
-        self.live_map().remove(&live.id);
+        if live.claimed.load(Ordering::SeqCst) || !self.store.shared() {
+            metrics::counter!(metrics_of(live.kind).finished_total, "status" => status.as_str()).increment(1);
+            tracing::info!(kind = %live.kind, job_id = %live.id, %status, "{} finished", live.kind);
+        } else {
+            // Accepted here, run (or cancelled) by another process, which logged and counted it.
+            tracing::debug!(kind = %live.kind, job_id = %live.id, %status, "{} ended elsewhere", live.kind);
+        }
     }
 }
 
-const TAKEN_OVER: &str = "the job's row was already finished (by the shutdown, or by another server process)";
+/// Renew the lease of a running job every [`CONTROL_EVERY`] and act on what the store says: a
+/// cancel requested from any process cancels the job; a lost attempt (re-queued after its lease
+/// expired) stops it, its result unwritten.
+async fn control(store: Arc<dyn JobStore>, live: Arc<LiveJob>, attempt: u32, stop: CancellationToken) {
+    loop {
+        tokio::select! {
+            _ = stop.cancelled() => return,
+            _ = tokio::time::sleep(CONTROL_EVERY) => {}
+        }
+        match store.renew(&live.id, attempt).await {
+            Ok(Renewal::Held { cancel_requested: true }) => {
+                live.user_cancelled.store(true, Ordering::SeqCst);
+                live.cancel.cancel();
+            }
+            Ok(Renewal::Held { cancel_requested: false }) => {}
+            Ok(Renewal::Lost) => {
+                live.cancel.cancel();
+                return;
+            }
+            Err(e) => tracing::warn!(error = %cause_chain(&e), job_id = %live.id, "cannot renew a job's lease"),
+        }
+    }
+}
 
 /// The rayon pool of one job, its threads named after the job.
 fn job_pool(id: &str, threads: usize) -> Result<rayon::ThreadPool, rayon::ThreadPoolBuildError> {
@@ -456,48 +836,58 @@ fn job_pool(id: &str, threads: usize) -> Result<rayon::ThreadPool, rayon::Thread
     rayon::ThreadPoolBuilder::new().num_threads(threads).thread_name(move |i| format!("job-{short}-{i}")).build()
 }
 
-/// The job store as a job's blocking thread (or its rayon pool's) calls it: each call waits on
-/// the service's runtime for the store's answer.
+/// The job store as a job's blocking thread (or its rayon pool's) calls it, for this process's
+/// attempt of the job: each call waits on the service's runtime for the store's answer.
 struct StoreOnThread {
     store: Arc<dyn JobStore>,
     runtime: tokio::runtime::Handle,
+    attempt: u32,
 }
 
 impl StoreOnThread {
     fn finish(&self, id: &str, finish: &Finish<'_>) -> Result<bool, crate::store::StoreError> {
-        self.runtime.block_on(self.store.finish(id, finish))
-    }
-
-    fn mark_running(&self, id: &str) -> Result<bool, crate::store::StoreError> {
-        self.runtime.block_on(self.store.mark_running(id))
+        self.runtime.block_on(self.store.finish_of(id, self.attempt, finish))
     }
 
     fn save_progress(&self, id: &str, progress_json: &str) -> Result<bool, crate::store::StoreError> {
-        self.runtime.block_on(self.store.save_progress(id, progress_json))
+        self.runtime.block_on(self.store.save_progress_of(id, self.attempt, progress_json))
     }
 }
 
-/// Run one job on a blocking thread and persist its end. Returns the terminal status and detail.
-fn execute(store: &StoreOnThread, live: &LiveJob, work: Work) -> (JobStatus, Option<String>) {
+/// How a job's run ended.
+enum Ended {
+    /// Its end is stored: the terminal status and detail.
+    Stored(JobStatus, Option<String>),
+    /// Its row is no longer this attempt's: nothing was written.
+    Lost,
+}
+
+/// Run one claimed job on a blocking thread and persist its end.
+fn execute(store: &StoreOnThread, live: &LiveJob, work: Result<Work, String>) -> Ended {
     let internal = |what: &str, e: &(dyn std::error::Error + 'static)| {
         tracing::error!(error = %cause_chain(e), "internal error while {what}");
-        (JobStatus::Failed, Some(format!("internal error while {what} (logged)")))
+        Ended::Stored(JobStatus::Failed, Some(format!("internal error while {what} (logged)")))
     };
-    // Cancelled between getting a worker and starting: it ends as a queued job would.
+    let stored =
+        |ok: Result<bool, crate::store::StoreError>, status: JobStatus, detail: Option<String>, what: &str| match ok {
+            Ok(true) => Ended::Stored(status, detail),
+            Ok(false) => Ended::Lost,
+            Err(e) => internal(what, &e),
+        };
+    // Cancelled between being claimed and starting: it ends as a queued job would.
     if live.cancel.is_cancelled() {
         let status = live.stopped_status();
         let detail = (status == JobStatus::Interrupted).then_some(SHUT_DOWN_QUEUED);
-        return match store.finish(&live.id, &Finish::without_result(status, detail)) {
-            Ok(_) => (status, detail.map(String::from)),
-            Err(e) => internal("cancelling", &e),
-        };
+        let ok = store.finish(&live.id, &Finish::without_result(status, detail));
+        return stored(ok, status, detail.map(String::from), "cancelling");
     }
-    match store.mark_running(&live.id) {
-        Ok(true) => {}
-        // Another process on the same data directory has already marked it interrupted.
-        Ok(false) => return (JobStatus::Interrupted, Some(TAKEN_OVER.into())),
-        Err(e) => return internal("starting", &e),
-    }
+    let work = match work {
+        Ok(w) => w,
+        Err(message) => {
+            let ok = store.finish(&live.id, &Finish::without_result(JobStatus::Failed, Some(&message)));
+            return stored(ok, JobStatus::Failed, Some(message), "failing");
+        }
+    };
     live.publish(JobStatus::Running, None, None);
     tracing::info!("{} running", live.kind);
     let mut adapter = ServiceProgress {
@@ -536,11 +926,8 @@ fn execute(store: &StoreOnThread, live: &LiveJob, work: Work) -> (JobStatus, Opt
         progress_json: progress_json.as_deref(),
         detail: detail.as_deref(),
     };
-    match store.finish(&live.id, &finish) {
-        Ok(true) => (status, detail),
-        Ok(false) => (JobStatus::Interrupted, Some(TAKEN_OVER.into())),
-        Err(e) => internal("saving the result", &e),
-    }
+    let ok = store.finish(&live.id, &finish);
+    stored(ok, status, detail, "saving the result")
 }
 
 /// The service's progress adapter: publishes every snapshot to watchers, persists one a second,

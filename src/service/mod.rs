@@ -190,6 +190,9 @@ impl Default for Limits {
     }
 }
 
+/// The default lease of a running job on a shared store.
+pub const DEFAULT_LEASE: Duration = Duration::from_secs(30);
+
 /// Everything an [`AppState`] needs.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Config {
@@ -207,6 +210,13 @@ pub struct Config {
     /// Host names answered besides the loopback ones (port ignored). Without a token only these
     /// and loopback names are answered; with a token, when any are given, too.
     pub allowed_hosts: Vec<String>,
+    /// How long a running job's lease lasts from its last renewal, on a shared (PostgreSQL)
+    /// store: a job whose process dies is re-queued this long after its last renewal, at most.
+    /// Default 30 s.
+    pub lease: Duration,
+    /// Starts a job gets on a shared store before an expired lease ends it `failed` instead of
+    /// re-queueing it. Default 3.
+    pub max_attempts: u32,
 }
 
 impl Config {
@@ -219,6 +229,8 @@ impl Config {
             token: None,
             cors_origin: None,
             allowed_hosts: Vec::new(),
+            lease: DEFAULT_LEASE,
+            max_attempts: crate::store::DEFAULT_MAX_ATTEMPTS,
         }
     }
 }
@@ -299,11 +311,23 @@ impl AppState {
         let Some(url) = config.database_url.clone() else {
             return Self::open(config);
         };
-        let options = PgOptions::default();
+        let lease = config.lease.max(Duration::from_millis(100));
+        let options = PgOptions {
+            lease,
+            // Several renewals per lease, so that one slow round trip does not lose it.
+            renew_every: Some(lease / 3),
+            max_attempts: config.max_attempts,
+            pool_size: 8.max(2 * config.limits.workers + 4),
+            ..PgOptions::default()
+        };
         tracing::info!(worker = %options.worker, database = %url, "opening the PostgreSQL job store");
-        let (store, interrupted) = PgStore::open(&url, options).await?;
-        log_interrupted(interrupted);
-        Self::with_store(config, Arc::new(store))
+        let (store, reaped) = PgStore::open(&url, options).await?;
+        if reaped > 0 {
+            tracing::warn!(reaped, "running jobs whose lease had expired were re-queued (or failed)");
+        }
+        let state = Self::with_store(config, Arc::new(store))?;
+        state.inner.jobs.start();
+        Ok(state)
     }
 
     /// Serve the jobs of an already opened `store` (whose recovery has run); `config`'s
@@ -314,8 +338,19 @@ impl AppState {
             Some(o) => Some(HeaderValue::from_str(o).map_err(|_| ServiceError::CorsOrigin(o.clone()))?),
         };
         let l = &config.limits;
-        let jobs =
-            Arc::new(jobs::Jobs::new(store.clone(), l.workers, l.queue_capacity, l.retry_after_s, l.job_threads));
+        let limits = l.clone();
+        let rebuild: jobs::Rebuild =
+            Arc::new(move |kind, document: &str| handlers::prepare(kind, document.as_bytes(), &limits));
+        let options = jobs::JobsOptions {
+            workers: l.workers,
+            queue: l.queue_capacity,
+            retry_after_s: l.retry_after_s,
+            job_threads: l.job_threads,
+            max_attempts: config.max_attempts,
+            rebuild,
+        };
+        tracing::info!(worker = %store.worker(), workers = l.workers, store = %store.location(), "job store open");
+        let jobs = Arc::new(jobs::Jobs::new(store.clone(), options));
         let simulate_permits = Semaphore::new(l.simulate_concurrency.max(1));
         telemetry::prometheus();
         let health = Mutex::new(None);
@@ -573,6 +608,7 @@ async fn not_found() -> ApiError {
 /// The service's router: every route, with request ids, tracing, metrics, the cross-site guard,
 /// the body limit and, when configured, CORS and the bearer check.
 pub fn app(state: AppState) -> Router {
+    state.inner.jobs.start();
     let config = &state.inner.config;
     let guard_config =
         Arc::new(guard::GuardConfig::new(config.token.is_some(), &config.allowed_hosts, config.cors_origin.as_deref()));
@@ -689,6 +725,8 @@ pub fn run(addr: SocketAddr, config: Config) -> Result<(), ServiceError> {
         tracing::info!(
             addr = %local,
             store = %state.store().location(),
+            worker = %state.store().worker(),
+            workers = state.limits().workers,
             "listening"
         );
         if state.inner.config.token.is_none() && !guard::is_loopback_addr(local.ip()) {
@@ -713,6 +751,29 @@ pub fn run(addr: SocketAddr, config: Config) -> Result<(), ServiceError> {
         serve_until(listener, state, shutdown_signal()).await
     });
     // Blocking threads of fits that ignored the grace period must not hold the exit.
+    runtime.shutdown_timeout(Duration::from_millis(200));
+    result
+}
+
+/// `crashfit worker`: open the (shared) store and run its queued jobs on `config.limits.workers`
+/// workers, with no HTTP listener, until SIGTERM or SIGINT; then stop claiming, let running jobs
+/// store what they have, and exit.
+pub fn run_worker(config: Config) -> Result<(), ServiceError> {
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    let result = runtime.block_on(async move {
+        let state = AppState::connect(config).await?;
+        tracing::info!(
+            worker = %state.store().worker(),
+            workers = state.limits().workers,
+            store = %state.store().location(),
+            "worker ready"
+        );
+        shutdown_signal().await;
+        tracing::info!("shutting down");
+        state.shutdown().await;
+        tracing::info!("stopped");
+        Ok(())
+    });
     runtime.shutdown_timeout(Duration::from_millis(200));
     result
 }

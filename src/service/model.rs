@@ -31,6 +31,12 @@ pub struct JobState {
     /// Why the job failed or was interrupted.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub detail: Option<String>,
+    /// The worker id of the process that runs or ran it (null while it is queued); each process
+    /// logs its id at startup and shows it at `/healthz`.
+    pub worker: Option<String>,
+    /// How many times a worker has started it: 1 normally, more when a worker's process died and
+    /// its lease expired, and another worker ran the job again (0 while it is queued the first time).
+    pub attempts: u32,
 }
 
 fn raw(json: Option<String>) -> Option<Box<RawValue>> {
@@ -58,6 +64,8 @@ impl JobState {
             finished_at: record.finished_at,
             progress,
             detail: record.detail,
+            worker: if status == JobStatus::Queued { None } else { record.worker },
+            attempts: record.attempts,
         };
         (state, raw(record.result_json))
     }
@@ -420,6 +428,13 @@ impl JobEvent {
     pub fn of(job: &JobState) -> Self {
         Self { id: job.id.clone(), status: job.status, progress: job.progress.clone(), detail: job.detail.clone() }
     }
+
+    /// True when `other` says the same (status, progress and detail).
+    pub fn same_as(&self, other: &JobEvent) -> bool {
+        self.status == other.status
+            && self.detail == other.detail
+            && self.progress.as_ref().map(|p| p.get()) == other.progress.as_ref().map(|p| p.get())
+    }
 }
 
 /// `GET /healthz`.
@@ -431,4 +446,6 @@ pub struct Health {
     pub version: String,
     /// The job store's readiness check (a write read back): `ok`, or `failing` (the log has the cause).
     pub store: String,
+    /// This process's worker id, as in the `worker` of the jobs it runs.
+    pub worker: String,
 }

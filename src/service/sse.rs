@@ -2,6 +2,10 @@
 //! `progress` event (with an `id`) on every change, a final `done` event, then the stream ends.
 //! Slow readers skip intermediate snapshots (the channel keeps only the latest) instead of
 //! stalling the job.
+//!
+//! A job this process does not run (another process's worker claimed it, from a shared store) is
+//! followed through its stored row, read every [`EVENTS_POLL`](super::jobs::EVENTS_POLL): the same
+//! events, as often as its worker saves progress (once a second).
 
 use std::convert::Infallible;
 use std::sync::Arc;
@@ -12,7 +16,7 @@ use futures_util::stream::{self, Stream};
 use tokio::sync::watch;
 use tokio_util::sync::CancellationToken;
 
-use super::jobs::{LiveJob, LiveState};
+use super::jobs::{LiveJob, LiveState, EVENTS_POLL};
 use super::model::JobEvent;
 
 /// How long a stream stays open after shutdown begins, waiting for its job's final state: longer
@@ -27,8 +31,16 @@ enum Phase {
     Closed,
 }
 
+/// Reads a job's stored state as the event it would make; `None` when it cannot be read.
+pub type Poll =
+    Arc<dyn Fn() -> std::pin::Pin<Box<dyn std::future::Future<Output = Option<JobEvent>> + Send>> + Send + Sync>;
+
 struct EventStream {
     id: String,
+    poll: Poll,
+    /// The last event sent from a polled row, and the id of the next one.
+    polled: Option<JobEvent>,
+    next_id: u64,
     phase: Phase,
     rx: Option<watch::Receiver<LiveState>>,
     stored: JobEvent,
@@ -51,10 +63,14 @@ fn event(name: &str, data: &JobEvent, id: Option<u64>) -> Event {
 pub fn events(
     stored: JobEvent,
     live: Option<Arc<LiveJob>>,
+    poll: Poll,
     shutdown: CancellationToken,
 ) -> Sse<impl Stream<Item = Result<Event, Infallible>>> {
     let state = EventStream {
         id: stored.id.clone(),
+        poll,
+        polled: None,
+        next_id: 1,
         phase: Phase::Snapshot,
         rx: live.as_ref().map(|l| l.subscribe()),
         stored,
@@ -74,12 +90,10 @@ pub fn events(
                     }
                     None => (st.stored.clone(), None),
                 };
-                st.phase = match (data.status.is_terminal(), st.rx.is_some()) {
-                    (true, _) => Phase::Done(data.clone()),
-                    (false, true) => Phase::Follow,
-                    // Not terminal, yet not ours to follow (another process owns it): stop here.
-                    (false, false) => Phase::Closed,
-                };
+                st.phase = if data.status.is_terminal() { Phase::Done(data.clone()) } else { Phase::Follow };
+                if st.rx.is_none() {
+                    st.polled = Some(data.clone());
+                }
                 Some((Ok(event("snapshot", &data, seq)), st))
             }
             Phase::Follow => {
@@ -88,6 +102,14 @@ pub fn events(
                     st.deadline = Some(tokio::time::Instant::now() + SHUTDOWN_GRACE);
                 }
                 let deadline = st.deadline;
+                if st._live.as_ref().is_some_and(|l| l.handed_off()) {
+                    // Another process's worker runs it now: follow its row.
+                    st.rx = None;
+                    st._live = None;
+                }
+                if st.rx.is_none() {
+                    return follow_row(st).await;
+                }
                 let rx = st.rx.as_mut()?;
                 let grace = async move {
                     match deadline {
@@ -101,6 +123,10 @@ pub fn events(
                 tokio::select! {
                     changed = rx.changed() => {
                         changed.ok()?;
+                        if st._live.as_ref().is_some_and(|l| l.handed_off()) {
+                            st.phase = Phase::Follow;
+                            return follow_row(st).await;
+                        }
                         let s = rx.borrow_and_update().clone();
                         let data = JobEvent::live(&st.id, &s);
                         if s.status.is_terminal() {
@@ -121,4 +147,38 @@ pub fn events(
         }
     });
     Sse::new(stream).keep_alive(KeepAlive::default())
+}
+
+/// One step of following a job through its stored row: wait until it changes (read every
+/// [`EVENTS_POLL`]) and send `progress`, or `done` once it is terminal.
+async fn follow_row(mut st: EventStream) -> Option<(Result<Event, Infallible>, EventStream)> {
+    loop {
+        if st.shutdown.is_cancelled() && st.deadline.is_none() {
+            st.deadline = Some(tokio::time::Instant::now() + SHUTDOWN_GRACE);
+        }
+        if st.deadline.is_some_and(|at| tokio::time::Instant::now() >= at) {
+            let mut data = st.polled.clone().unwrap_or_else(|| st.stored.clone());
+            data.status = crate::store::JobStatus::Interrupted;
+            data.detail = Some("the server shut down".into());
+            let id = st.next_id;
+            return Some((Ok(event("done", &data, Some(id))), st));
+        }
+        let shutdown = st.shutdown.clone();
+        tokio::select! {
+            _ = tokio::time::sleep(EVENTS_POLL) => {}
+            _ = shutdown.cancelled(), if st.deadline.is_none() => continue,
+        }
+        let Some(data) = (st.poll)().await else { continue };
+        if st.polled.as_ref().is_some_and(|p| p.same_as(&data)) {
+            continue;
+        }
+        st.polled = Some(data.clone());
+        let id = st.next_id;
+        st.next_id += 1;
+        if data.status.is_terminal() {
+            return Some((Ok(event("done", &data, Some(id))), st));
+        }
+        st.phase = Phase::Follow;
+        return Some((Ok(event("progress", &data, Some(id))), st));
+    }
 }

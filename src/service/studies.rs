@@ -147,19 +147,22 @@ pub async fn create_study(
     query: Result<Query<CreateParams>, QueryRejection>,
     JsonBody(bytes): JsonBody,
 ) -> Result<Response, ApiError> {
-    create_job::<StudyResource>(&state, query, bytes, |bytes, limits| {
-        let (study, input_json) = parse_checked(bytes, |spec: StudySpec, problems| {
-            study_caps(limits, &spec, problems);
-            Study::new(spec, &limits.study_limits())
-        })?;
-        let name = study.spec.name.clone();
-        let (time_cap, max_bytes) = (limits.max_study_time, limits.max_response_bytes);
-        let work: Work = Box::new(move |progress| {
-            study_work(&study, time_cap, progress)?.within(max_bytes, "ask for fewer runs or outputs")
-        });
-        Ok(Submission { work, input_json, name })
-    })
-    .await
+    create_job::<StudyResource>(&state, query, bytes, prepare_study).await
+}
+
+/// Parse and validate a study document against `limits` into its work: `POST /v1/studies`, and a
+/// worker rebuilding a study it claimed.
+pub(super) fn prepare_study(bytes: &[u8], limits: &Limits) -> Result<Submission, ApiError> {
+    let (study, input_json) = parse_checked(bytes, |spec: StudySpec, problems| {
+        study_caps(limits, &spec, problems);
+        Study::new(spec, &limits.study_limits())
+    })?;
+    let name = study.spec.name.clone();
+    let (time_cap, max_bytes) = (limits.max_study_time, limits.max_response_bytes);
+    let work: Work = Box::new(move |progress| {
+        study_work(&study, time_cap, progress)?.within(max_bytes, "ask for fewer runs or outputs")
+    });
+    Ok(Submission { work, input_json, name })
 }
 
 /// List studies, newest first.

@@ -78,6 +78,9 @@ fn describe() {
     describe_gauge!("crashfit_studies_finished", "Stored studies per terminal status");
     describe_counter!("crashfit_studies_finished_total", "Studies this process finished, by status");
     describe_counter!("crashfit_study_runs_total", "Runs (or refits) finished by studies");
+    describe_gauge!("crashfit_queue_depth", "Queued jobs of every kind in the store (all processes)");
+    describe_gauge!(super::jobs::RUNNING, "Jobs of every kind running in this process");
+    describe_counter!(super::jobs::LEASE_EXPIRIES, "Running jobs whose lease expired, reaped by this process");
 }
 
 /// Middleware: count every request and time it to its response head, labelled by the route
@@ -123,6 +126,11 @@ pub async fn render(state: &AppState) -> Result<String, ApiError> {
         .map(|p| p.evaluations() as f64 / p.elapsed_s())
         .fold(0.0, |a, b| a + b); // not `sum`, which gives −0 for no fits
     metrics::gauge!("crashfit_fit_evaluations_per_second").set(rate);
+    let depth = state.inner.store.queue_depth().await?;
+    metrics::gauge!("crashfit_queue_depth").set(depth as f64);
+    metrics::gauge!(super::jobs::RUNNING).set(state.inner.jobs.running_here() as f64);
+    // Present from the first scrape, before any lease has expired.
+    metrics::counter!(super::jobs::LEASE_EXPIRIES).increment(0);
     handle.run_upkeep();
     Ok(handle.render())
 }

@@ -115,19 +115,22 @@ pub async fn create_uncertainty(
     query: Result<Query<CreateParams>, QueryRejection>,
     JsonBody(bytes): JsonBody,
 ) -> Result<Response, ApiError> {
-    create_job::<UncertaintyResource>(&state, query, bytes, |bytes, limits| {
-        let (case, input_json) = parse_case(bytes, |spec, problems| uncertainty_caps(limits, spec, problems))?;
-        let problem = UncertaintyProblem::new(case).map_err(ApiError::Invalid)?;
-        let name = problem.fit.case.spec.name.clone();
-        let time_cap = Duration::try_from_secs_f64(limits.max_uncertainty_time_s).unwrap_or(Duration::MAX);
-        let max_bytes = limits.max_response_bytes;
-        let work: Work = Box::new(move |progress| {
-            uncertainty_work(&problem, time_cap, progress)?
-                .within(max_bytes, "raise simulation.trajectory_interval_s or lower uncertainty.max_evaluations")
-        });
-        Ok(Submission { work, input_json, name })
-    })
-    .await
+    create_job::<UncertaintyResource>(&state, query, bytes, prepare_uncertainty).await
+}
+
+/// Parse and validate an uncertainty run's case against `limits` into its work:
+/// `POST /v1/uncertainties`, and a worker rebuilding a run it claimed.
+pub(super) fn prepare_uncertainty(bytes: &[u8], limits: &Limits) -> Result<Submission, ApiError> {
+    let (case, input_json) = parse_case(bytes, |spec, problems| uncertainty_caps(limits, spec, problems))?;
+    let problem = UncertaintyProblem::new(case).map_err(ApiError::Invalid)?;
+    let name = problem.fit.case.spec.name.clone();
+    let time_cap = Duration::try_from_secs_f64(limits.max_uncertainty_time_s).unwrap_or(Duration::MAX);
+    let max_bytes = limits.max_response_bytes;
+    let work: Work = Box::new(move |progress| {
+        uncertainty_work(&problem, time_cap, progress)?
+            .within(max_bytes, "raise simulation.trajectory_interval_s or lower uncertainty.max_evaluations")
+    });
+    Ok(Submission { work, input_json, name })
 }
 
 /// List uncertainty runs, newest first.

@@ -12,7 +12,9 @@
 //! Schema history (`PRAGMA user_version`): 1 had one table `fits`; 2 renames it `jobs`, adds the
 //! `kind` column (existing rows become fits) and a study's rendered `result_csv` and `result_svg`,
 //! so a data directory written by an older crashfit opens unchanged; 3 widens the `kind` check to
-//! uncertainty runs (SQLite cannot alter a check, so the table is rebuilt with its rows and `seq`s).
+//! uncertainty runs (SQLite cannot alter a check, so the table is rebuilt with its rows and `seq`s);
+//! 4 adds `worker`, `attempts` and `cancel_requested`, the columns of a job claimed by a worker
+//! ([`JobStore::claim`]), as on PostgreSQL.
 //!
 //! One server at a time: [`Store::open`] takes an exclusive advisory lock on
 //! `<data_dir>/crashfit.lock` (holding the owner's pid) for as long as the store is open, so a
@@ -35,7 +37,7 @@ use serde::{Deserialize, Serialize};
 
 pub mod postgres;
 
-pub use postgres::{PgOptions, PgStore};
+pub use postgres::{PgOptions, PgStore, DEFAULT_MAX_ATTEMPTS};
 
 /// File name of the database inside the data directory.
 pub const DATABASE_FILE: &str = "crashfit.sqlite3";
@@ -50,7 +52,7 @@ const APPLICATION_ID: i64 = 0x6372_6674;
 const SQLITE_HEADER: &[u8; 16] = b"SQLite format 3\0";
 
 /// Schema version written to `PRAGMA user_version`.
-const SCHEMA_VERSION: i64 = 3;
+const SCHEMA_VERSION: i64 = 4;
 
 /// What a job computes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -260,6 +262,78 @@ pub struct JobRecord {
     pub started_at: Option<String>,
     /// RFC 3339 UTC time it reached a terminal status.
     pub finished_at: Option<String>,
+    /// The id of the process that claimed it last (the one that runs or ran it); for a queued
+    /// job, the process that accepted it, when the store records one.
+    pub worker: Option<String>,
+    /// How many times a worker has started it (more than 1 after a lease expired and the job was
+    /// re-queued).
+    pub attempts: u32,
+}
+
+/// A job a worker has claimed ([`JobStore::claim`]): it is `running`, owned by this worker for
+/// this attempt, and rebuilt from its kind and document.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Claim {
+    /// Public id.
+    pub id: String,
+    /// What it computes.
+    pub kind: JobKind,
+    /// The document exactly as submitted.
+    pub input_json: String,
+    /// This start's number (1 for the first); progress and the finish are guarded by it.
+    pub attempt: u32,
+}
+
+/// What a running worker learns when it renews a claimed job ([`JobStore::renew`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Renewal {
+    /// Still this worker's attempt; `cancel_requested` once a `DELETE` (from any process) asked
+    /// for it to stop.
+    Held {
+        /// A cancel was requested.
+        cancel_requested: bool,
+    },
+    /// No longer this worker's attempt (its lease expired and the job was re-queued, or it ended).
+    Lost,
+}
+
+/// The answer of [`JobStore::request_cancel`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CancelRequest {
+    /// The job was queued: it is now `cancelled`.
+    Cancelled,
+    /// The job is running: its worker will see the request and stop.
+    Requested,
+    /// The job had already ended with this status.
+    Finished(JobStatus),
+    /// No job of that kind has this id.
+    Unknown,
+}
+
+/// What [`JobStore::reap_expired`] did with the running jobs whose lease had expired.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Reaped {
+    /// Put back in the queue for another attempt.
+    pub requeued: u64,
+    /// Ended `failed`: they had used every attempt.
+    pub failed: u64,
+    /// Ended `cancelled`: a cancel had been requested.
+    pub cancelled: u64,
+}
+
+impl Reaped {
+    /// Expired leases handled in all.
+    pub fn total(&self) -> u64 {
+        self.requeued + self.failed + self.cancelled
+    }
+}
+
+/// Detail of a job that used every attempt: `attempts` starts, each of whose workers stopped
+/// renewing its lease.
+pub fn attempts_exhausted_detail(attempts: u32) -> String {
+    format!(
+        "the job's lease expired on each of its {attempts} attempts (the process running it died or stalled); it is not retried again"
+    )
 }
 
 /// A stored job without its (possibly large) document, progress and result.
@@ -333,6 +407,8 @@ pub struct Store {
 struct SqliteInner {
     conn: Mutex<Connection>,
     path: PathBuf,
+    /// This process's worker id, written into the rows it claims.
+    worker: String,
     /// The data directory's lock, held while the store is open.
     _lock: File,
 }
@@ -438,7 +514,8 @@ impl Store {
             "CREATE TABLE IF NOT EXISTS store_health (
                  id INTEGER PRIMARY KEY CHECK (id = 1), token TEXT NOT NULL, checked_at TEXT NOT NULL)",
         )?;
-        let store = Self { inner: Arc::new(SqliteInner { conn: Mutex::new(conn), path, _lock: lock }) };
+        let inner = SqliteInner { conn: Mutex::new(conn), path, worker: worker_id(), _lock: lock };
+        let store = Self { inner: Arc::new(inner) };
         let interrupted = store.interrupt_unfinished(INTERRUPTED_ON_OPEN)?;
         Ok((store, interrupted))
     }
@@ -446,6 +523,128 @@ impl Store {
     /// The database file.
     pub fn path(&self) -> &Path {
         &self.inner.path
+    }
+
+    /// This process's worker id.
+    pub fn worker(&self) -> &str {
+        &self.inner.worker
+    }
+
+    /// Claim the oldest queued job in one transaction: `running`, this worker's, one more attempt.
+    pub fn claim(&self) -> Result<Option<Claim>, StoreError> {
+        let mut conn = self.conn();
+        let tx = conn.transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)?;
+        let next = tx
+            .query_row(
+                "SELECT id, kind, input_json, attempts FROM jobs WHERE status = 'queued' ORDER BY seq LIMIT 1",
+                [],
+                |r| Ok((r.get::<_, String>(0)?, r.get::<_, String>(1)?, r.get::<_, String>(2)?, r.get::<_, i64>(3)?)),
+            )
+            .optional()?;
+        let Some((id, kind, input_json, attempts)) = next else {
+            return Ok(None);
+        };
+        tx.execute(
+            &format!(
+                "UPDATE jobs SET status = 'running', started_at = {NOW}, attempts = attempts + 1, worker = ?2
+                 WHERE id = ?1"
+            ),
+            params![id, self.inner.worker],
+        )?;
+        tx.commit()?;
+        let kind = parse_kind(&id, &kind)?;
+        Ok(Some(Claim { id, kind, input_json, attempt: u32::try_from(attempts + 1).unwrap_or(u32::MAX) }))
+    }
+
+    /// Whether this worker still holds `attempt` of a running job, and whether a cancel was asked.
+    pub fn renew(&self, id: &str, attempt: u32) -> Result<Renewal, StoreError> {
+        let flag = self
+            .conn()
+            .query_row(
+                "SELECT cancel_requested FROM jobs WHERE id = ?1 AND status = 'running' AND worker = ?2 AND attempts = ?3",
+                params![id, self.inner.worker, attempt],
+                |r| r.get::<_, bool>(0),
+            )
+            .optional()?;
+        Ok(flag.map_or(Renewal::Lost, |cancel_requested| Renewal::Held { cancel_requested }))
+    }
+
+    /// [`Store::save_progress`] for this worker's `attempt` only.
+    pub fn save_progress_of(&self, id: &str, attempt: u32, progress_json: &str) -> Result<bool, StoreError> {
+        let n = self.conn().execute(
+            "UPDATE jobs SET progress_json = ?2 WHERE id = ?1 AND status = 'running' AND worker = ?3 AND attempts = ?4",
+            params![id, progress_json, self.inner.worker, attempt],
+        )?;
+        Ok(n == 1)
+    }
+
+    /// The terminal write of this worker's `attempt` of a running job; false when the job is no
+    /// longer that attempt (re-queued, or ended by someone else).
+    pub fn finish_of(&self, id: &str, attempt: u32, finish: &Finish<'_>) -> Result<bool, StoreError> {
+        debug_assert!(finish.status.is_terminal());
+        let n = self.conn().execute(
+            &format!(
+                "UPDATE jobs SET status = ?2, result_json = ?3, result_csv = ?4, result_svg = ?5,
+                     error_percent = ?6, progress_json = COALESCE(?7, progress_json), detail = ?8,
+                     finished_at = {NOW}
+                 WHERE id = ?1 AND status = 'running' AND worker = ?9 AND attempts = ?10"
+            ),
+            params![
+                id,
+                finish.status.as_str(),
+                finish.result_json,
+                finish.result_csv,
+                finish.result_svg,
+                finish.error_percent,
+                finish.progress_json,
+                finish.detail,
+                self.inner.worker,
+                attempt
+            ],
+        )?;
+        Ok(n == 1)
+    }
+
+    /// End a job that is still queued with `status` and `detail`; false when it was not queued.
+    pub fn end_queued(&self, id: &str, status: JobStatus, detail: Option<&str>) -> Result<bool, StoreError> {
+        let n = self.conn().execute(
+            &format!(
+                "UPDATE jobs SET status = ?2, detail = ?3, finished_at = {NOW} WHERE id = ?1 AND status = 'queued'"
+            ),
+            params![id, status.as_str(), detail],
+        )?;
+        Ok(n == 1)
+    }
+
+    /// Cancel a queued job at once, or ask a running one's worker to stop.
+    pub fn request_cancel(&self, kind: JobKind, id: &str) -> Result<CancelRequest, StoreError> {
+        let conn = self.conn();
+        let status: Option<String> = conn
+            .query_row("SELECT status FROM jobs WHERE id = ?1 AND kind = ?2", params![id, kind.as_str()], |r| r.get(0))
+            .optional()?;
+        let Some(status) = status else { return Ok(CancelRequest::Unknown) };
+        match parse_status(id, &status)? {
+            JobStatus::Queued => {
+                conn.execute(
+                    &format!(
+                        "UPDATE jobs SET status = 'cancelled', finished_at = {NOW} WHERE id = ?1 AND status = 'queued'"
+                    ),
+                    params![id],
+                )?;
+                Ok(CancelRequest::Cancelled)
+            }
+            JobStatus::Running => {
+                conn.execute("UPDATE jobs SET cancel_requested = 1 WHERE id = ?1 AND status = 'running'", params![id])?;
+                Ok(CancelRequest::Requested)
+            }
+            done => Ok(CancelRequest::Finished(done)),
+        }
+    }
+
+    /// Queued jobs of every kind.
+    pub fn queue_depth(&self) -> Result<u64, StoreError> {
+        let n: i64 = self.conn().query_row("SELECT COUNT(*) FROM jobs WHERE status = 'queued'", [], |r| r.get(0))?;
+        Ok(n.max(0) as u64)
     }
 
     /// A readiness check: write a fresh token into the database and read it back.
@@ -494,8 +693,11 @@ impl Store {
     /// `queued → running`; false when the job was no longer queued.
     pub fn mark_running(&self, id: &str) -> Result<bool, StoreError> {
         let n = self.conn().execute(
-            &format!("UPDATE jobs SET status = 'running', started_at = {NOW} WHERE id = ?1 AND status = 'queued'"),
-            params![id],
+            &format!(
+                "UPDATE jobs SET status = 'running', started_at = {NOW}, attempts = attempts + 1, worker = ?2
+                 WHERE id = ?1 AND status = 'queued'"
+            ),
+            params![id, self.inner.worker],
         )?;
         Ok(n == 1)
     }
@@ -551,7 +753,7 @@ impl Store {
         let row = conn
             .query_row(
                 "SELECT seq, id, status, name, input_json, progress_json, result_json, result_csv, result_svg,
-                        detail, error_percent, created_at, started_at, finished_at
+                        detail, error_percent, created_at, started_at, finished_at, worker, attempts
                  FROM jobs WHERE id = ?1 AND kind = ?2",
                 params![id, kind.as_str()],
                 |r| {
@@ -573,6 +775,8 @@ impl Store {
                             created_at: r.get(11)?,
                             started_at: r.get(12)?,
                             finished_at: r.get(13)?,
+                            worker: r.get(14)?,
+                            attempts: u32::try_from(r.get::<_, i64>(15)?).unwrap_or(0),
                         },
                     ))
                 },
@@ -677,6 +881,53 @@ pub trait JobStore: Send + Sync + std::fmt::Debug {
 
     /// How many jobs of `kind` are in each status (statuses with none are omitted).
     async fn count_by_status(&self, kind: JobKind) -> Result<Vec<(JobStatus, u64)>, StoreError>;
+
+    /// This process's worker id (written into the rows it claims).
+    fn worker(&self) -> &str;
+
+    /// True when several processes share the store (PostgreSQL): a queued job outlives the
+    /// process that accepted it, and any process's worker may claim it.
+    fn shared(&self) -> bool;
+
+    /// Claim the oldest queued job of any kind, transactionally (two workers never claim the same
+    /// job): it becomes `running`, with this worker, one more attempt, `started_at` and a fresh
+    /// lease. `None` when nothing is queued.
+    async fn claim(&self) -> Result<Option<Claim>, StoreError>;
+
+    /// Renew the lease of this worker's `attempt` of a running job and read whether a cancel was
+    /// requested; [`Renewal::Lost`] once the job is no longer that attempt.
+    async fn renew(&self, id: &str, attempt: u32) -> Result<Renewal, StoreError>;
+
+    /// Persist the progress of this worker's `attempt` of a running job (renewing its lease);
+    /// false when the job is no longer that attempt.
+    async fn save_progress_of(&self, id: &str, attempt: u32, progress_json: &str) -> Result<bool, StoreError>;
+
+    /// The terminal write of this worker's `attempt` of a running job: false, and nothing
+    /// written, when the job is no longer that attempt (a re-queued job's late first worker).
+    async fn finish_of(&self, id: &str, attempt: u32, finish: &Finish<'_>) -> Result<bool, StoreError>;
+
+    /// End a still-queued job with `status` (cancelled, interrupted); false when it was not queued.
+    async fn end_queued(&self, id: &str, status: JobStatus, detail: Option<&str>) -> Result<bool, StoreError>;
+
+    /// `DELETE` from any process: a queued job is cancelled at once, a running one is flagged
+    /// (`cancel_requested`) for its worker, which sees it at its next renewal.
+    async fn request_cancel(&self, kind: JobKind, id: &str) -> Result<CancelRequest, StoreError>;
+
+    /// Handle every running job whose lease has expired: re-queue it while it has had fewer than
+    /// `max_attempts` starts, else end it `failed` (or `cancelled`, when a cancel was requested).
+    /// A store without leases (SQLite: one process) has none.
+    async fn reap_expired(&self, _max_attempts: u32) -> Result<Reaped, StoreError> {
+        Ok(Reaped::default())
+    }
+
+    /// Queued jobs of every kind.
+    async fn queue_depth(&self) -> Result<u64, StoreError>;
+
+    /// Wait until a job may have been queued by another process, or `timeout` passes. Stores
+    /// that cannot tell (SQLite: only this process queues) just wait.
+    async fn wait_for_queued(&self, timeout: std::time::Duration) {
+        tokio::time::sleep(timeout).await;
+    }
 }
 
 /// Run a synchronous SQLite call on tokio's blocking pool.
@@ -746,6 +997,48 @@ impl JobStore for Store {
 
     async fn count_by_status(&self, kind: JobKind) -> Result<Vec<(JobStatus, u64)>, StoreError> {
         blocking(self, move |s| s.count_by_status(kind)).await
+    }
+
+    fn worker(&self) -> &str {
+        Store::worker(self)
+    }
+
+    fn shared(&self) -> bool {
+        false
+    }
+
+    async fn claim(&self) -> Result<Option<Claim>, StoreError> {
+        blocking(self, |s| s.claim()).await
+    }
+
+    async fn renew(&self, id: &str, attempt: u32) -> Result<Renewal, StoreError> {
+        let id = id.to_string();
+        blocking(self, move |s| s.renew(&id, attempt)).await
+    }
+
+    async fn save_progress_of(&self, id: &str, attempt: u32, progress_json: &str) -> Result<bool, StoreError> {
+        let (id, progress_json) = (id.to_string(), progress_json.to_string());
+        blocking(self, move |s| s.save_progress_of(&id, attempt, &progress_json)).await
+    }
+
+    async fn finish_of(&self, id: &str, attempt: u32, finish: &Finish<'_>) -> Result<bool, StoreError> {
+        let id = id.to_string();
+        let owned = OwnedFinish::from(finish);
+        blocking(self, move |s| s.finish_of(&id, attempt, &owned.as_finish())).await
+    }
+
+    async fn end_queued(&self, id: &str, status: JobStatus, detail: Option<&str>) -> Result<bool, StoreError> {
+        let (id, detail) = (id.to_string(), detail.map(String::from));
+        blocking(self, move |s| s.end_queued(&id, status, detail.as_deref())).await
+    }
+
+    async fn request_cancel(&self, kind: JobKind, id: &str) -> Result<CancelRequest, StoreError> {
+        let id = id.to_string();
+        blocking(self, move |s| s.request_cancel(kind, &id)).await
+    }
+
+    async fn queue_depth(&self) -> Result<u64, StoreError> {
+        blocking(self, |s| s.queue_depth()).await
     }
 }
 
@@ -866,6 +1159,13 @@ pub fn worker_id() -> String {
     format!("{host}-{}-{suffix}", std::process::id())
 }
 
+fn parse_kind(id: &str, s: &str) -> Result<JobKind, StoreError> {
+    [JobKind::Fit, JobKind::Study, JobKind::Uncertainty]
+        .into_iter()
+        .find(|k| k.as_str() == s)
+        .ok_or_else(|| StoreError::Corrupt { id: id.into(), what: format!("unknown kind {s:?}") })
+}
+
 fn parse_status(id: &str, s: &str) -> Result<JobStatus, StoreError> {
     JobStatus::parse(s).ok_or_else(|| StoreError::Corrupt { id: id.into(), what: format!("unknown status {s:?}") })
 }
@@ -933,6 +1233,14 @@ const MIGRATIONS: [&str; SCHEMA_VERSION as usize] = [
      CREATE INDEX IF NOT EXISTS jobs_status ON jobs (status);
      CREATE INDEX IF NOT EXISTS jobs_kind_seq ON jobs (kind, seq);
      PRAGMA user_version = 3;
+     COMMIT;",
+    // Jobs are claimed by workers: who ran it, how many starts, and a cancel asked of its worker.
+    "BEGIN;
+     ALTER TABLE jobs ADD COLUMN worker TEXT;
+     ALTER TABLE jobs ADD COLUMN attempts INTEGER NOT NULL DEFAULT 0;
+     ALTER TABLE jobs ADD COLUMN cancel_requested INTEGER NOT NULL DEFAULT 0;
+     UPDATE jobs SET attempts = 1 WHERE started_at IS NOT NULL;
+     PRAGMA user_version = 4;
      COMMIT;",
 ];
 
@@ -1016,6 +1324,49 @@ mod tests {
         assert_eq!(seq, 3, "sequence numbers continue after the kept rows");
         assert!(store.get(JobKind::Fit, "u").unwrap().is_none(), "an uncertainty run is not a fit");
         assert_eq!(store.list(JobKind::Uncertainty, 10, None).unwrap().len(), 1);
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_version_3_data_dir_gains_the_claim_columns_and_its_jobs_are_claimed_in_order() {
+        let dir = empty_data_dir("v3");
+        {
+            // What crashfit wrote before workers claimed jobs: schema 3, a finished fit.
+            let conn = Connection::open(dir.join(DATABASE_FILE)).unwrap();
+            for step in &MIGRATIONS[..3] {
+                conn.execute_batch(step).unwrap();
+            }
+            conn.execute(
+                "INSERT INTO jobs (kind, id, status, input_json, created_at, started_at, finished_at)
+                 VALUES ('fit', 'old', 'done', '{}', 't0', 't1', 't2')",
+                [],
+            )
+            .unwrap();
+        }
+        let (store, _) = Store::open(&dir).unwrap();
+        let old = store.get(JobKind::Fit, "old").unwrap().unwrap();
+        assert_eq!((old.worker, old.attempts), (None, 1), "a job that started once has one attempt");
+        store.insert_queued(JobKind::Study, "a", None, "{\"a\":1}").unwrap();
+        store.insert_queued(JobKind::Fit, "b", None, "{}").unwrap();
+        let first = store.claim().unwrap().expect("a queued job is claimed");
+        assert_eq!((first.id.as_str(), first.kind, first.attempt), ("a", JobKind::Study, 1));
+        assert_eq!(first.input_json, "{\"a\":1}");
+        assert_eq!(store.claim().unwrap().map(|c| c.id), Some("b".to_string()), "oldest first");
+        assert_eq!(store.claim().unwrap(), None, "nothing left to claim");
+        let a = store.get(JobKind::Study, "a").unwrap().unwrap();
+        assert_eq!((a.status, a.worker.as_deref(), a.attempts), (JobStatus::Running, Some(store.worker()), 1));
+        // A stale attempt cannot write; the current one can, once.
+        let done = Finish::without_result(JobStatus::Done, None);
+        assert!(!store.finish_of("a", 2, &done).unwrap());
+        assert_eq!(store.renew("a", 1).unwrap(), Renewal::Held { cancel_requested: false });
+        assert_eq!(store.request_cancel(JobKind::Study, "a").unwrap(), CancelRequest::Requested);
+        assert_eq!(store.renew("a", 1).unwrap(), Renewal::Held { cancel_requested: true });
+        assert!(store.finish_of("a", 1, &done).unwrap());
+        assert!(!store.finish_of("a", 1, &done).unwrap(), "finished once");
+        assert_eq!(store.renew("a", 1).unwrap(), Renewal::Lost);
+        assert_eq!(store.request_cancel(JobKind::Study, "a").unwrap(), CancelRequest::Finished(JobStatus::Done));
+        assert_eq!(store.request_cancel(JobKind::Fit, "a").unwrap(), CancelRequest::Unknown);
         drop(store);
         let _ = std::fs::remove_dir_all(&dir);
     }

@@ -12,24 +12,39 @@
 //! Each process is a *worker* with its own id ([`super::worker_id`]). The rows it queues or runs
 //! carry that id in `worker`, count their starts in `attempts`, and hold a lease
 //! (`lease_expires_at`) that the worker renews with every progress save and, for every one of its
-//! unfinished jobs, from a background task several times per lease. On open, only jobs whose lease
-//! has expired are marked `interrupted`: the running jobs of other live processes on the same
-//! database are left alone. Claiming queued jobs across processes is not done here: every process
-//! runs the jobs it accepted.
+//! unfinished jobs, from a background task several times per lease. Any process's worker claims
+//! the oldest queued job ([`JobStore::claim`], `FOR UPDATE SKIP LOCKED`), woken by `LISTEN
+//! crashfit_queued` on a connection of its own (a trigger notifies every insert or re-queue).
+//! A running job whose lease has expired is re-queued, up to `max_attempts` starts, by the reaper
+//! of any process ([`JobStore::reap_expired`], also run on open); the running jobs of live
+//! processes are left alone. Progress and the finish are guarded by worker id and attempt, so a
+//! re-queued job's late first worker cannot write it.
 
+use std::sync::Arc;
 use std::time::Duration;
+
+use tokio::sync::Notify;
 
 use deadpool_postgres::{Manager, ManagerConfig, Pool, RecyclingMethod, Runtime};
 use tokio_postgres::{NoTls, Row};
 use tokio_util::sync::CancellationToken;
 
 use super::{
-    redact_url, DatabaseUrl, Finish, JobKind, JobRecord, JobStatus, JobStore, JobSummaryRecord, StoreError,
-    INTERRUPTED_ON_OPEN,
+    attempts_exhausted_detail, redact_url, CancelRequest, Claim, DatabaseUrl, Finish, JobKind, JobRecord, JobStatus,
+    JobStore, JobSummaryRecord, Reaped, Renewal, StoreError,
 };
 
 /// The versioned migrations: (version, name, SQL), in order. A version once shipped never changes.
-const MIGRATIONS: &[(i32, &str, &str)] = &[(1, "jobs", include_str!("../../migrations/postgres/0001_jobs.sql"))];
+const MIGRATIONS: &[(i32, &str, &str)] = &[
+    (1, "jobs", include_str!("../../migrations/postgres/0001_jobs.sql")),
+    (2, "claims", include_str!("../../migrations/postgres/0002_claims.sql")),
+];
+
+/// The channel a trigger notifies whenever a job becomes queued.
+const QUEUED_CHANNEL: &str = "crashfit_queued";
+
+/// How long the listener waits before reconnecting after its connection failed.
+const LISTEN_RETRY: Duration = Duration::from_secs(1);
 
 /// The `pg_advisory_xact_lock` key the migrations are applied under (`crft`).
 const MIGRATION_LOCK: i64 = 0x6372_6674;
@@ -53,6 +68,8 @@ pub struct PgOptions {
     pub renew_every: Option<Duration>,
     /// Connections in the pool, at most.
     pub pool_size: usize,
+    /// Starts a job gets before an expired lease ends it `failed` instead of re-queueing it.
+    pub max_attempts: u32,
 }
 
 impl Default for PgOptions {
@@ -62,11 +79,15 @@ impl Default for PgOptions {
             lease: Duration::from_secs(30),
             renew_every: Some(Duration::from_secs(10)),
             pool_size: 8,
+            max_attempts: DEFAULT_MAX_ATTEMPTS,
         }
     }
 }
 
-/// The PostgreSQL job store. Dropping it stops its lease renewal.
+/// Starts a job gets by default before an expired lease fails it.
+pub const DEFAULT_MAX_ATTEMPTS: u32 = 3;
+
+/// The PostgreSQL job store. Dropping it stops its lease renewal and its listener.
 #[derive(Debug)]
 pub struct PgStore {
     pool: Pool,
@@ -74,6 +95,7 @@ pub struct PgStore {
     worker: String,
     lease_s: f64,
     renewal: CancellationToken,
+    queued: Arc<Notify>,
 }
 
 impl Drop for PgStore {
@@ -87,8 +109,9 @@ fn pool_error(e: impl std::fmt::Display) -> StoreError {
 }
 
 impl PgStore {
-    /// Connect to `url`, apply the migrations it lacks, and mark `interrupted` every queued or
-    /// running job whose lease has expired. Returns the store and how many jobs were marked.
+    /// Connect to `url`, apply the migrations it lacks, start listening for queued jobs, and reap
+    /// every running job whose lease has expired (re-queued, or failed after `max_attempts`).
+    /// Returns the store and how many jobs were reaped.
     pub async fn open(url: &DatabaseUrl, options: PgOptions) -> Result<(Self, usize), StoreError> {
         let location = redact_url(url.expose());
         let mut config: tokio_postgres::Config = url
@@ -101,6 +124,7 @@ impl PgStore {
         if config.get_application_name().is_none() {
             config.application_name("crashfit");
         }
+        let listen_config = config.clone();
         let manager = Manager::from_config(config, NoTls, ManagerConfig { recycling_method: RecyclingMethod::Fast });
         let pool = Pool::builder(manager)
             .max_size(options.pool_size.max(1))
@@ -116,12 +140,14 @@ impl PgStore {
             worker: options.worker,
             lease_s: options.lease.as_secs_f64(),
             renewal: CancellationToken::new(),
+            queued: Arc::new(Notify::new()),
         };
         if let Some(every) = options.renew_every {
             store.spawn_renewal(every);
         }
-        let interrupted = store.interrupt_unfinished(INTERRUPTED_ON_OPEN).await?;
-        Ok((store, interrupted))
+        tokio::spawn(listen(listen_config, store.queued.clone(), store.renewal.clone()));
+        let reaped = store.reap_expired(options.max_attempts).await?;
+        Ok((store, reaped.total() as usize))
     }
 
     /// This process's worker id.
@@ -161,6 +187,58 @@ impl PgStore {
                 }
             }
         });
+    }
+}
+
+/// Keep a connection of its own listening on [`QUEUED_CHANNEL`] and wake `queued` on every
+/// notification (and after every reconnect, in case one was missed), until `stop`.
+async fn listen(config: tokio_postgres::Config, queued: Arc<Notify>, stop: CancellationToken) {
+    loop {
+        match config.connect(NoTls).await {
+            Ok((client, mut connection)) => {
+                let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<()>();
+                let driver = tokio::spawn(async move {
+                    while let Some(message) = std::future::poll_fn(|cx| connection.poll_message(cx)).await {
+                        match message {
+                            Ok(tokio_postgres::AsyncMessage::Notification(_)) => {
+                                if tx.send(()).is_err() {
+                                    break;
+                                }
+                            }
+                            Ok(_) => {}
+                            Err(e) => {
+                                tracing::warn!(error = %e, "the job listener's connection failed");
+                                break;
+                            }
+                        }
+                    }
+                });
+                match client.batch_execute(&format!("LISTEN {QUEUED_CHANNEL}")).await {
+                    Ok(()) => {
+                        queued.notify_one();
+                        loop {
+                            tokio::select! {
+                                _ = stop.cancelled() => {
+                                    driver.abort();
+                                    return;
+                                }
+                                m = rx.recv() => match m {
+                                    Some(()) => queued.notify_one(),
+                                    None => break,
+                                },
+                            }
+                        }
+                    }
+                    Err(e) => tracing::warn!(error = %e, "cannot LISTEN for queued jobs"),
+                }
+                driver.abort();
+            }
+            Err(e) => tracing::warn!(error = %e, "the job listener cannot connect; claim loops fall back to polling"),
+        }
+        tokio::select! {
+            _ = stop.cancelled() => return,
+            _ = tokio::time::sleep(LISTEN_RETRY) => {}
+        }
     }
 }
 
@@ -321,7 +399,7 @@ impl JobStore for PgStore {
                 ts!("started_at"),
                 ", ",
                 ts!("finished_at"),
-                " FROM jobs WHERE id = $1 AND kind = $2"
+                ", worker, attempts FROM jobs WHERE id = $1 AND kind = $2"
             ))
             .await?;
         let Some(r) = client.query_opt(&stmt, &[&id, &kind.as_str()]).await? else {
@@ -343,6 +421,8 @@ impl JobStore for PgStore {
             created_at: r.try_get(11)?,
             started_at: r.try_get(12)?,
             finished_at: r.try_get(13)?,
+            worker: r.try_get(14)?,
+            attempts: u32::try_from(r.try_get::<_, i32>(15)?).unwrap_or(0),
             id,
         }))
     }
@@ -391,5 +471,193 @@ impl JobStore for PgStore {
                 Ok((status_of("(count)", r, 0)?, n.max(0) as u64))
             })
             .collect()
+    }
+
+    fn worker(&self) -> &str {
+        &self.worker
+    }
+
+    fn shared(&self) -> bool {
+        true
+    }
+
+    async fn claim(&self) -> Result<Option<Claim>, StoreError> {
+        let client = self.pool.get().await.map_err(pool_error)?;
+        let stmt = client
+            .prepare_cached(
+                "UPDATE jobs SET status = 'running', worker = $1, attempts = attempts + 1, started_at = now(),
+                     lease_expires_at = now() + make_interval(secs => $2), cancel_requested = false
+                 WHERE id = (SELECT id FROM jobs WHERE status = 'queued' ORDER BY seq FOR UPDATE SKIP LOCKED LIMIT 1)
+                 RETURNING id, kind, input_json, attempts",
+            )
+            .await?;
+        let Some(r) = client.query_opt(&stmt, &[&self.worker, &self.lease_s]).await? else {
+            return Ok(None);
+        };
+        let id: String = r.try_get(0)?;
+        let kind: String = r.try_get(1)?;
+        Ok(Some(Claim {
+            kind: super::parse_kind(&id, &kind)?,
+            input_json: r.try_get(2)?,
+            attempt: u32::try_from(r.try_get::<_, i32>(3)?).unwrap_or(0),
+            id,
+        }))
+    }
+
+    async fn renew(&self, id: &str, attempt: u32) -> Result<Renewal, StoreError> {
+        let client = self.pool.get().await.map_err(pool_error)?;
+        let stmt = client
+            .prepare_cached(
+                "UPDATE jobs SET lease_expires_at = now() + make_interval(secs => $4)
+                 WHERE id = $1 AND status = 'running' AND worker = $2 AND attempts = $3
+                 RETURNING cancel_requested",
+            )
+            .await?;
+        let attempt = i32::try_from(attempt).unwrap_or(i32::MAX);
+        let row = client.query_opt(&stmt, &[&id, &self.worker, &attempt, &self.lease_s]).await?;
+        Ok(match row {
+            Some(r) => Renewal::Held { cancel_requested: r.try_get(0)? },
+            None => Renewal::Lost,
+        })
+    }
+
+    async fn save_progress_of(&self, id: &str, attempt: u32, progress_json: &str) -> Result<bool, StoreError> {
+        let client = self.pool.get().await.map_err(pool_error)?;
+        let stmt = client
+            .prepare_cached(
+                "UPDATE jobs SET progress_json = $2, lease_expires_at = now() + make_interval(secs => $4)
+                 WHERE id = $1 AND status = 'running' AND worker = $3 AND attempts = $5",
+            )
+            .await?;
+        let attempt = i32::try_from(attempt).unwrap_or(i32::MAX);
+        Ok(client.execute(&stmt, &[&id, &progress_json, &self.worker, &self.lease_s, &attempt]).await? == 1)
+    }
+
+    async fn finish_of(&self, id: &str, attempt: u32, finish: &Finish<'_>) -> Result<bool, StoreError> {
+        debug_assert!(finish.status.is_terminal());
+        let client = self.pool.get().await.map_err(pool_error)?;
+        let stmt = client
+            .prepare_cached(
+                "UPDATE jobs SET status = $2, result_json = $3, result_csv = $4, result_svg = $5,
+                     error_percent = $6, progress_json = COALESCE($7, progress_json), detail = $8,
+                     finished_at = now(), lease_expires_at = NULL
+                 WHERE id = $1 AND status = 'running' AND worker = $9 AND attempts = $10",
+            )
+            .await?;
+        let attempt = i32::try_from(attempt).unwrap_or(i32::MAX);
+        let n = client
+            .execute(
+                &stmt,
+                &[
+                    &id,
+                    &finish.status.as_str(),
+                    &finish.result_json,
+                    &finish.result_csv,
+                    &finish.result_svg,
+                    &finish.error_percent,
+                    &finish.progress_json,
+                    &finish.detail,
+                    &self.worker,
+                    &attempt,
+                ],
+            )
+            .await?;
+        Ok(n == 1)
+    }
+
+    async fn end_queued(&self, id: &str, status: JobStatus, detail: Option<&str>) -> Result<bool, StoreError> {
+        let client = self.pool.get().await.map_err(pool_error)?;
+        let n = client
+            .execute(
+                "UPDATE jobs SET status = $2, detail = $3, finished_at = now(), lease_expires_at = NULL
+                 WHERE id = $1 AND status = 'queued'",
+                &[&id, &status.as_str(), &detail],
+            )
+            .await?;
+        Ok(n == 1)
+    }
+
+    async fn request_cancel(&self, kind: JobKind, id: &str) -> Result<CancelRequest, StoreError> {
+        let client = self.pool.get().await.map_err(pool_error)?;
+        let cancelled = client
+            .execute(
+                "UPDATE jobs SET status = 'cancelled', finished_at = now(), lease_expires_at = NULL
+                 WHERE id = $1 AND kind = $2 AND status = 'queued'",
+                &[&id, &kind.as_str()],
+            )
+            .await?;
+        if cancelled == 1 {
+            return Ok(CancelRequest::Cancelled);
+        }
+        let flagged = client
+            .execute(
+                "UPDATE jobs SET cancel_requested = true WHERE id = $1 AND kind = $2 AND status = 'running'",
+                &[&id, &kind.as_str()],
+            )
+            .await?;
+        if flagged == 1 {
+            return Ok(CancelRequest::Requested);
+        }
+        let row =
+            client.query_opt("SELECT status FROM jobs WHERE id = $1 AND kind = $2", &[&id, &kind.as_str()]).await?;
+        match row {
+            None => Ok(CancelRequest::Unknown),
+            // Queued or running again by now (a race with a claim or a re-queue): ask again later.
+            Some(r) => match status_of(id, &r, 0)? {
+                s if s.is_terminal() => Ok(CancelRequest::Finished(s)),
+                _ => Ok(CancelRequest::Requested),
+            },
+        }
+    }
+
+    async fn reap_expired(&self, max_attempts: u32) -> Result<Reaped, StoreError> {
+        let client = self.pool.get().await.map_err(pool_error)?;
+        let max = i32::try_from(max_attempts.max(1)).unwrap_or(i32::MAX);
+        let rows = client
+            .query(
+                "WITH expired AS (
+                     SELECT id FROM jobs WHERE status = 'running' AND lease_expires_at < now()
+                     FOR UPDATE SKIP LOCKED
+                 )
+                 UPDATE jobs j SET
+                     status = CASE WHEN j.cancel_requested THEN 'cancelled'
+                                   WHEN j.attempts >= $1 THEN 'failed' ELSE 'queued' END,
+                     detail = CASE WHEN NOT j.cancel_requested AND j.attempts >= $1 THEN $2 ELSE j.detail END,
+                     finished_at = CASE WHEN j.cancel_requested OR j.attempts >= $1 THEN now() ELSE NULL END,
+                     started_at = CASE WHEN j.cancel_requested OR j.attempts >= $1 THEN j.started_at ELSE NULL END,
+                     worker = CASE WHEN j.cancel_requested OR j.attempts >= $1 THEN j.worker ELSE NULL END,
+                     lease_expires_at = NULL
+                 FROM expired WHERE j.id = expired.id
+                 RETURNING j.status",
+                &[&max, &attempts_exhausted_detail(max_attempts.max(1))],
+            )
+            .await?;
+        let mut reaped = Reaped::default();
+        for r in &rows {
+            match status_of("(reap)", r, 0)? {
+                JobStatus::Queued => reaped.requeued += 1,
+                JobStatus::Cancelled => reaped.cancelled += 1,
+                _ => reaped.failed += 1,
+            }
+        }
+        if reaped.total() > 0 {
+            tracing::warn!(
+                requeued = reaped.requeued,
+                failed = reaped.failed,
+                cancelled = reaped.cancelled,
+                "running jobs whose lease expired were reaped"
+            );
+        }
+        Ok(reaped)
+    }
+
+    async fn queue_depth(&self) -> Result<u64, StoreError> {
+        let client = self.pool.get().await.map_err(pool_error)?;
+        let n: i64 = client.query_one("SELECT COUNT(*) FROM jobs WHERE status = 'queued'", &[]).await?.try_get(0)?;
+        Ok(n.max(0) as u64)
+    }
+
+    async fn wait_for_queued(&self, timeout: Duration) {
+        let _ = tokio::time::timeout(timeout, self.queued.notified()).await;
     }
 }

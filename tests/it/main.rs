@@ -3,6 +3,7 @@
 mod analysis;
 mod case;
 mod cli;
+mod cluster;
 mod collision;
 mod common;
 mod evidence;

@@ -90,14 +90,14 @@ fn with_database(url: &str, db: &str) -> String {
     out
 }
 
-async fn connect(url: &str) -> tokio_postgres::Client {
+pub(crate) async fn connect(url: &str) -> tokio_postgres::Client {
     let (client, connection) = tokio_postgres::connect(url, NoTls).await.expect("connect to the test PostgreSQL");
     tokio::spawn(connection);
     client
 }
 
 /// A new, empty database on the test server.
-async fn fresh_database() -> Option<DatabaseUrl> {
+pub(crate) async fn fresh_database() -> Option<DatabaseUrl> {
     let server = server_url()?;
     let name = format!("crashfit_test_{}", uuid::Uuid::new_v4().simple());
     connect(&server).await.batch_execute(&format!("CREATE DATABASE {name}")).await.expect("create a test database");
@@ -295,7 +295,7 @@ async fn opening_twice_leaves_the_schema_alone(backend: Backend) {
     drop(store);
     if let Backend::Postgres(url) = &backend {
         let (store, _) = PgStore::open(url, PgOptions::default()).await.unwrap();
-        assert_eq!(store.applied_migrations().await.unwrap(), [1], "each migration is applied once");
+        assert_eq!(store.applied_migrations().await.unwrap(), [1, 2], "each migration is applied once");
     }
 }
 
@@ -327,7 +327,7 @@ async fn postgres_two_stores_opening_one_empty_database_at_once_both_succeed_wit
         );
         let (a, _) = a.unwrap().expect("the first opener succeeds");
         let (b, _) = b.unwrap().expect("the second opener succeeds");
-        assert_eq!(a.applied_migrations().await.unwrap(), [1]);
+        assert_eq!(a.applied_migrations().await.unwrap(), [1, 2]);
         assert_ne!(a.worker(), b.worker(), "each store is its own worker");
         a.insert_queued(JobKind::Fit, "from-a", None, "{}").await.unwrap();
         assert!(b.get(JobKind::Fit, "from-a").await.unwrap().is_some(), "one schema, one table");
@@ -344,7 +344,7 @@ async fn postgres_two_stores_opening_one_empty_database_at_once_both_succeed_wit
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn postgres_recovery_interrupts_only_jobs_whose_lease_expired() {
+async fn postgres_recovery_requeues_only_running_jobs_whose_lease_expired() {
     let Some(url) = fresh_database().await else { return };
     tokio::time::timeout(TEST_TIMEOUT, async {
         let options = PgOptions { worker: "test-worker-a".into(), renew_every: None, ..PgOptions::default() };
@@ -367,20 +367,22 @@ async fn postgres_recovery_interrupts_only_jobs_whose_lease_expired() {
             .unwrap();
 
         let (b, recovered) = PgStore::open(&url, PgOptions::default()).await.unwrap();
-        assert_eq!(recovered, 2, "the two expired jobs are recovered");
+        assert_eq!(recovered, 1, "the running job whose lease expired is reaped");
         let expired = b.get(JobKind::Fit, "expired").await.unwrap().unwrap();
-        assert_eq!((expired.status, expired.detail.as_deref()), (JobStatus::Interrupted, Some(INTERRUPTED_ON_OPEN)));
+        assert_eq!((expired.status, expired.attempts, expired.worker), (JobStatus::Queued, 1, None), "re-queued");
         let queued = b.get(JobKind::Fit, "queued-expired").await.unwrap().unwrap();
-        assert_eq!(queued.status, JobStatus::Interrupted);
+        assert_eq!(queued.status, JobStatus::Queued, "a queued job is anyone's to claim; its lease does not matter");
         assert_eq!(b.get(JobKind::Fit, "live").await.unwrap().unwrap().status, JobStatus::Running, "a live lease is left alone");
 
-        // Worker a goes on with its live job; it can no longer write the recovered one.
+        // Worker a goes on with its live job; it can no longer write the re-queued one.
         assert!(a.save_progress("live", r#"{"n":1}"#).await.unwrap());
         assert!(!a.save_progress("expired", r#"{"n":1}"#).await.unwrap());
         assert!(!a.finish("expired", &done_with("{}")).await.unwrap());
+        assert!(!a.finish_of("expired", 1, &done_with("{}")).await.unwrap());
         assert!(a.finish("live", &done_with("{}")).await.unwrap());
-        // Another worker cannot finish a's job either.
+        // Another worker cannot finish a's running job either.
         a.insert_queued(JobKind::Fit, "mine", None, "{}").await.unwrap();
+        assert!(a.mark_running("mine").await.unwrap());
         assert!(!b.finish("mine", &done_with("{}")).await.unwrap(), "only the job's worker finishes it");
         let lease: Option<bool> = client
             .query_one("SELECT lease_expires_at IS NULL FROM jobs WHERE id = 'live'", &[])
@@ -388,6 +390,125 @@ async fn postgres_recovery_interrupts_only_jobs_whose_lease_expired() {
             .unwrap()
             .get(0);
         assert_eq!(lease, Some(true), "a finished job holds no lease");
+    })
+    .await
+    .unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn postgres_claims_are_exclusive_and_oldest_first_under_concurrent_workers() {
+    let Some(url) = fresh_database().await else { return };
+    tokio::time::timeout(TEST_TIMEOUT, async {
+        let mut stores = Vec::new();
+        for i in 0..4 {
+            let options = PgOptions { worker: format!("w{i}"), ..PgOptions::default() };
+            stores.push(Arc::new(PgStore::open(&url, options).await.unwrap().0));
+        }
+        for i in 0..40 {
+            stores[0].insert_queued(JobKind::Fit, &format!("j{i:02}"), None, "{}").await.unwrap();
+        }
+        let mut tasks = Vec::new();
+        for store in &stores {
+            let store = store.clone();
+            tasks.push(tokio::spawn(async move {
+                let mut mine = Vec::new();
+                while let Some(claim) = store.claim().await.unwrap() {
+                    assert_eq!(claim.attempt, 1);
+                    mine.push(claim.id);
+                }
+                mine
+            }));
+        }
+        let mut claimed = Vec::new();
+        for t in tasks {
+            let mine = t.await.unwrap();
+            assert!(mine.windows(2).all(|w| w[0] < w[1]), "each worker takes the oldest first: {mine:?}");
+            claimed.extend(mine);
+        }
+        claimed.sort();
+        let expected: Vec<String> = (0..40).map(|i| format!("j{i:02}")).collect();
+        assert_eq!(claimed, expected, "every job claimed exactly once");
+        assert_eq!(stores[1].queue_depth().await.unwrap(), 0);
+    })
+    .await
+    .unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn postgres_an_expired_claim_is_requeued_then_failed_after_the_last_attempt_and_a_stale_worker_cannot_write() {
+    let Some(url) = fresh_database().await else { return };
+    tokio::time::timeout(TEST_TIMEOUT, async {
+        let quiet =
+            |w: &str| PgOptions { worker: w.into(), renew_every: None, max_attempts: 2, ..PgOptions::default() };
+        let (a, _) = PgStore::open(&url, quiet("a")).await.unwrap();
+        let (b, _) = PgStore::open(&url, quiet("b")).await.unwrap();
+        let db = connect(url.expose()).await;
+        let expire = || async {
+            db.execute("UPDATE jobs SET lease_expires_at = now() - interval '1 second' WHERE status = 'running'", &[])
+                .await
+                .unwrap();
+        };
+        a.insert_queued(JobKind::Study, "s", None, r#"{"doc":1}"#).await.unwrap();
+        let first = a.claim().await.unwrap().unwrap();
+        assert_eq!((first.id.as_str(), first.kind, first.attempt), ("s", JobKind::Study, 1));
+        assert_eq!(first.input_json, r#"{"doc":1}"#);
+        assert!(b.claim().await.unwrap().is_none(), "a running job is not claimed again");
+        assert_eq!(a.renew("s", 1).await.unwrap(), crashfit::store::Renewal::Held { cancel_requested: false });
+        expire().await;
+        let reaped = b.reap_expired(2).await.unwrap();
+        assert_eq!((reaped.requeued, reaped.failed), (1, 0));
+        assert_eq!(a.renew("s", 1).await.unwrap(), crashfit::store::Renewal::Lost, "a sees it lost the job");
+        let second = b.claim().await.unwrap().unwrap();
+        assert_eq!(second.attempt, 2);
+        // The first worker comes back late: nothing it writes lands.
+        assert!(!a.save_progress_of("s", 1, "{}").await.unwrap());
+        assert!(!a.finish_of("s", 1, &done_with(r#"{"late":true}"#)).await.unwrap());
+        assert!(!b.finish_of("s", 1, &done_with("{}")).await.unwrap(), "nor a stale attempt of the right worker");
+        expire().await;
+        let reaped = a.reap_expired(2).await.unwrap();
+        assert_eq!((reaped.requeued, reaped.failed), (0, 1), "the last attempt's expiry fails the job");
+        let row = b.get(JobKind::Study, "s").await.unwrap().unwrap();
+        assert_eq!((row.status, row.attempts), (JobStatus::Failed, 2));
+        assert_eq!(row.detail.as_deref(), Some(crashfit::store::attempts_exhausted_detail(2).as_str()));
+        assert!(!b.finish_of("s", 2, &done_with("{}")).await.unwrap(), "a failed job is not finished again");
+        assert_eq!(row.result_json, None);
+
+        // A cancel asked from any process: a queued job ends at once, a running one is flagged.
+        a.insert_queued(JobKind::Fit, "q", None, "{}").await.unwrap();
+        assert_eq!(b.request_cancel(JobKind::Fit, "q").await.unwrap(), crashfit::store::CancelRequest::Cancelled);
+        a.insert_queued(JobKind::Fit, "r", None, "{}").await.unwrap();
+        let r = a.claim().await.unwrap().unwrap();
+        assert_eq!(b.request_cancel(JobKind::Fit, "r").await.unwrap(), crashfit::store::CancelRequest::Requested);
+        assert_eq!(a.renew("r", r.attempt).await.unwrap(), crashfit::store::Renewal::Held { cancel_requested: true });
+        let cancelled = Finish { status: JobStatus::Cancelled, ..done_with("{}") };
+        assert!(a.finish_of("r", r.attempt, &cancelled).await.unwrap());
+        assert_eq!(
+            b.request_cancel(JobKind::Fit, "r").await.unwrap(),
+            crashfit::store::CancelRequest::Finished(JobStatus::Cancelled)
+        );
+        assert_eq!(b.request_cancel(JobKind::Study, "r").await.unwrap(), crashfit::store::CancelRequest::Unknown);
+    })
+    .await
+    .unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn postgres_a_queued_job_wakes_a_listening_store_at_once() {
+    let Some(url) = fresh_database().await else { return };
+    tokio::time::timeout(TEST_TIMEOUT, async {
+        let (a, _) = PgStore::open(&url, PgOptions::default()).await.unwrap();
+        let (b, _) = PgStore::open(&url, PgOptions::default()).await.unwrap();
+        // Let b's listener connect (it wakes once on connecting), then drain that wake.
+        b.wait_for_queued(std::time::Duration::from_secs(5)).await;
+        let waiter = tokio::spawn(async move {
+            let started = std::time::Instant::now();
+            b.wait_for_queued(std::time::Duration::from_secs(30)).await;
+            started.elapsed()
+        });
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+        a.insert_queued(JobKind::Fit, "n", None, "{}").await.unwrap();
+        let waited = waiter.await.unwrap();
+        assert!(waited < std::time::Duration::from_secs(30), "woken by the notification, not the timeout");
     })
     .await
     .unwrap();
@@ -438,7 +559,7 @@ async fn postgres_a_database_of_a_newer_crashfit_is_refused() {
         .await
         .unwrap();
     match PgStore::open(&url, PgOptions::default()).await {
-        Err(StoreError::NewerPgSchema { found: 9999, known: 1 }) => {}
+        Err(StoreError::NewerPgSchema { found: 9999, known: 2 }) => {}
         other => panic!("expected NewerPgSchema, got {:?}", other.map(|_| ())),
     }
 }
