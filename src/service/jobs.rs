@@ -376,8 +376,17 @@ pub struct Jobs {
     tracker: TaskTracker,
     shutdown: CancellationToken,
     /// Wakes the claim loop: a job was queued here.
-    wake: Notify,
+    wake: Arc<Notify>,
     started: AtomicBool,
+    /// Stops the claim and upkeep loops: cancelled on shutdown and when the manager is dropped
+    /// (the loops hold it only weakly, so dropping the service releases its store).
+    loops: CancellationToken,
+}
+
+impl Drop for Jobs {
+    fn drop(&mut self) {
+        self.loops.cancel();
+    }
 }
 
 impl Jobs {
@@ -386,7 +395,9 @@ impl Jobs {
     pub fn new(store: Arc<dyn JobStore>, mut options: JobsOptions) -> Self {
         options.job_threads = options.job_threads.max(1);
         options.max_attempts = options.max_attempts.max(1);
+        let shutdown = CancellationToken::new();
         Self {
+            loops: shutdown.child_token(),
             store,
             admission: Arc::new(Semaphore::new(options.workers + options.queue)),
             workers: Arc::new(Semaphore::new(options.workers)),
@@ -394,8 +405,8 @@ impl Jobs {
             live: Mutex::new(HashMap::new()),
             pending: Pending::default(),
             tracker: TaskTracker::new(),
-            shutdown: CancellationToken::new(),
-            wake: Notify::new(),
+            shutdown,
+            wake: Arc::new(Notify::new()),
             started: AtomicBool::new(false),
         }
     }
@@ -408,9 +419,17 @@ impl Jobs {
             return;
         }
         if self.options.workers > 0 {
-            tokio::spawn(self.clone().claim_loop());
+            tokio::spawn(claim_loop(
+                Arc::downgrade(self),
+                self.workers.clone(),
+                self.wake.clone(),
+                self.store.queued_signal(),
+                self.loops.clone(),
+            ));
         }
-        tokio::spawn(self.clone().upkeep_loop());
+        if self.store.shared() {
+            tokio::spawn(upkeep_loop(Arc::downgrade(self), self.loops.clone()));
+        }
     }
 
     /// The token cancelled when the server shuts down.
@@ -623,87 +642,6 @@ impl Jobs {
         }
     }
 
-    /// Claim queued jobs while this process has a free worker: at once after a local submit or a
-    /// finished job, on a store notification (PostgreSQL `LISTEN`), and every [`CLAIM_POLL`].
-    async fn claim_loop(self: Arc<Self>) {
-        loop {
-            let permit = tokio::select! {
-                biased;
-                _ = self.shutdown.cancelled() => return,
-                permit = self.workers.clone().acquire_owned() => match permit {
-                    Ok(p) => p,
-                    Err(_) => return,
-                },
-            };
-            if self.shutdown.is_cancelled() {
-                return;
-            }
-            match self.store.claim().await {
-                Ok(Some(claim)) => {
-                    let jobs = self.clone();
-                    self.tracker.spawn(jobs.run(claim, permit));
-                }
-                Ok(None) => {
-                    drop(permit);
-                    tokio::select! {
-                        _ = self.shutdown.cancelled() => return,
-                        _ = self.wake.notified() => {}
-                        _ = self.store.wait_for_queued(CLAIM_POLL) => {}
-                    }
-                }
-                Err(e) => {
-                    drop(permit);
-                    tracing::warn!(error = %cause_chain(&e), "cannot claim a queued job");
-                    tokio::select! {
-                        _ = self.shutdown.cancelled() => return,
-                        _ = tokio::time::sleep(CLAIM_POLL) => {}
-                    }
-                }
-            }
-        }
-    }
-
-    /// Every [`REAP_EVERY`] on a shared store: re-queue (or fail) running jobs whose lease
-    /// expired, counting them, and follow jobs accepted here that another process claimed.
-    async fn upkeep_loop(self: Arc<Self>) {
-        if !self.store.shared() {
-            return;
-        }
-        loop {
-            tokio::select! {
-                _ = self.shutdown.cancelled() => return,
-                _ = tokio::time::sleep(REAP_EVERY) => {}
-            }
-            match self.store.reap_expired(self.options.max_attempts).await {
-                Ok(reaped) => {
-                    if reaped.total() > 0 {
-                        metrics::counter!(LEASE_EXPIRIES).increment(reaped.total());
-                    }
-                    if reaped.requeued > 0 {
-                        self.wake.notify_one();
-                    }
-                }
-                Err(e) => tracing::warn!(error = %cause_chain(&e), "cannot reap expired leases"),
-            }
-            let waiting: Vec<Arc<LiveJob>> = self
-                .live_map()
-                .values()
-                .filter(|l| !l.claimed.load(Ordering::SeqCst) && !l.ended.load(Ordering::SeqCst))
-                .cloned()
-                .collect();
-            for live in waiting {
-                let Ok(Some(row)) = self.store.get(live.kind, &live.id).await else { continue };
-                if row.status.is_terminal() {
-                    self.leave_queue(&live);
-                    live.release_admission();
-                    self.end(&live, row.status, row.detail);
-                } else if row.status == JobStatus::Running && row.worker.as_deref() != Some(self.store.worker()) {
-                    self.hand_off(&live);
-                }
-            }
-        }
-    }
-
     /// Run a job this process claimed, then publish its end.
     async fn run(self: Arc<Self>, claim: Claim, _worker: OwnedSemaphorePermit) {
         let local = self.live_map().get(&claim.id).cloned().filter(|l| !l.handed_off());
@@ -802,6 +740,102 @@ impl Jobs {
         } else {
             // Accepted here, run (or cancelled) by another process, which logged and counted it.
             tracing::debug!(kind = %live.kind, job_id = %live.id, %status, "{} ended elsewhere", live.kind);
+        }
+    }
+}
+
+/// Claim queued jobs while this process has a free worker: at once after a local submit or a
+/// finished job, on a store notification (PostgreSQL `LISTEN`), and on a shared store every
+/// [`CLAIM_POLL`] (with SQLite only this process queues, so its submits are the only wake-up).
+/// Holds the manager only while claiming, so dropping the service releases its store.
+async fn claim_loop(
+    jobs: std::sync::Weak<Jobs>,
+    workers: Arc<Semaphore>,
+    wake: Arc<Notify>,
+    signal: Option<Arc<Notify>>,
+    stop: CancellationToken,
+) {
+    loop {
+        let permit = tokio::select! {
+            biased;
+            _ = stop.cancelled() => return,
+            permit = workers.clone().acquire_owned() => match permit {
+                Ok(p) => p,
+                Err(_) => return,
+            },
+        };
+        let (failed, shared) = {
+            let Some(jobs) = jobs.upgrade() else { return };
+            if jobs.shutdown.is_cancelled() {
+                return;
+            }
+            let shared = jobs.store.shared();
+            match jobs.store.claim().await {
+                Ok(Some(claim)) => {
+                    let runner = jobs.clone();
+                    jobs.tracker.spawn(runner.run(claim, permit));
+                    continue;
+                }
+                Ok(None) => (false, shared),
+                Err(e) => {
+                    tracing::warn!(error = %cause_chain(&e), "cannot claim a queued job");
+                    (true, shared)
+                }
+            }
+        };
+        drop(permit);
+        let poll = async {
+            if failed || (shared && signal.is_none()) {
+                tokio::time::sleep(CLAIM_POLL).await;
+            } else if let Some(n) = &signal {
+                let _ = tokio::time::timeout(CLAIM_POLL, n.notified()).await;
+            } else {
+                std::future::pending::<()>().await;
+            }
+        };
+        tokio::select! {
+            _ = stop.cancelled() => return,
+            _ = wake.notified(), if !failed => {}
+            _ = poll => {}
+        }
+    }
+}
+
+/// Every [`REAP_EVERY`] on a shared store: re-queue (or fail) running jobs whose lease expired,
+/// counting them, and follow jobs accepted here that another process claimed.
+async fn upkeep_loop(jobs: std::sync::Weak<Jobs>, stop: CancellationToken) {
+    loop {
+        tokio::select! {
+            _ = stop.cancelled() => return,
+            _ = tokio::time::sleep(REAP_EVERY) => {}
+        }
+        let Some(jobs) = jobs.upgrade() else { return };
+        match jobs.store.reap_expired(jobs.options.max_attempts).await {
+            Ok(reaped) => {
+                if reaped.total() > 0 {
+                    metrics::counter!(LEASE_EXPIRIES).increment(reaped.total());
+                }
+                if reaped.requeued > 0 {
+                    jobs.wake.notify_one();
+                }
+            }
+            Err(e) => tracing::warn!(error = %cause_chain(&e), "cannot reap expired leases"),
+        }
+        let waiting: Vec<Arc<LiveJob>> = jobs
+            .live_map()
+            .values()
+            .filter(|l| !l.claimed.load(Ordering::SeqCst) && !l.ended.load(Ordering::SeqCst))
+            .cloned()
+            .collect();
+        for live in waiting {
+            let Ok(Some(row)) = jobs.store.get(live.kind, &live.id).await else { continue };
+            if row.status.is_terminal() {
+                jobs.leave_queue(&live);
+                live.release_admission();
+                jobs.end(&live, row.status, row.detail);
+            } else if row.status == JobStatus::Running && row.worker.as_deref() != Some(jobs.store.worker()) {
+                jobs.hand_off(&live);
+            }
         }
     }
 }

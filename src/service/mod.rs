@@ -14,10 +14,13 @@
 //! the store (a second server on it refuses to start); with [`Config::database_url`] the
 //! PostgreSQL [`PgStore`]. Nothing else in the service knows which.
 //!
-//! On startup, fits that were queued or running when the previous process stopped are marked
-//! `interrupted` and not re-run: a fit's result depends on its wall-clock limit and the machine's
-//! load, so silently re-running it would hand back a different answer than the one asked for at
-//! submission time. Its case is kept (`GET /v1/fits/{id}/case`) so the user can resubmit it.
+//! With SQLite, on startup, fits that were queued or running when the previous process stopped are
+//! marked `interrupted` and not re-run: a fit's result depends on its wall-clock limit and the
+//! machine's load, so silently re-running it would hand back a different answer than the one asked
+//! for at submission time. Its case is kept (`GET /v1/fits/{id}/case`) so the user can resubmit it.
+//! On a shared PostgreSQL store, by contrast, any process's worker claims any queued job, and a
+//! running job whose process died (its lease expired) is re-queued and run again elsewhere, up to
+//! [`Config::max_attempts`] starts: there, losing a machine must not lose its jobs.
 
 pub mod analysis;
 pub mod body;

@@ -926,7 +926,18 @@ pub trait JobStore: Send + Sync + std::fmt::Debug {
     /// Wait until a job may have been queued by another process, or `timeout` passes. Stores
     /// that cannot tell (SQLite: only this process queues) just wait.
     async fn wait_for_queued(&self, timeout: std::time::Duration) {
-        tokio::time::sleep(timeout).await;
+        match self.queued_signal() {
+            Some(signal) => {
+                let _ = tokio::time::timeout(timeout, signal.notified()).await;
+            }
+            None => tokio::time::sleep(timeout).await,
+        }
+    }
+
+    /// Notified whenever a job may have been queued by another process (PostgreSQL `LISTEN`);
+    /// `None` for a store only this process writes.
+    fn queued_signal(&self) -> Option<Arc<tokio::sync::Notify>> {
+        None
     }
 }
 

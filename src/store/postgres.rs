@@ -657,7 +657,7 @@ impl JobStore for PgStore {
         Ok(n.max(0) as u64)
     }
 
-    async fn wait_for_queued(&self, timeout: Duration) {
-        let _ = tokio::time::timeout(timeout, self.queued.notified()).await;
+    fn queued_signal(&self) -> Option<Arc<Notify>> {
+        Some(self.queued.clone())
     }
 }
