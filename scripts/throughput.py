@@ -86,18 +86,19 @@ def run(binary, server, workers, fits, case, logs):
         base = f"http://127.0.0.1:{port}"
         started = time.monotonic()
         ids = [http("POST", f"{base}/v1/fits", case)["id"] for _ in range(fits)]
-        pending = set(ids)
-        by_worker = {}
-        while pending:
-            time.sleep(0.05)
-            for job_id in list(pending):
-                fit = http("GET", f"{base}/v1/fits/{job_id}")
-                if fit["status"] in ("done", "failed", "cancelled", "interrupted"):
-                    if fit["status"] != "done":
-                        sys.exit(f"fit {job_id} ended {fit['status']}: {fit.get('detail')}")
-                    pending.discard(job_id)
-                    by_worker[fit["worker"]] = by_worker.get(fit["worker"], 0) + 1
+        # One list request every 100 ms, so that the watching costs the machine next to nothing.
+        while True:
+            time.sleep(0.1)
+            items = http("GET", f"{base}/v1/fits?limit=100")["items"]
+            if sum(1 for f in items if f["status"] not in ("queued", "running")) >= fits:
+                break
         wall = time.monotonic() - started
+        by_worker = {}
+        for job_id in ids:
+            fit = http("GET", f"{base}/v1/fits/{job_id}")
+            if fit["status"] != "done":
+                sys.exit(f"fit {job_id} ended {fit['status']}: {fit.get('detail')}")
+            by_worker[fit["worker"]] = by_worker.get(fit["worker"], 0) + 1
         return wall, sorted(by_worker.values())
     finally:
         for p in procs:
