@@ -4,7 +4,7 @@
 //! stalling the job.
 //!
 //! A job this process does not run (another process's worker claimed it, from a shared store) is
-//! followed through its stored row, read every [`EVENTS_POLL`](super::jobs::EVENTS_POLL): the same
+//! followed through its stored row, read every [`EVENTS_POLL`]: the same
 //! events, as often as its worker saves progress (once a second).
 
 use std::convert::Infallible;
