@@ -1,6 +1,7 @@
 # crashfit on one host with docker compose: PostgreSQL, two API instances behind nginx, and two
 # compute workers. Every crashfit process shares the one job store; any API instance accepts a
-# job and any worker with a free slot claims it (docs/service.md, "Several instances").
+# job and any worker with a free slot claims it (docs/service.md, "Several instances on one
+# PostgreSQL database").
 #
 #   export CRASHFIT_TOKEN="$(openssl rand -hex 16)" POSTGRES_PASSWORD="$(openssl rand -hex 16)"
 #   docker compose -f deploy/compose.yaml up --build

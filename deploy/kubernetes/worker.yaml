@@ -1,7 +1,7 @@
 # Compute workers (`crashfit worker`): each claims jobs from the store, renews their leases and
 # writes results back. One job slot per pod with one core, so the autoscaler's CPU signal is the
-# load of the running jobs. A pod killed mid-job loses its lease; the job is re-queued and rerun
-# by another pod (docs/service.md, "Several instances").
+# load of the running jobs. A pod lost mid-job (node failure, OOM kill) loses its lease; the job is
+# re-queued and rerun by another pod (docs/service.md, "Several instances on one PostgreSQL database").
 apiVersion: apps/v1
 kind: Deployment
 metadata:

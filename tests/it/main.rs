@@ -6,6 +6,7 @@ mod cli;
 mod cluster;
 mod collision;
 mod common;
+mod deploy;
 mod evidence;
 mod fit;
 mod fuzz;
