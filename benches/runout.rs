@@ -6,8 +6,10 @@
 //! The `obstacle` group runs the straight skid into a wall (RK4 and adaptive), against the same
 //! skid with no obstacle, and the flagship with a barrier across the E250's run-out.
 //!
+//! The `secondary` group runs the flagship cases with secondary impacts on and off.
+//!
 //! `cargo bench --bench runout` (`-- posterior` for the posterior alone, `-- obstacle` for the
-//! obstacle cases)
+//! obstacle cases, `-- secondary` for the joint run-out's cost)
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 
@@ -130,5 +132,33 @@ fn obstacles(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, runouts, full_case, posterior, obstacles);
+/// The flagship case's simulation (collision + both run-outs to rest) with secondary impacts on
+/// (the joint run-out, physics.md §14) and off (independent run-outs), for each integrator, and
+/// the trial alone as a fit evaluation runs it (no wheel paths, no result assembly).
+fn secondary(c: &mut Criterion) {
+    let mut group = c.benchmark_group("secondary");
+    for name in ["flagship.json", "flagship_no_steering.json"] {
+        for (label, integrator) in INTEGRATORS {
+            for on in [true, false] {
+                let mut case = load(name);
+                case.settings.integrator = integrator;
+                case.settings.secondary_impacts = on;
+                let mut buffers = crashfit::pipeline::TrialBuffers::default();
+                let trial = crashfit::pipeline::simulate_trial(&case, &case.settings, &mut buffers).expect("run");
+                let steps: u64 = trial.runouts.iter().map(|r| r.steps).sum();
+                let which = if on { "on" } else { "off" };
+                eprintln!(
+                    "{name} {label} secondary {which}: {steps} steps, {} secondary impacts",
+                    buffers.vehicle_impacts.len()
+                );
+                group.bench_function(format!("{}/{label}/{which}", name.trim_end_matches(".json")), |b| {
+                    b.iter(|| crashfit::pipeline::simulate_trial(&case, &case.settings, &mut buffers).expect("run"))
+                });
+            }
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, runouts, full_case, posterior, obstacles, secondary);
 criterion_main!(benches);

@@ -9,11 +9,12 @@ use serde::Serialize;
 use crate::collision::{BrachRatio, CollisionError, CollisionModel, Contact, Outcome, Regime};
 pub use crate::document::case::{
     AfterImpactSpec, AtImpactSpec, BrakeFactorsSpec, CaseSpec, CollisionModelName, CollisionSpec, ImpulseRatioSpec,
-    IntegratorName, MotionSpec, ObstacleSpec, RoadSpec, SimulationSpec, CASE_FORMAT, DEFAULT_ADAPTIVE_TOLERANCE_M,
+    IntegratorName, MotionSpec, ObstacleSpec, RoadSpec, SecondarySpec, SimulationSpec, CASE_FORMAT, DEFAULT_ADAPTIVE_TOLERANCE_M,
 };
 use crate::document::EvidenceSpec;
 use crate::evidence::Evidence;
 use crate::geom::{unit, Vec2};
+use crate::motion::joint::MAX_VEHICLE_IMPACTS;
 use crate::motion::obstacle::{Outline, CONTACT_SLOP_M, MAX_OBSTACLE_IMPACTS};
 use crate::motion::{
     BrakeFactors, Controls, InitialState, Obstacle, ObstacleShape, RunoutError, RunoutResult, RunoutSettings,
@@ -177,6 +178,9 @@ pub struct CollisionSetup {
     pub contact: Contact,
     /// Model and parameters.
     pub model: CollisionModel,
+    /// The model of secondary vehicle–vehicle impacts during the run-out (physics.md §14): the
+    /// same kind with `collision.secondary`'s parameters.
+    pub secondary: CollisionModel,
 }
 
 /// A validated case, ready to simulate.
@@ -377,10 +381,13 @@ fn collision_setup(c: &CollisionSpec, motions: &[VehicleMotion]) -> CollisionSet
             ratio: BrachRatio::FractionOfCritical(fraction_of_critical),
         },
     };
-    CollisionSetup { contact: Contact { point_m: Vec2::new(c.point_m[0], c.point_m[1]), normal }, model }
+    let secondary =
+        crate::motion::joint::secondary_model(&model, c.secondary.restitution, c.secondary.impulse_ratio);
+    CollisionSetup { contact: Contact { point_m: Vec2::new(c.point_m[0], c.point_m[1]), normal }, model, secondary }
 }
 
 fn validate_collision(spec: &CaseSpec, c: &CollisionSpec, problems: &mut Problems) {
+    validate_secondary(c, problems);
     if spec.vehicles.len() != 2 {
         problems.push("/collision", "a collision needs exactly two vehicles");
     }
@@ -435,6 +442,19 @@ fn validate_collision(spec: &CaseSpec, c: &CollisionSpec, problems: &mut Problem
             "",
         ),
     }
+}
+
+/// Valid `collision.secondary.impulse_ratio` of the Brach model: a fraction of the critical ratio.
+pub const SECONDARY_IMPULSE_RATIO_BRACH: Bounds = FRACTION_OF_CRITICAL;
+
+/// The checks of `collision.secondary`.
+fn validate_secondary(c: &CollisionSpec, problems: &mut Problems) {
+    problems.within("/collision/secondary/restitution", c.secondary.restitution, RESTITUTION, "");
+    let bounds = match c.model {
+        CollisionModelName::KudlichSlibar => IMPULSE_RATIO_KUDLICH_SLIBAR,
+        CollisionModelName::Brach => SECONDARY_IMPULSE_RATIO_BRACH,
+    };
+    problems.within("/collision/secondary/impulse_ratio", c.secondary.impulse_ratio, bounds, "");
 }
 
 /// The evidence of a case whose vehicles and motions are valid; problems under `/evidence`.
@@ -646,6 +666,8 @@ pub struct CaseResult {
 pub enum ImpactKind {
     /// The collision of the two vehicles (the `collision` block).
     Primary,
+    /// A later contact of the two vehicles during the run-out (a secondary impact).
+    Vehicle,
     /// A vehicle against a fixed obstacle.
     Obstacle,
 }
@@ -656,9 +678,10 @@ pub enum ImpactKind {
 pub struct ImpactOut {
     /// Time after the primary impact, s (0 for the primary impact itself).
     pub t_s: f64,
-    /// `primary` or `obstacle`.
+    /// `primary`, `vehicle` or `obstacle`.
     pub kind: ImpactKind,
-    /// Ids of the vehicles involved: both for the primary impact, one against an obstacle.
+    /// Ids of the vehicles involved: both for a vehicle–vehicle impact (`primary`, `vehicle`),
+    /// one against an obstacle.
     pub vehicles: Vec<String>,
     /// Id of the obstacle (`obstacle` impacts).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -686,8 +709,9 @@ fn normal_deg(n: Vec2) -> f64 {
     n.y.atan2(n.x).to_degrees()
 }
 
-/// The `impacts` list of a simulated case: the primary impact, then every obstacle impact of
-/// every vehicle in time order (ties in vehicle order).
+/// The `impacts` list of a simulated case: the primary impact, then every secondary
+/// vehicle–vehicle impact and every obstacle impact of every vehicle in time order (ties:
+/// vehicle–vehicle first, then in vehicle order).
 fn impacts_out(case: &Case, collision: Option<&CollisionOut>, buffers: &TrialBuffers) -> Vec<ImpactOut> {
     let mut out = Vec::new();
     if let (Some(setup), Some(c)) = (&case.collision, collision) {
@@ -713,6 +737,45 @@ fn impacts_out(case: &Case, collision: Option<&CollisionOut>, buffers: &TrialBuf
         .flat_map(|(k, r)| r.impacts.iter().map(move |i| (k, i)))
         .collect();
     obstacle_impacts.sort_by(|a, b| a.1.t_s.total_cmp(&b.1.t_s).then(a.0.cmp(&b.0)));
+    let ids: Vec<String> = case.spec.vehicles.iter().map(|v| v.id.clone()).collect();
+    for i in &buffers.vehicle_impacts {
+        let mut warnings: Vec<String> = i.warnings.iter().map(|w| w.as_str().to_string()).collect();
+        let plane_angle = i.approach_speed_mps.abs().atan2(i.tangential_speed_mps.abs()).to_degrees();
+        if plane_angle < GRAZING_ANGLE_DEG {
+            warnings.push(format!(
+                "grazing_normal: the relative velocity is within {plane_angle:.1}° of the contact plane"
+            ));
+        }
+        let ke: f64 = i
+            .before
+            .iter()
+            .zip(&case.motions)
+            .map(|(b, m)| {
+                0.5 * m.model.mass_kg * b.velocity_mps.norm_squared()
+                    + 0.5 * m.model.yaw_inertia_kgm2 * b.yaw_rate_rps.powi(2)
+            })
+            .sum();
+        if i.energy_loss_j > ENERGY_LOSS_LARGE_SHARE * ke {
+            warnings.push(format!(
+                "energy_loss_large: {:.0} J is over {:.0} % of the {ke:.0} J kinetic energy before the impact",
+                i.energy_loss_j,
+                100.0 * ENERGY_LOSS_LARGE_SHARE
+            ));
+        }
+        out.push(ImpactOut {
+            t_s: i.t_s,
+            kind: ImpactKind::Vehicle,
+            vehicles: ids.iter().take(2).cloned().collect(),
+            obstacle: None,
+            point_m: [i.point_m.x, i.point_m.y],
+            normal_deg: normal_deg(i.normal),
+            impulse_ns: [i.impulse_ns.x, i.impulse_ns.y],
+            approach_velocity_mps: [i.approach_speed_mps, i.tangential_speed_mps],
+            energy_loss_j: i.energy_loss_j,
+            delta_v_mps: i.delta_v_mps.to_vec(),
+            warnings,
+        });
+    }
     for (k, i) in obstacle_impacts {
         let mut warnings: Vec<String> = i.warnings.iter().map(|w| w.as_str().to_string()).collect();
         let plane_angle = i.approach_speed_mps.abs().atan2(i.tangential_speed_mps.abs()).to_degrees();
@@ -955,7 +1018,15 @@ pub fn simulate_case(case: &Case) -> Result<CaseResult, CaseError> {
             ));
         }
     }
-    let impacts = impacts_out(case, collision.as_ref(), &buffers);
+    if trial.joint.is_some_and(|j| j.cap_reached) {
+        warnings.push(format!(
+            "vehicle_impact_cap: the vehicles reached {MAX_VEHICLE_IMPACTS} secondary impacts; later contacts \
+             were resolved as plastic resting contacts"
+        ));
+    }
+    let mut impacts = impacts_out(case, collision.as_ref(), &buffers);
+    // Time order; the primary impact (t = 0) stays first.
+    impacts.sort_by(|a, b| a.t_s.total_cmp(&b.t_s).then((a.kind != ImpactKind::Primary).cmp(&(b.kind != ImpactKind::Primary))));
     let vehicles = case
         .spec
         .vehicles

@@ -13,7 +13,10 @@ use crate::case::{Case, CollisionSetup, VehicleMotion};
 use crate::collision::{collide, Body, CollisionError, Outcome};
 use crate::evidence::{EvidenceScratch, SimulatedVehicle};
 use crate::geom::{world_to_body, Vec2};
-use crate::motion::{simulate_runout_with, InitialState, RunoutBuffers, RunoutError, RunoutSettings, RunoutSummary};
+use crate::motion::{
+    simulate_joint_runout, simulate_runout_with, InitialState, JointReport, JointVehicle, RunoutBuffers, RunoutError,
+    RunoutSettings, RunoutSummary, VehicleImpact,
+};
 
 /// Reusable output storage of a trial: one run-out buffer per vehicle. Keep one per thread so
 /// that repeated trials do not allocate once the buffers have grown.
@@ -21,6 +24,8 @@ use crate::motion::{simulate_runout_with, InitialState, RunoutBuffers, RunoutErr
 pub struct TrialBuffers {
     /// Trajectory and wheel paths of each vehicle, in the case's vehicle order.
     pub runouts: Vec<RunoutBuffers>,
+    /// The secondary impacts between the two vehicles, in time order (physics.md §14).
+    pub vehicle_impacts: Vec<VehicleImpact>,
 }
 
 /// Working storage for simulating a trial and scoring its evidence, reused across evaluations so
@@ -58,6 +63,9 @@ pub struct Trial {
     /// The run-outs, in vehicle order. Fewer than the vehicles only when the observer of
     /// [`simulate_trial_observed`] stopped the trial early.
     pub runouts: Vec<RunoutSummary>,
+    /// The joint run-out's report, when the two vehicles were run out together (secondary
+    /// impacts on); the impacts themselves are in [`TrialBuffers::vehicle_impacts`].
+    pub joint: Option<JointReport>,
 }
 
 /// Why a trial could not be simulated.
@@ -83,7 +91,8 @@ pub fn simulate_trial(case: &Case, settings: &RunoutSettings, buffers: &mut Tria
 
 /// As [`simulate_trial`], calling `observe` after each vehicle but the last has been run out with
 /// the trial so far; `ControlFlow::Break` ends the trial there (a search that already knows the
-/// trial loses skips the remaining run-outs).
+/// trial loses skips the remaining run-outs). A collision with secondary impacts on runs its two
+/// vehicles out together (physics.md §14), so `observe` is not called for it.
 pub fn simulate_trial_observed(
     case: &Case,
     settings: &RunoutSettings,
@@ -96,11 +105,33 @@ pub fn simulate_trial_observed(
         collision: None,
         starts: case.motions.iter().map(|m| m.state).collect(),
         runouts: Vec::with_capacity(n),
+        joint: None,
     };
+    buffers.vehicle_impacts.clear();
     if let Some(setup) = &case.collision {
         let (outcome, post) = apply_collision(case, setup).map_err(TrialError::Collision)?;
         trial.starts.copy_from_slice(&post);
         trial.collision = Some(outcome);
+        if settings.secondary_impacts && n == 2 {
+            let vehicles = std::array::from_fn(|k| JointVehicle {
+                model: &case.motions[k].model,
+                initial: post[k],
+                controls: &case.motions[k].controls,
+            });
+            let (summaries, report) = simulate_joint_runout(
+                vehicles,
+                case.friction,
+                settings,
+                &case.obstacles,
+                &setup.secondary,
+                &mut buffers.runouts,
+                &mut buffers.vehicle_impacts,
+            )
+            .map_err(|(vehicle, source)| TrialError::Runout { vehicle, source })?;
+            trial.runouts.extend(summaries);
+            trial.joint = Some(report);
+            return Ok(trial);
+        }
     }
     for (k, m) in case.motions.iter().enumerate() {
         let summary = simulate_runout_with(

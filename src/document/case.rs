@@ -150,6 +150,33 @@ pub struct CollisionSpec {
     pub restitution: f64,
     /// Impulse ratio (see [`ImpulseRatioSpec`]).
     pub impulse_ratio: ImpulseRatioSpec,
+    /// The impulse parameters of later contacts between the two vehicles during the run-out
+    /// (secondary impacts, physics.md §14). Default restitution 0.1, impulse ratio 0.5.
+    #[serde(default)]
+    pub secondary: SecondarySpec,
+}
+
+/// The impulse parameters of secondary vehicle–vehicle impacts (`collision.secondary`); the
+/// model is the collision's.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(deny_unknown_fields, default)]
+pub struct SecondarySpec {
+    /// Restitution e of a secondary impact. Default 0.1; valid [0, 1].
+    pub restitution: f64,
+    /// Impulse ratio of a secondary impact: the Kudlich–Slibar friction bound µ on |J_t|/J_n
+    /// (valid [0, 5]), or for `brach` the fraction of the critical ratio µ0 (valid [0, 1]; the
+    /// contact frame of a later contact has no prescribed sign). Default 0.5.
+    pub impulse_ratio: f64,
+}
+
+impl Default for SecondarySpec {
+    fn default() -> Self {
+        Self {
+            restitution: crate::motion::joint::DEFAULT_SECONDARY_RESTITUTION,
+            impulse_ratio: crate::motion::joint::DEFAULT_SECONDARY_IMPULSE_RATIO,
+        }
+    }
 }
 
 /// A fixed obstacle (`obstacles[]`): a segment (wall, barrier, kerb line) given by `from_m` and
@@ -214,6 +241,9 @@ pub struct SimulationSpec {
     /// Local error bound per adaptive step on the CG position, m (`adaptive` only). Default 1e-5;
     /// valid [1e-7, 1e-2].
     pub tolerance_m: f64,
+    /// Secondary impacts: the two vehicles of a collision are run out together and cannot pass
+    /// through each other (physics.md §14). Default true; false runs them out independently.
+    pub secondary_impacts: bool,
 }
 
 /// Default [`SimulationSpec::tolerance_m`], m: agrees with RK4 at a quarter of its 1 ms step to
@@ -231,6 +261,7 @@ impl Default for SimulationSpec {
             trajectory_interval_s: d.trajectory_interval_s,
             integrator: IntegratorName::Rk4,
             tolerance_m: DEFAULT_ADAPTIVE_TOLERANCE_M,
+            secondary_impacts: d.secondary_impacts,
         }
     }
 }
@@ -249,6 +280,7 @@ impl SimulationSpec {
                 IntegratorName::Adaptive => crate::motion::Integrator::Adaptive { tolerance_m: self.tolerance_m },
             },
             record_wheel_paths: true,
+            secondary_impacts: self.secondary_impacts,
         }
     }
 }

@@ -80,11 +80,16 @@ pub enum ParamKind {
     ObstacleRestitution,
     /// Kudlich–Slibar impulse ratio µ of an obstacle (the entry names its `obstacle`).
     ObstacleImpulseRatio,
+    /// Restitution e of the secondary vehicle–vehicle impacts (`collision.secondary`).
+    SecondaryRestitution,
+    /// Impulse ratio of the secondary impacts: the Kudlich–Slibar bound µ, or Brach's fraction of
+    /// critical (`collision.secondary`).
+    SecondaryImpulseRatio,
 }
 
 impl ParamKind {
     /// Every kind, in declaration order.
-    pub const ALL: [ParamKind; 13] = [
+    pub const ALL: [ParamKind; 15] = [
         ParamKind::SpeedMps,
         ParamKind::CourseDeg,
         ParamKind::YawRateDps,
@@ -98,6 +103,8 @@ impl ParamKind {
         ParamKind::Friction,
         ParamKind::ObstacleRestitution,
         ParamKind::ObstacleImpulseRatio,
+        ParamKind::SecondaryRestitution,
+        ParamKind::SecondaryImpulseRatio,
     ];
 
     /// The kind with this JSON name.
@@ -132,7 +139,12 @@ impl ParamKind {
     pub fn needs_collision(self) -> bool {
         matches!(
             self,
-            ParamKind::Restitution | ParamKind::ImpulseRatio | ParamKind::CollisionPointOffsetM | ParamKind::NormalDeg
+            ParamKind::Restitution
+                | ParamKind::ImpulseRatio
+                | ParamKind::CollisionPointOffsetM
+                | ParamKind::NormalDeg
+                | ParamKind::SecondaryRestitution
+                | ParamKind::SecondaryImpulseRatio
         )
     }
 
@@ -151,6 +163,8 @@ impl ParamKind {
             ParamKind::Friction => (0.01, 2.0),
             ParamKind::ObstacleRestitution => (0.0, 1.0),
             ParamKind::ObstacleImpulseRatio => (0.0, 5.0),
+            ParamKind::SecondaryRestitution => (0.0, 1.0),
+            ParamKind::SecondaryImpulseRatio => (0.0, 5.0),
         }
     }
 }

@@ -221,6 +221,18 @@ impl ParameterSpace {
                 ParamKind::Friction => case.friction = v,
                 ParamKind::ObstacleRestitution => case.obstacles[p.obstacle.expect("resolved")].restitution = v,
                 ParamKind::ObstacleImpulseRatio => case.obstacles[p.obstacle.expect("resolved")].impulse_ratio = v,
+                ParamKind::SecondaryRestitution | ParamKind::SecondaryImpulseRatio => {
+                    let c = case.collision.as_mut().expect("validated: collision present");
+                    c.secondary = with_model_value(
+                        c.secondary,
+                        if p.kind == ParamKind::SecondaryRestitution {
+                            ParamKind::Restitution
+                        } else {
+                            ParamKind::ImpulseRatio
+                        },
+                        v,
+                    );
+                }
             }
         }
         for (m, (speed, course)) in case.motions.iter_mut().zip(speed_course) {
@@ -257,6 +269,12 @@ impl ParameterSpace {
                 (ParamKind::ObstacleRestitution, _) => out.obstacles[p.obstacle.expect("resolved")].restitution = v,
                 (ParamKind::ObstacleImpulseRatio, _) => out.obstacles[p.obstacle.expect("resolved")].impulse_ratio = v,
                 (ParamKind::Restitution, _) => out.collision.as_mut().expect("validated").restitution = v,
+                (ParamKind::SecondaryRestitution, _) => {
+                    out.collision.as_mut().expect("validated").secondary.restitution = v
+                }
+                (ParamKind::SecondaryImpulseRatio, _) => {
+                    out.collision.as_mut().expect("validated").secondary.impulse_ratio = v
+                }
                 (ParamKind::ImpulseRatio, _) => {
                     let c = out.collision.as_mut().expect("validated");
                     c.impulse_ratio = match c.impulse_ratio {

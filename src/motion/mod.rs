@@ -5,6 +5,7 @@
 //! buffers into the per-vehicle block of `crashfit.result/1`.
 
 pub mod controls;
+pub mod joint;
 pub mod marks;
 pub mod model;
 pub mod obstacle;
@@ -13,11 +14,12 @@ pub mod runout;
 pub mod summary;
 
 pub use controls::{BrakeFactors, Controls, SteeringProgramme};
+pub use joint::{simulate_joint_runout, JointReport, JointVehicle, VehicleImpact};
 pub use model::VehicleModel;
 pub use obstacle::{Obstacle, ObstacleImpact, ObstacleShape, Outline};
 pub use output::RunoutResult;
 pub use runout::{
-    simulate_runout, simulate_runout_with, InitialState, Integrator, RunoutBuffers, RunoutError, RunoutSettings,
-    TrajectorySample, WheelPathPoint,
+    simulate_runout, simulate_runout_with, InitialState, Integrator, ProposedStep, RunoutBuffers, RunoutError,
+    RunoutSettings, RunoutStepper, TrajectorySample, WheelPathPoint,
 };
 pub use summary::{EnergyBalance, RunoutState, RunoutSummary};

@@ -42,6 +42,10 @@ pub struct RunoutSettings {
     /// Default true; searches and studies whose evidence has no tyre marks turn it off, as the
     /// paths are then never read (the paths stay empty).
     pub record_wheel_paths: bool,
+    /// Run the two vehicles of a collision out together, with secondary impacts between them
+    /// (physics.md §14). Default true; false runs them out independently. A run-out of one
+    /// vehicle ignores it.
+    pub secondary_impacts: bool,
 }
 
 /// The run-out's time integration.
@@ -84,6 +88,7 @@ impl Default for RunoutSettings {
             trajectory_interval_s: 0.01,
             integrator: Integrator::Rk4,
             record_wheel_paths: true,
+            secondary_impacts: true,
         }
     }
 }
@@ -167,6 +172,12 @@ pub enum RunoutError {
         /// Simulated time of the failure, s.
         time_s: f64,
     },
+    /// A secondary impulse between the two vehicles failed a §2.5 invariant or was degenerate.
+    #[error("the secondary impact between the vehicles at t = {time_s} s could not be resolved")]
+    VehicleImpact {
+        /// Simulated time of the failure, s.
+        time_s: f64,
+    },
     /// An impulse against an obstacle failed a §2.5 invariant or was degenerate.
     #[error("the impact against obstacle {obstacle} at t = {time_s} s could not be resolved")]
     ObstacleImpact {
@@ -206,198 +217,456 @@ pub fn simulate_runout_with(
     obstacles: &[Obstacle],
     buffers: &mut RunoutBuffers,
 ) -> Result<RunoutSummary, RunoutError> {
-    buffers.reset(settings);
-    let mut inputs = StageInputs {
-        vehicle,
-        friction,
-        brake_factors: controls.brake_factors.with_floor(settings.min_brake_factor).0,
-        load_transfer: settings.load_transfer,
-        rolling_hints: [f64::NAN; 4],
-        load_tolerance_mps2: match settings.integrator {
-            Integrator::Rk4 => LOAD_CONVERGENCE_MPS2,
-            Integrator::Adaptive { .. } => ADAPTIVE_LOAD_TOLERANCE_MPS2,
-        },
-        exact_loads: matches!(settings.integrator, Integrator::Adaptive { .. }),
-    };
-    let steering = RoadWheel { vehicle, controls };
-    let mut y = state_vector(initial);
-    let start = RunoutState::from_state(&y);
-    if !y.iter().all(|v| v.is_finite()) {
-        return Err(RunoutError::InvalidNumeric { time_s: 0.0 });
+    let mut stepper = RunoutStepper::new(vehicle, friction, initial, controls, settings, obstacles, buffers)?;
+    while stepper.advance(f64::INFINITY, buffers)? {}
+    Ok(stepper.finish(buffers))
+}
+
+/// One vehicle's run-out taken one accepted step at a time (physics.md §7, §14): the state, the
+/// step clock, the integrator's step control, the trajectory sampler, the wheel-path recorder,
+/// the rest rule and the obstacle contacts. [`simulate_runout_with`] is a loop over
+/// [`RunoutStepper::advance`]; the joint run-out of two vehicles ([`crate::motion::joint`])
+/// drives two of them on one clock with [`RunoutStepper::propose`], [`RunoutStepper::retake`]
+/// and [`RunoutStepper::commit`].
+pub struct RunoutStepper<'a> {
+    vehicle: &'a VehicleModel,
+    settings: &'a RunoutSettings,
+    inputs: StageInputs<'a>,
+    steering: RoadWheel<'a>,
+    y: State,
+    start: RunoutState,
+    clock: StepClock<'a>,
+    adaptive: Option<AdaptiveStepper>,
+    recorder: PathRecorder,
+    sampler: TrajectorySampler,
+    rest: RestDetector,
+    accelerations: AccelerationHistory,
+    report: StageReport,
+    t: f64,
+    steps: u64,
+    rest_reached: bool,
+    ended: bool,
+    peak_yaw: f64,
+    wheel_lift: bool,
+    contacts: Contacts<'a>,
+    /// The current step's first stage and extrapolation, once [`Self::begin`] ran at this state.
+    begun: Option<StepStart>,
+}
+
+/// What the start of a step fixed: its first stage and the accelerations' extrapolation.
+struct StepStart {
+    k1: State,
+    extrapolation: Extrapolation,
+}
+
+/// A step proposed by [`RunoutStepper::propose`] (or retaken shorter by
+/// [`RunoutStepper::retake`]), not yet taken: [`RunoutStepper::commit`] takes it.
+#[derive(Clone, Copy)]
+pub struct ProposedStep {
+    y: State,
+    t_next: f64,
+    trial: Option<TrialStep>,
+    report: StageReport,
+    near: bool,
+}
+
+impl ProposedStep {
+    /// Time at the step's end, s.
+    pub fn end_time_s(&self) -> f64 {
+        self.t_next
     }
 
-    let dt = settings.time_step_s;
-    let t_max = settings.max_time_s;
-    let mut clock = StepClock { breakpoints: controls.steering.points(), next: 0, dt, t_max };
-    let mut adaptive = match settings.integrator {
-        Integrator::Adaptive { tolerance_m } => Some(AdaptiveStepper::new(tolerance_m, vehicle, dt)),
-        Integrator::Rk4 => None,
-    };
-    let mut recorder = PathRecorder::default();
-    let mut sampler =
-        TrajectorySampler { next_t_s: 0.0, interval_s: settings.trajectory_interval_s, slack_s: 1e-9 * dt };
-    let mut rest = RestDetector { radius_m: vehicle.max_wheel_radius_m, count: 0 };
-    let mut accelerations = AccelerationHistory::default();
-    let mut report = StageReport::default();
-    let mut t = 0.0f64;
-    let mut steps = 0u64;
-    let mut rest_reached = false;
-    let mut peak_yaw = y[idx::OMEGA].abs();
-    let mut wheel_lift = false;
-    let mut contacts =
-        Contacts { obstacles, resting: 0, resting_steps: 0, touching: 0, cap_reached: false, energy_loss_j: 0.0 };
+    /// CG position and heading at the step's end.
+    pub fn pose(&self) -> (Vec2, f64) {
+        (Vec2::new(self.y[idx::X], self.y[idx::Y]), self.y[idx::PSI])
+    }
+}
 
-    loop {
-        let delta0 = steering.angle_at(t);
-        let first_stage = adaptive.as_mut().and_then(|a| a.first_stage.take());
+impl<'a> RunoutStepper<'a> {
+    /// A run-out from `initial`; `buffers` are cleared for its record.
+    pub fn new(
+        vehicle: &'a VehicleModel,
+        friction: f64,
+        initial: &InitialState,
+        controls: &'a Controls,
+        settings: &'a RunoutSettings,
+        obstacles: &'a [Obstacle],
+        buffers: &mut RunoutBuffers,
+    ) -> Result<Self, RunoutError> {
+        buffers.reset(settings);
+        let inputs = StageInputs {
+            vehicle,
+            friction,
+            brake_factors: controls.brake_factors.with_floor(settings.min_brake_factor).0,
+            load_transfer: settings.load_transfer,
+            rolling_hints: [f64::NAN; 4],
+            load_tolerance_mps2: match settings.integrator {
+                Integrator::Rk4 => LOAD_CONVERGENCE_MPS2,
+                Integrator::Adaptive { .. } => ADAPTIVE_LOAD_TOLERANCE_MPS2,
+            },
+            exact_loads: matches!(settings.integrator, Integrator::Adaptive { .. }),
+        };
+        let y = state_vector(initial);
+        let start = RunoutState::from_state(&y);
+        if !y.iter().all(|v| v.is_finite()) {
+            return Err(RunoutError::InvalidNumeric { time_s: 0.0 });
+        }
+        let dt = settings.time_step_s;
+        Ok(Self {
+            vehicle,
+            settings,
+            inputs,
+            steering: RoadWheel { vehicle, controls },
+            y,
+            start,
+            clock: StepClock { breakpoints: controls.steering.points(), next: 0, dt, t_max: settings.max_time_s },
+            adaptive: match settings.integrator {
+                Integrator::Adaptive { tolerance_m } => Some(AdaptiveStepper::new(tolerance_m, vehicle, dt)),
+                Integrator::Rk4 => None,
+            },
+            recorder: PathRecorder::default(),
+            sampler: TrajectorySampler {
+                next_t_s: 0.0,
+                interval_s: settings.trajectory_interval_s,
+                slack_s: 1e-9 * dt,
+            },
+            rest: RestDetector { radius_m: vehicle.max_wheel_radius_m, count: 0 },
+            accelerations: AccelerationHistory::default(),
+            report: StageReport::default(),
+            t: 0.0,
+            steps: 0,
+            rest_reached: false,
+            ended: false,
+            peak_yaw: y[idx::OMEGA].abs(),
+            wheel_lift: false,
+            contacts: Contacts {
+                obstacles,
+                resting: 0,
+                resting_steps: 0,
+                touching: 0,
+                cap_reached: false,
+                energy_loss_j: 0.0,
+            },
+            begun: None,
+        })
+    }
+
+    /// Take one accepted step ending no later than `t_cap` (also shortened to land on obstacle
+    /// contacts, steering breakpoints and t_max). Returns whether the run-out goes on: false once
+    /// the vehicle is at rest or t_max is reached.
+    pub fn advance(&mut self, t_cap: f64, buffers: &mut RunoutBuffers) -> Result<bool, RunoutError> {
+        if !self.begin(buffers) {
+            return Ok(false);
+        }
+        let step = self.propose(t_cap);
+        self.commit(step, buffers)?;
+        Ok(!self.rest_reached)
+    }
+
+    /// Start a step at the current state (first stage, the samples due here); false when the
+    /// run-out has ended (at rest, or t_max reached). Idempotent until the step is committed.
+    pub fn begin(&mut self, buffers: &mut RunoutBuffers) -> bool {
+        if self.ended || self.rest_reached {
+            return false;
+        }
+        if self.begun.is_some() {
+            return true;
+        }
+        let (t, y) = (self.t, self.y);
+        let delta0 = self.steering.angle_at(t);
+        let first_stage = self.adaptive.as_mut().and_then(|a| a.first_stage.take());
         let (k1, a_start) = match first_stage {
             Some(k) => k,
-            None => {
-                derivative(&inputs, &y, Steer::new(delta0), accelerations.guess, LOAD_ITERATIONS, Some(&mut report))
-            }
+            None => derivative(
+                &self.inputs,
+                &y,
+                Steer::new(delta0),
+                self.accelerations.guess,
+                LOAD_ITERATIONS,
+                Some(&mut self.report),
+            ),
         };
-        let extrapolation = accelerations.extrapolate_from(a_start);
+        let extrapolation = self.accelerations.extrapolate_from(a_start);
         // Warm-start the rolling-speed solves of this step's later stages and of the next step's
         // first stage from the solution at this accepted state (physics.md §5.2).
-        inputs.rolling_hints = report.rolling_ratio;
-        wheel_lift |= report.wheel_lift;
-        if settings.record_wheel_paths {
-            recorder.record(vehicle, &y, t, &report, buffers);
+        self.inputs.rolling_hints = self.report.rolling_ratio;
+        self.wheel_lift |= self.report.wheel_lift;
+        if self.settings.record_wheel_paths {
+            self.recorder.record(self.vehicle, &y, t, &self.report, buffers);
         }
-        if sampler.due(t) {
+        if self.sampler.due(t) {
             buffers.trajectory.push(sample(&y, t, delta0));
-            sampler.advance();
+            self.sampler.advance();
         }
-        if t >= t_max - 1e-9 * dt {
-            break;
+        let dt = self.settings.time_step_s;
+        if t >= self.settings.max_time_s - 1e-9 * dt {
+            self.ended = true;
+            return false;
         }
+        self.clock.pass_breakpoints_up_to(t);
+        self.begun = Some(StepStart { k1, extrapolation });
+        true
+    }
 
-        clock.pass_breakpoints_up_to(t);
+    /// The step the integrator takes from the current state, ending no later than `t_cap`, not
+    /// yet taken. [`Self::begin`] must have returned true.
+    pub fn propose(&mut self, t_cap: f64) -> ProposedStep {
+        let start = self.begun.as_ref().expect("begin() before propose()");
+        let (vehicle, obstacles) = (self.vehicle, self.contacts.obstacles);
+        let (inputs, steering, clock, t, y) = (&self.inputs, &self.steering, &self.clock, self.t, &self.y);
+        let (k1, extrapolation) = (&start.k1, &start.extrapolation);
+        let dt = self.settings.time_step_s;
         // Near an obstacle, steps are short enough that no outline point travels more than
         // MAX_NEAR_TRAVEL_M, and each is landed on the contact it would step through.
-        let near_limit = contacts.step_limit(vehicle, &y, adaptive.as_ref().map_or(dt, |a| a.h_trial));
+        let near_limit = self.contacts.step_limit(vehicle, y, self.adaptive.as_ref().map_or(dt, |a| a.h_trial));
         let deepest = |y: &State| {
             deepest_m(&vehicle.outline, obstacles, Vec2::new(y[idx::X], y[idx::Y]), y[idx::PSI], CONTACT_SLOP_M)
         };
-        let (y_next, t_next) = match adaptive.as_mut() {
+        let mut report = self.report;
+        let (y_next, t_next, trial) = match self.adaptive.as_mut() {
             None => {
-                let t_end = clock.step_end(t, near_limit.map_or(dt, |h| h.min(dt)));
-                let first = rk4_step(&inputs, &y, &k1, t, t_end, &steering, &extrapolation);
+                let t_end = clock.step_end(t, near_limit.map_or(dt, |h| h.min(dt))).min(t_cap);
+                let first = rk4_step(inputs, y, k1, t, t_end, steering, extrapolation);
                 if near_limit.is_some() {
-                    let retake = |h: f64| rk4_step(&inputs, &y, &k1, t, t + h, &steering, &extrapolation);
+                    let retake = |h: f64| rk4_step(inputs, y, k1, t, t + h, steering, extrapolation);
                     let (y_end, h) = land(t_end - t, first, |s| s, retake, deepest);
-                    (y_end, if h == t_end - t { t_end } else { t + h })
+                    (y_end, if h == t_end - t { t_end } else { t + h }, None)
                 } else {
-                    (first, t_end)
+                    (first, t_end, None)
                 }
             }
             Some(stepper) => {
-                let start_report = report;
+                let start_report = self.report;
                 let (mut accepted, mut t_next) = stepper.step(
-                    &inputs,
-                    &y,
-                    &k1,
+                    inputs,
+                    y,
+                    k1,
                     t,
-                    &clock,
-                    &steering,
-                    &extrapolation,
+                    clock,
+                    steering,
+                    extrapolation,
                     near_limit.unwrap_or(f64::INFINITY),
+                    t_cap,
                     &mut report,
                 );
                 if near_limit.is_some() {
                     let scale = stepper.error_scale;
                     let retake = |h: f64| {
                         let mut scratch = start_report;
-                        bogacki_shampine_step(&inputs, &y, &k1, h, &steering, t, &extrapolation, &scale, &mut scratch)
+                        bogacki_shampine_step(inputs, y, k1, h, steering, t, extrapolation, &scale, &mut scratch)
                     };
                     let h0 = t_next - t;
                     let (_, h) = land(h0, accepted, |s| &s.y, retake, deepest);
                     if h != h0 {
                         // Take the landed step once more, filling the report the next step reads.
-                        accepted = bogacki_shampine_step(
-                            &inputs,
-                            &y,
-                            &k1,
-                            h,
-                            &steering,
-                            t,
-                            &extrapolation,
-                            &scale,
-                            &mut report,
-                        );
+                        accepted =
+                            bogacki_shampine_step(inputs, y, k1, h, steering, t, extrapolation, &scale, &mut report);
                         t_next = t + h;
                     }
                 }
-                let h = t_next - t;
-                let dense = Hermite { y0: &y, f0: &k1, y1: &accepted.y, f1: &accepted.f_end, t0: t, h };
-                while sampler.due_before(t_next) {
-                    let ts = sampler.next_t_s;
-                    buffers.trajectory.push(sample(&dense.at(ts), ts, steering.angle_at(ts)));
-                    sampler.advance();
-                }
-                // Wheel paths between the step ends: candidates every quarter spacing, so that a
-                // point is stored within a quarter spacing of where the fixed step would store it.
-                if settings.record_wheel_paths {
-                    let travel =
-                        (0..4).map(|k| accepted.y[idx::S_WHEEL + k] - y[idx::S_WHEEL + k]).fold(0.0f64, f64::max);
-                    let pieces = (4.0 * travel / WHEEL_PATH_SPACING_M).ceil().min(4000.0) as usize;
-                    for j in 1..pieces {
-                        let tj = t + h * j as f64 / pieces as f64;
-                        recorder.record(vehicle, &dense.at(tj), tj, &start_report, buffers);
-                    }
-                }
-                stepper.first_stage = Some((accepted.f_end, accepted.a_end));
-                (accepted.y, t_next)
+                (accepted.y, t_next, Some(accepted))
             }
         };
-        accelerations.accept_step(&extrapolation, t_next - t);
-        let t_prev = t;
-        y = y_next;
-        t = t_next;
-        steps += 1;
-        if !y.iter().all(|v| v.is_finite()) {
-            return Err(RunoutError::InvalidNumeric { time_s: t });
+        ProposedStep { y: y_next, t_next, trial, report, near: near_limit.is_some() }
+    }
+
+    /// The step `step` taken once more, ending at `t_end_s` (before its own end: landing on a
+    /// contact, or on the other vehicle's step end).
+    pub fn retake_to(&self, step: &ProposedStep, t_end_s: f64) -> ProposedStep {
+        let start = self.begun.as_ref().expect("begin() before retake_to()");
+        let (t, y) = (self.t, &self.y);
+        match self.adaptive.as_ref() {
+            None => {
+                let y_end = rk4_step(&self.inputs, y, &start.k1, t, t_end_s, &self.steering, &start.extrapolation);
+                ProposedStep { y: y_end, t_next: t_end_s, ..*step }
+            }
+            Some(stepper) => {
+                let mut report = self.report;
+                let accepted = bogacki_shampine_step(
+                    &self.inputs,
+                    y,
+                    &start.k1,
+                    t_end_s - t,
+                    &self.steering,
+                    t,
+                    &start.extrapolation,
+                    &stepper.error_scale,
+                    &mut report,
+                );
+                ProposedStep { y: accepted.y, t_next: t_end_s, trial: Some(accepted), report, near: step.near }
+            }
         }
-        if near_limit.is_some() && contacts.resolve(vehicle, &mut y, t, t - t_prev, &mut buffers.impacts)? {
+    }
+
+    /// Take `step`: the samples and wheel-path points inside it, the obstacle contacts at its
+    /// end, the rest rule.
+    pub fn commit(&mut self, step: ProposedStep, buffers: &mut RunoutBuffers) -> Result<(), RunoutError> {
+        let start = self.begun.take().expect("begin() before commit()");
+        let (t, t_next) = (self.t, step.t_next);
+        if let (Some(stepper), Some(accepted)) = (self.adaptive.as_mut(), step.trial.as_ref()) {
+            let start_report = self.report;
+            let h = t_next - t;
+            let dense = Hermite { y0: &self.y, f0: &start.k1, y1: &accepted.y, f1: &accepted.f_end, t0: t, h };
+            while self.sampler.due_before(t_next) {
+                let ts = self.sampler.next_t_s;
+                buffers.trajectory.push(sample(&dense.at(ts), ts, self.steering.angle_at(ts)));
+                self.sampler.advance();
+            }
+            // Wheel paths between the step ends: candidates every quarter spacing, so that a
+            // point is stored within a quarter spacing of where the fixed step would store it.
+            if self.settings.record_wheel_paths {
+                let travel =
+                    (0..4).map(|k| accepted.y[idx::S_WHEEL + k] - self.y[idx::S_WHEEL + k]).fold(0.0f64, f64::max);
+                let pieces = (4.0 * travel / WHEEL_PATH_SPACING_M).ceil().min(4000.0) as usize;
+                for j in 1..pieces {
+                    let tj = t + h * j as f64 / pieces as f64;
+                    self.recorder.record(self.vehicle, &dense.at(tj), tj, &start_report, buffers);
+                }
+            }
+            stepper.first_stage = Some((accepted.f_end, accepted.a_end));
+            self.report = step.report;
+        }
+        self.accelerations.accept_step(&start.extrapolation, t_next - t);
+        let t_prev = t;
+        self.y = step.y;
+        self.t = t_next;
+        self.steps += 1;
+        let y = &mut self.y;
+        if !y.iter().all(|v| v.is_finite()) {
+            return Err(RunoutError::InvalidNumeric { time_s: t_next });
+        }
+        if step.near && self.contacts.resolve(self.vehicle, y, t_next, t_next - t_prev, &mut buffers.impacts)? {
             // The impulse changed the state: the next step starts from a fresh first stage.
-            if let Some(stepper) = adaptive.as_mut() {
+            if let Some(stepper) = self.adaptive.as_mut() {
                 stepper.first_stage = None;
             }
         }
-        peak_yaw = peak_yaw.max(y[idx::OMEGA].abs());
-        if rest.at_rest_after(&y) {
+        self.peak_yaw = self.peak_yaw.max(y[idx::OMEGA].abs());
+        if self.rest.at_rest_after(y) {
             y[idx::VX] = 0.0;
             y[idx::VY] = 0.0;
             y[idx::OMEGA] = 0.0;
-            rest_reached = true;
-            break;
+            self.rest_reached = true;
+        }
+        Ok(())
+    }
+
+    /// Time of the current state, s.
+    pub fn time_s(&self) -> f64 {
+        self.t
+    }
+
+    /// The run-out is over for good: t_max was reached.
+    pub fn ended(&self) -> bool {
+        self.ended
+    }
+
+    /// The vehicle is at rest (it may still be struck and resume, [`Self::resume_at`]).
+    pub fn at_rest(&self) -> bool {
+        self.rest_reached
+    }
+
+    /// The vehicle moves on: neither at rest nor past t_max.
+    pub fn moving(&self) -> bool {
+        !self.ended && !self.rest_reached
+    }
+
+    /// The current rigid-body state: CG position, heading, CG velocity, yaw rate.
+    pub fn body_state(&self) -> InitialState {
+        let y = &self.y;
+        InitialState {
+            position_m: Vec2::new(y[idx::X], y[idx::Y]),
+            heading_rad: y[idx::PSI],
+            velocity_mps: Vec2::new(y[idx::VX], y[idx::VY]),
+            yaw_rate_rps: y[idx::OMEGA],
         }
     }
 
-    // Close the record with the final state.
-    let delta_end = steering.angle_at(t);
-    derivative(&inputs, &y, Steer::new(delta_end), accelerations.guess, LOAD_ITERATIONS, Some(&mut report));
-    if settings.record_wheel_paths {
-        recorder.finish(vehicle, &y, t, &report, buffers);
-    }
-    if buffers.trajectory.last().is_none_or(|s| s.t_s < t) {
-        buffers.trajectory.push(sample(&y, t, delta_end));
+    /// An upper bound on the speed of any outline point now, m/s: |v| + |ω|·(outline radius).
+    pub fn outline_speed_bound_mps(&self) -> f64 {
+        let y = &self.y;
+        y[idx::VX].hypot(y[idx::VY]) + y[idx::OMEGA].abs() * self.vehicle.outline.radius_m()
     }
 
-    Ok(RunoutSummary {
-        rest_reached,
-        end_time_s: t,
-        start,
-        end: RunoutState::from_state(&y),
-        peak_yaw_rate_rps: peak_yaw,
-        wheel_lift,
-        steps,
-        obstacle_impacts: buffers.impacts.len(),
-        resting_contacts: contacts.resting,
-        resting_contact_steps: contacts.resting_steps,
-        impact_cap_reached: contacts.cap_reached,
-        obstacle_energy_loss_j: contacts.energy_loss_j,
-    })
+    /// A vehicle at rest since an earlier time is set going again at `t_s` (it is struck there):
+    /// its trajectory is filled with the resting pose up to `t_s`, the rest rule restarts, and
+    /// the run-out goes on from `t_s`. Nothing happens to a vehicle not at rest or past t_max.
+    pub fn resume_at(&mut self, t_s: f64, buffers: &mut RunoutBuffers) {
+        if !self.rest_reached || self.ended {
+            return;
+        }
+        let delta = self.steering.angle_at(self.t);
+        while self.sampler.due_before(t_s) {
+            buffers.trajectory.push(sample(&self.y, self.sampler.next_t_s, delta));
+            self.sampler.advance();
+        }
+        self.t = self.t.max(t_s);
+        self.rest_reached = false;
+        self.rest.count = 0;
+        self.begun = None;
+        if let Some(stepper) = self.adaptive.as_mut() {
+            stepper.first_stage = None;
+        }
+    }
+
+    /// Set the velocity and yaw rate (an impulse between steps). The rest rule reads the new
+    /// state at the next step's end, so a plastic impulse that only removes an approach does not
+    /// keep a vehicle pressed against the other from coming to rest.
+    pub fn set_velocity(&mut self, velocity_mps: Vec2, yaw_rate_rps: f64) {
+        self.y[idx::VX] = velocity_mps.x;
+        self.y[idx::VY] = velocity_mps.y;
+        self.y[idx::OMEGA] = yaw_rate_rps;
+        self.peak_yaw = self.peak_yaw.max(yaw_rate_rps.abs());
+        self.invalidate();
+    }
+
+    /// Move the CG by `offset_m` (a position correction between steps; no velocity changes).
+    pub fn translate(&mut self, offset_m: Vec2) {
+        self.y[idx::X] += offset_m.x;
+        self.y[idx::Y] += offset_m.y;
+        self.invalidate();
+    }
+
+    fn invalidate(&mut self) {
+        debug_assert!(self.begun.is_none(), "state changed inside a step");
+        if let Some(stepper) = self.adaptive.as_mut() {
+            stepper.first_stage = None;
+        }
+    }
+
+    /// Close the record with the final state and summarise the run-out.
+    pub fn finish(mut self, buffers: &mut RunoutBuffers) -> RunoutSummary {
+        let (t, y) = (self.t, self.y);
+        let delta_end = self.steering.angle_at(t);
+        derivative(
+            &self.inputs,
+            &y,
+            Steer::new(delta_end),
+            self.accelerations.guess,
+            LOAD_ITERATIONS,
+            Some(&mut self.report),
+        );
+        if self.settings.record_wheel_paths {
+            self.recorder.finish(self.vehicle, &y, t, &self.report, buffers);
+        }
+        if buffers.trajectory.last().is_none_or(|s| s.t_s < t) {
+            buffers.trajectory.push(sample(&y, t, delta_end));
+        }
+        RunoutSummary {
+            rest_reached: self.rest_reached,
+            end_time_s: t,
+            start: self.start,
+            end: RunoutState::from_state(&y),
+            peak_yaw_rate_rps: self.peak_yaw,
+            wheel_lift: self.wheel_lift,
+            steps: self.steps,
+            obstacle_impacts: buffers.impacts.len(),
+            resting_contacts: self.contacts.resting,
+            resting_contact_steps: self.contacts.resting_steps,
+            impact_cap_reached: self.contacts.cap_reached,
+            obstacle_energy_loss_j: self.contacts.energy_loss_j,
+        }
+    }
 }
 
 /// The run-out's contacts with the fixed obstacles (physics.md §12).
@@ -736,9 +1005,9 @@ impl AdaptiveStepper {
         }
     }
 
-    /// Take one accepted step from (t, y): shrink the trial step until the error estimate passes
-    /// (or the step reaches [`ADAPTIVE_MIN_STEP_S`]), then size the next trial step. Returns the
-    /// accepted step and its end time.
+    /// Take one accepted step from (t, y), ending no later than `t_cap`: shrink the trial step
+    /// until the error estimate passes (or the step reaches [`ADAPTIVE_MIN_STEP_S`]), then size
+    /// the next trial step. Returns the accepted step and its end time.
     #[allow(clippy::too_many_arguments)]
     fn step(
         &mut self,
@@ -750,10 +1019,11 @@ impl AdaptiveStepper {
         steering: &RoadWheel<'_>,
         at: &Extrapolation,
         h_limit: f64,
+        t_cap: f64,
         report: &mut StageReport,
     ) -> (TrialStep, f64) {
         let (accepted, t_next) = loop {
-            let t_next = clock.step_end(t, self.h_trial.min(h_limit));
+            let t_next = clock.step_end(t, self.h_trial.min(h_limit)).min(t_cap);
             let h = t_next - t;
             let step = bogacki_shampine_step(inputs, y, k1, h, steering, t, at, &self.error_scale, report);
             if step.error <= 1.0 || self.h_trial <= ADAPTIVE_MIN_STEP_S || h < ADAPTIVE_MIN_STEP_S {

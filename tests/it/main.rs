@@ -13,6 +13,7 @@ mod pipeline;
 mod recovery;
 mod reliability;
 mod runout;
+mod secondary;
 mod service;
 mod service_studies;
 mod service_uncertainty;

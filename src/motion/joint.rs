@@ -1,0 +1,452 @@
+//! The joint run-out of the two vehicles of a collision (physics.md §14): both advanced on one
+//! clock, with contact between their outlines and a secondary impulse at each new contact.
+//!
+//! Each vehicle is a [`RunoutStepper`]. While the outlines are far apart, a safe horizon (a lower
+//! bound of their gap over an upper bound of their closing speed) lets each vehicle take its own
+//! steps up to it; near contact both take one common short step at a time, and a step ending
+//! with the outlines overlapping by more than [`CONTACT_SLOP_M`] is landed on the contact by
+//! bisection. At a contact the case's collision model is applied at the contact point with the
+//! normal of parry's contact geometry. The overlap the primary impact leaves (the crush zone) is
+//! not a contact until the outlines have been apart by more than the slop at a common step.
+
+use parry2d_f64::math::{Pose, Vector};
+use parry2d_f64::query;
+use parry2d_f64::shape::Cuboid;
+
+use crate::collision::{collide, Body, BrachRatio, CollisionModel, Contact, Regime, Warnings};
+use crate::geom::{perp, rotate, Vec2};
+use crate::motion::controls::Controls;
+use crate::motion::model::VehicleModel;
+use crate::motion::obstacle::{
+    Obstacle, Outline, CONTACT_SLOP_M, LANDING_ITERATIONS, MAX_NEAR_TRAVEL_M, MIN_LANDING_STEP_S,
+    RESTING_ACCELERATION_MPS2, RESTING_APPROACH_MPS,
+};
+use crate::motion::runout::{
+    InitialState, ProposedStep, RunoutBuffers, RunoutError, RunoutSettings, RunoutStepper,
+};
+use crate::motion::summary::RunoutSummary;
+
+/// Most vehicle–vehicle impacts recorded in one joint run-out. Later contacts are resolved as
+/// resting (plastic, unrecorded) and the result carries a `vehicle_impact_cap` warning.
+pub const MAX_VEHICLE_IMPACTS: usize = 32;
+/// Default `collision.secondary.restitution`: a low-speed re-contact of already deformed
+/// structure is nearly plastic (physics.md §14.4).
+pub const DEFAULT_SECONDARY_RESTITUTION: f64 = 0.1;
+/// Default `collision.secondary.impulse_ratio`: the Kudlich–Slibar friction bound of sheet metal
+/// sliding on sheet metal, or Brach's fraction of the critical ratio (physics.md §14.4).
+pub const DEFAULT_SECONDARY_IMPULSE_RATIO: f64 = 0.5;
+/// The closing-speed bound of the horizon is the outline-point speed bound of both vehicles times
+/// this: the bound |v| + |ω|·r is taken at the horizon's start, and an obstacle impulse inside the
+/// horizon may turn rotation into translation.
+pub const CLOSING_SPEED_SAFETY: f64 = 1.5;
+/// Horizons shorter than this, s, are not stepped freely: both vehicles take common steps.
+pub const FREE_HORIZON_MIN_S: f64 = 0.02;
+/// Longest free horizon, s: the speed bound is refreshed at least this often.
+pub const FREE_HORIZON_MAX_S: f64 = 2.0;
+/// Beyond this bounding-circle gap, m, the horizon uses the circles alone (no contact query).
+const EXACT_GAP_BELOW_M: f64 = 2.0;
+
+/// One vehicle of a joint run-out.
+#[derive(Clone, Copy)]
+pub struct JointVehicle<'a> {
+    /// Its model.
+    pub model: &'a VehicleModel,
+    /// Its state just after the primary impact.
+    pub initial: InitialState,
+    /// Brakes and steering.
+    pub controls: &'a Controls,
+}
+
+/// One secondary impact between the two vehicles.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct VehicleImpact {
+    /// Time after the primary impact, s.
+    pub t_s: f64,
+    /// Impulse point, world frame, m.
+    pub point_m: Vec2,
+    /// Unit contact normal from vehicle 1 into vehicle 2.
+    pub normal: Vec2,
+    /// Impulse on vehicle 2, N·s, world frame (vehicle 1 receives the opposite).
+    pub impulse_ns: Vec2,
+    /// Normal approach speed of the contact points before the impact, m/s (> 0).
+    pub approach_speed_mps: f64,
+    /// Tangential relative speed of the contact points before, m/s (along n̂ rotated 90° CCW).
+    pub tangential_speed_mps: f64,
+    /// Normal relative speed after, m/s (≤ 0: separating).
+    pub post_normal_speed_mps: f64,
+    /// Kinetic energy dissipated, J (≥ 0).
+    pub energy_loss_j: f64,
+    /// Each vehicle's state just before the impulse.
+    pub before: [InitialState; 2],
+    /// Each vehicle's state just after it (same poses).
+    pub after: [InitialState; 2],
+    /// |ΔV| of each vehicle, m/s.
+    pub delta_v_mps: [f64; 2],
+    /// The impact's regime.
+    pub regime: Regime,
+    /// The collision model's warnings.
+    pub warnings: Warnings,
+}
+
+/// What the joint run-out found besides the two run-outs.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct JointReport {
+    /// Time the outlines were first apart by more than the slop, s (`None`: never).
+    pub separated_at_s: Option<f64>,
+    /// A secondary impact was resolved as resting because [`MAX_VEHICLE_IMPACTS`] were recorded.
+    pub cap_reached: bool,
+    /// Common steps at whose end a resting vehicle–vehicle contact's approach was removed.
+    pub resting_contact_steps: u64,
+    /// Kinetic energy dissipated by every vehicle–vehicle impulse (impacts and resting), J.
+    pub energy_loss_j: f64,
+    /// Common (synchronous) steps taken.
+    pub common_steps: u64,
+}
+
+/// The contact of two outlines.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PairContact {
+    /// Signed distance, m: positive a gap, negative an overlap.
+    pub distance_m: f64,
+    /// Impulse point, world frame (the middle of the touching stretch when two faces touch).
+    pub point_m: Vec2,
+    /// Unit normal from the first outline into the second.
+    pub normal: Vec2,
+}
+
+fn vector(v: Vec2) -> Vector {
+    Vector::new(v.x, v.y)
+}
+
+fn vec2(v: Vector) -> Vec2 {
+    Vec2::new(v.x, v.y)
+}
+
+fn outline_pose(outline: &Outline, position_m: Vec2, heading_rad: f64) -> Pose {
+    let (sin, cos) = heading_rad.sin_cos();
+    Pose::new(vector(position_m + rotate(outline.center_body_m, sin, cos)), heading_rad)
+}
+
+/// The contact of outline `a` at pose `pa` with outline `b` at `pb` when their signed distance is
+/// at most `prediction_m` (parry's convex contact query).
+pub fn pair_contact(
+    a: &Outline,
+    pa: (Vec2, f64),
+    b: &Outline,
+    pb: (Vec2, f64),
+    prediction_m: f64,
+) -> Option<PairContact> {
+    let hit = query::contact(
+        &outline_pose(a, pa.0, pa.1),
+        &Cuboid::new(vector(a.half_extents_m)),
+        &outline_pose(b, pb.0, pb.1),
+        &Cuboid::new(vector(b.half_extents_m)),
+        prediction_m,
+    )
+    .ok()??;
+    let n = vec2(hit.normal1);
+    if !(hit.dist.is_finite() && n.x.is_finite() && n.y.is_finite()) {
+        return None;
+    }
+    let mut point = 0.5 * (vec2(hit.point1) + vec2(hit.point2));
+    // Two faces lying along each other touch over a stretch: the impulse acts at its middle.
+    let ca = a.corners_m(pa.0, pa.1);
+    let cb = b.corners_m(pb.0, pb.1);
+    let da = ca.map(|c| c.dot(&n));
+    let db = cb.map(|c| c.dot(&n));
+    let a_front = da.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let b_back = db.iter().copied().fold(f64::INFINITY, f64::min);
+    let t = perp(n);
+    let face = |corners: &[Vec2; 4], depth: &[f64; 4], on: &dyn Fn(f64) -> bool| {
+        let mut k = (0..4).filter(|&k| on(depth[k]));
+        match (k.next(), k.next(), k.next()) {
+            (Some(i), Some(j), None) => {
+                let (s, u) = (corners[i].dot(&t), corners[j].dot(&t));
+                Some((s.min(u), s.max(u)))
+            }
+            _ => None,
+        }
+    };
+    let fa = face(&ca, &da, &|d| d >= a_front - CONTACT_SLOP_M);
+    let fb = face(&cb, &db, &|d| d <= b_back + CONTACT_SLOP_M);
+    if let (Some((a0, a1)), Some((b0, b1))) = (fa, fb) {
+        let (lo, hi) = (a0.max(b0), a1.min(b1));
+        if lo <= hi {
+            point = 0.5 * (lo + hi) * t + 0.5 * (a_front + b_back) * n;
+        }
+    }
+    Some(PairContact { distance_m: hit.dist, point_m: point, normal: n })
+}
+
+/// The secondary model: the case's collision model kind with the secondary restitution and
+/// impulse ratio (Kudlich–Slibar: the friction bound; Brach: the fraction of the critical ratio).
+pub fn secondary_model(primary: &CollisionModel, restitution: f64, impulse_ratio: f64) -> CollisionModel {
+    match primary {
+        CollisionModel::KudlichSlibar { .. } => CollisionModel::KudlichSlibar { restitution, impulse_ratio },
+        CollisionModel::Brach { .. } => {
+            CollisionModel::Brach { restitution, ratio: BrachRatio::FractionOfCritical(impulse_ratio) }
+        }
+    }
+}
+
+fn with_restitution(model: &CollisionModel, e: f64) -> CollisionModel {
+    match *model {
+        CollisionModel::KudlichSlibar { impulse_ratio, .. } => {
+            CollisionModel::KudlichSlibar { restitution: e, impulse_ratio }
+        }
+        CollisionModel::Brach { ratio, .. } => CollisionModel::Brach { restitution: e, ratio },
+    }
+}
+
+fn body(model: &VehicleModel, s: &InitialState) -> Body {
+    Body {
+        mass_kg: model.mass_kg,
+        yaw_inertia_kgm2: model.yaw_inertia_kgm2,
+        position_m: s.position_m,
+        heading_rad: s.heading_rad,
+        velocity_mps: s.velocity_mps,
+        yaw_rate_rps: s.yaw_rate_rps,
+    }
+}
+
+/// Run the two vehicles out together from their post-impact states (physics.md §14), with
+/// secondary impacts of model `secondary` (see [`secondary_model`]). The secondary impacts go to
+/// `impacts` (cleared first), the run-outs to `buffers[0]` and `buffers[1]`. An error names the
+/// vehicle it concerns (0 for a failed vehicle–vehicle impulse).
+#[allow(clippy::too_many_arguments)]
+pub fn simulate_joint_runout(
+    vehicles: [JointVehicle<'_>; 2],
+    friction: f64,
+    settings: &RunoutSettings,
+    obstacles: &[Obstacle],
+    secondary: &CollisionModel,
+    buffers: &mut [RunoutBuffers],
+    impacts: &mut Vec<VehicleImpact>,
+) -> Result<([RunoutSummary; 2], JointReport), (usize, RunoutError)> {
+    impacts.clear();
+    let (first, rest) = buffers.split_at_mut(1);
+    let mut bufs = [&mut first[0], &mut rest[0]];
+    let models = [vehicles[0].model, vehicles[1].model];
+    let outlines = [models[0].outline, models[1].outline];
+    let new = |k: usize, b: &mut RunoutBuffers| {
+        let v = &vehicles[k];
+        RunoutStepper::new(v.model, friction, &v.initial, v.controls, settings, obstacles, b).map_err(|e| (k, e))
+    };
+    let mut s = [new(0, bufs[0])?, new(1, bufs[1])?];
+    let mut report = JointReport::default();
+    let mut separated = false;
+    let mut t = 0.0f64;
+    let t_max = settings.max_time_s;
+    let pose = |st: &RunoutStepper<'_>| {
+        let b = st.body_state();
+        (b.position_m, b.heading_rad)
+    };
+    loop {
+        let moving = [s[0].moving(), s[1].moving()];
+        if !moving[0] && !moving[1] {
+            break;
+        }
+        // Every moving vehicle is at time t here; one at rest waits at its pose.
+        let closing = CLOSING_SPEED_SAFETY
+            * (0..2).filter(|&k| moving[k]).map(|k| s[k].outline_speed_bound_mps()).sum::<f64>();
+        let horizon = if !separated {
+            0.0
+        } else {
+            let (pa, pb) = (pose(&s[0]), pose(&s[1]));
+            let circles = (pa.0 - pb.0).norm() - outlines[0].radius_m() - outlines[1].radius_m();
+            let gap = if circles > EXACT_GAP_BELOW_M {
+                circles
+            } else {
+                pair_contact(&outlines[0], pa, &outlines[1], pb, EXACT_GAP_BELOW_M + 1.0)
+                    .map_or(circles.max(0.0), |c| c.distance_m)
+            };
+            if closing > 0.0 {
+                (gap - 2.0 * CONTACT_SLOP_M) / closing
+            } else {
+                f64::INFINITY
+            }
+        };
+        if horizon >= FREE_HORIZON_MIN_S {
+            // No contact is possible before t_sync: each vehicle takes its own steps up to it.
+            let t_sync = (t + horizon.min(FREE_HORIZON_MAX_S)).min(t_max);
+            for k in 0..2 {
+                if moving[k] {
+                    while s[k].time_s() < t_sync && s[k].advance(t_sync, bufs[k]).map_err(|e| (k, e))? {}
+                }
+            }
+            t = t_sync;
+            continue;
+        }
+
+        // One common step.
+        let near_h = if separated && closing > 0.0 {
+            (MAX_NEAR_TRAVEL_M / closing).max(horizon).max(MIN_LANDING_STEP_S)
+        } else {
+            f64::INFINITY
+        };
+        let mut t_end = t + near_h;
+        let mut props: [Option<ProposedStep>; 2] = [None, None];
+        for k in 0..2 {
+            if moving[k] && s[k].begin(bufs[k]) {
+                let p = s[k].propose(t_end);
+                t_end = p.end_time_s();
+                props[k] = Some(p);
+            }
+        }
+        if props[0].is_none() && props[1].is_none() {
+            continue; // Both reached t_max.
+        }
+        if let (Some(p0), Some(p1)) = (props[0], props[1]) {
+            if p1.end_time_s() < p0.end_time_s() {
+                props[0] = Some(s[0].retake_to(&p0, p1.end_time_s()));
+            }
+        }
+        if separated {
+            let end_pose = |props: &[Option<ProposedStep>; 2], k: usize| props[k].map_or_else(|| pose(&s[k]), |p| p.pose());
+            let depth = |props: &[Option<ProposedStep>; 2]| {
+                pair_contact(&outlines[0], end_pose(props, 0), &outlines[1], end_pose(props, 1), CONTACT_SLOP_M)
+                    .map_or(f64::INFINITY, |c| c.distance_m)
+            };
+            if depth(&props) < -CONTACT_SLOP_M {
+                // Land on the contact: bisection of the common step on the overlap.
+                let (mut lo, mut hi) = (t, t_end);
+                let mut best = None;
+                for _ in 0..LANDING_ITERATIONS {
+                    let mid = 0.5 * (lo + hi);
+                    if mid - t < MIN_LANDING_STEP_S {
+                        break;
+                    }
+                    let trial: [Option<ProposedStep>; 2] =
+                        std::array::from_fn(|k| props[k].map(|p| s[k].retake_to(&p, mid)));
+                    let d = depth(&trial);
+                    if d < -CONTACT_SLOP_M {
+                        hi = mid;
+                    } else {
+                        best = Some((trial, mid));
+                        lo = mid;
+                        if d <= CONTACT_SLOP_M {
+                            break;
+                        }
+                    }
+                }
+                if let Some((trial, mid)) = best {
+                    props = trial;
+                    t_end = mid;
+                }
+            }
+        }
+        let h = t_end - t;
+        for k in 0..2 {
+            if let Some(p) = props[k] {
+                s[k].commit(p, bufs[k]).map_err(|e| (k, e))?;
+            }
+        }
+        t = t_end;
+        report.common_steps += 1;
+        let (pa, pb) = (pose(&s[0]), pose(&s[1]));
+        if !separated {
+            let apart = pair_contact(&outlines[0], pa, &outlines[1], pb, CONTACT_SLOP_M).is_none();
+            if apart {
+                separated = true;
+                report.separated_at_s = Some(t);
+            }
+            continue;
+        }
+        let Some(c) = pair_contact(&outlines[0], pa, &outlines[1], pb, CONTACT_SLOP_M) else { continue };
+        resolve_pair(&mut s, &mut bufs, models, c, t, h, secondary, impacts, &mut report)?;
+    }
+    let [a, b] = s;
+    let summaries = [a.finish(bufs[0]), b.finish(bufs[1])];
+    Ok((summaries, report))
+}
+
+/// The impulse of an approaching contact `c` between the vehicles at `t` (after a common step of
+/// `h` s) and the position correction of an overlap.
+#[allow(clippy::too_many_arguments)]
+fn resolve_pair(
+    s: &mut [RunoutStepper<'_>; 2],
+    bufs: &mut [&mut RunoutBuffers; 2],
+    models: [&VehicleModel; 2],
+    c: PairContact,
+    t: f64,
+    h: f64,
+    secondary: &CollisionModel,
+    impacts: &mut Vec<VehicleImpact>,
+    report: &mut JointReport,
+) -> Result<(), (usize, RunoutError)> {
+    let before = [s[0].body_state(), s[1].body_state()];
+    let bodies = [body(models[0], &before[0]), body(models[1], &before[1])];
+    let vc = |k: usize| bodies[k].velocity_mps + bodies[k].yaw_rate_rps * perp(c.point_m - bodies[k].position_m);
+    let v_rel = vc(0) - vc(1);
+    let approach = v_rel.dot(&c.normal);
+    // Two vehicles pressed together: the tyre forces of both build up the approach.
+    let resting_below = RESTING_APPROACH_MPS + 2.0 * RESTING_ACCELERATION_MPS2 * h;
+    let mut moved = [false; 2];
+    // Approaches below this are no approach at all (the vehicles' velocities have decayed to
+    // rounding), m/s.
+    const NO_APPROACH_MPS: f64 = 1e-9;
+    if approach > NO_APPROACH_MPS {
+        let impact = approach > resting_below && impacts.len() < MAX_VEHICLE_IMPACTS;
+        if approach > resting_below && !impact {
+            report.cap_reached = true;
+        }
+        let model = if impact { *secondary } else { with_restitution(secondary, 0.0) };
+        let contact = Contact { point_m: c.point_m, normal: c.normal };
+        let outcome = match collide(&bodies[0], &bodies[1], &contact, &model) {
+            Ok(o) => Some(o),
+            Err(_) if impact => return Err((0, RunoutError::VehicleImpact { time_s: t })),
+            // A resting contact's plastic impulse on a vanishing approach that fails a §2.5 check
+            // to rounding is left out; the position correction below still holds the vehicles apart.
+            Err(_) => None,
+        };
+        if let Some(o) = outcome {
+            let after: [InitialState; 2] = std::array::from_fn(|k| InitialState {
+                velocity_mps: o.vehicles[k].velocity_mps,
+                yaw_rate_rps: o.vehicles[k].yaw_rate_rps,
+                ..before[k]
+            });
+            for k in 0..2 {
+                if after[k].velocity_mps != before[k].velocity_mps || after[k].yaw_rate_rps != before[k].yaw_rate_rps {
+                    s[k].resume_at(t, bufs[k]);
+                    s[k].set_velocity(after[k].velocity_mps, after[k].yaw_rate_rps);
+                    moved[k] = true;
+                }
+            }
+            report.energy_loss_j += o.energy_loss_j;
+            if impact {
+                impacts.push(VehicleImpact {
+                    t_s: t,
+                    point_m: c.point_m,
+                    normal: c.normal,
+                    impulse_ns: o.impulse_ns,
+                    approach_speed_mps: o.normal_velocity_mps,
+                    tangential_speed_mps: o.tangential_velocity_mps,
+                    post_normal_speed_mps: o.post_normal_velocity_mps,
+                    energy_loss_j: o.energy_loss_j,
+                    before,
+                    after,
+                    delta_v_mps: [o.vehicles[0].delta_v_mps, o.vehicles[1].delta_v_mps],
+                    regime: o.regime,
+                    warnings: o.warnings,
+                });
+            } else {
+                report.resting_contact_steps += 1;
+            }
+        }
+    }
+    if c.distance_m < 0.0 {
+        // Push the outlines apart along the normal, each in inverse proportion to its mass: a
+        // translation about the common centre of mass, no velocity (momentum, energy) changed.
+        let (ma, mb) = (models[0].mass_kg, models[1].mass_kg);
+        let d = c.distance_m * c.normal;
+        for (k, share) in [(0, mb / (ma + mb)), (1, -ma / (ma + mb))] {
+            // A vehicle at rest pushed by more than a tenth of the slop moves on (and is
+            // recorded moving); less only nudges its resting pose.
+            if !moved[k] && (share * d).norm() > 0.1 * CONTACT_SLOP_M {
+                s[k].resume_at(t, bufs[k]);
+            }
+            s[k].translate(share * d);
+        }
+    }
+    Ok(())
+}
