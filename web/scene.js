@@ -168,6 +168,14 @@ export class Scene {
       el("path", { d: `M${x - 0.45},${y - 0.45} L${x + 0.45},${y + 0.45} M${x - 0.45},${y + 0.45} L${x + 0.45},${y - 0.45}` }, g);
       titled(g, `${impact.vehicles[0]} hits ${impact.obstacle} at ${fmt(impact.t_s)} s, ΔV ${fmt(impact.delta_v_mps[0])} m/s`);
     }
+    // Each secondary vehicle–vehicle impact: a diamond at its impulse point.
+    for (const impact of result?.impacts ?? []) {
+      if (impact.kind !== "vehicle") continue;
+      const [x, y] = impact.point_m;
+      const g = el("g", { "data-kind": "vehicle-impact", "data-t": impact.t_s, class: "vehicle-impact" }, sim);
+      el("path", { d: `M${x},${y - 0.5} L${x + 0.5},${y} L${x},${y + 0.5} L${x - 0.5},${y} Z` }, g);
+      titled(g, `${impact.vehicles.join(" and ")} meet again at ${fmt(impact.t_s)} s, ΔV ${impact.delta_v_mps.map(fmt).join(" / ")} m/s`);
+    }
     this.bounds = bounds.empty() ? null : bounds;
     if (fit) this.fitToContent();
     this.#drawOverlay();

@@ -70,7 +70,9 @@ fn trial_starts_conserve_momentum_across_the_impact() {
 /// simulated (NaN rest pose, empty paths).
 #[test]
 fn observed_trial_stops_after_the_first_vehicle() {
-    let case = case("flagship.json");
+    // The early stop needs independent run-outs: secondary impacts off.
+    let mut case = case("flagship.json");
+    case.settings.secondary_impacts = false;
     let mut full_buffers = TrialBuffers::default();
     let full = simulate_trial(&case, &case.settings, &mut full_buffers).expect("simulates");
     let mut calls = 0;

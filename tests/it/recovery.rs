@@ -539,3 +539,61 @@ fn recovery_with_a_wall_finds_impact_speeds_within_one_mph() {
     println!("restitution: truth 0.3, fitted {e:.3}; {} evaluations, stopped {:?}", report.evaluations, report.stopped);
     assert_ne!(report.stopped, Stopped::TimeLimit);
 }
+
+/// Rear-end truths whose struck car brakes harder than the striker, so that the striker runs
+/// into it again: extra candidates for the secondary-impact recovery below.
+fn rear_end_truths() -> Vec<Truth> {
+    let car = VehicleSpec::passenger_car;
+    [(42.0, 18.0, 0.15), (55.0, 22.0, 0.2), (35.0, 12.0, 0.1)]
+        .into_iter()
+        .map(|(v1, v2, e)| Truth {
+            name: "rear-end, struck car locked",
+            sides: [
+                vehicle_side(named(car(), "striker"), 0.0, v1, |v| front(v, 0.2), [0.01; 4], &[]),
+                vehicle_side(named(car(), "struck"), 0.0, v2, |v| rear(v, 0.0), ALL_LOCKED, &[]),
+            ],
+            normal_deg: 0.0,
+            restitution: e,
+            impulse_ratio: 0.5,
+        })
+        .collect()
+}
+
+/// Secondary impacts (physics.md §14): three truth cases whose joint run-out has a secondary
+/// vehicle–vehicle impact (taken from the suite's ten, then the rear-ends above, in that order)
+/// are fitted from far-off speeds with the secondary restitution free as well, on a small budget
+/// (800 evaluations), and must recover both impact speeds within 1 mph.
+#[test]
+fn recovery_with_secondary_impacts_finds_impact_speeds_within_one_mph() {
+    let mut chosen = Vec::new();
+    for t in truths().into_iter().chain(rear_end_truths()) {
+        let truth = run(truth_spec(&t));
+        let secondary = truth.impacts.iter().filter(|i| i.kind == crashfit::case::ImpactKind::Vehicle).count();
+        println!("{:<38} {secondary} secondary impacts", t.name);
+        if secondary > 0 && chosen.len() < 3 {
+            chosen.push((t, truth));
+        }
+    }
+    assert_eq!(chosen.len(), 3, "fewer than three truth cases with a secondary impact");
+    for (t, truth) in &chosen {
+        let mut spec = fit_spec(t, truth);
+        let fit = spec.fit.as_mut().unwrap();
+        fit.vary.truncate(2);
+        fit.vary.push(serde_json::from_value(json!({ "param": "secondary_restitution", "min": 0.0, "max": 0.4 })).unwrap());
+        fit.max_evaluations = 800.min(max_evaluations());
+        let case = Case::try_from(spec).unwrap_or_else(|p| panic!("{}: {p}", t.name));
+        let report = FitProblem::new(case).unwrap_or_else(|p| panic!("{}: {p}", t.name)).run(&mut ()).unwrap();
+        for s in &t.sides {
+            let fitted = speed_of(&report, &s.vehicle.id) / MPS_PER_MPH;
+            println!("{}: {}: truth {} mph, fitted {fitted:.2} mph ({} evaluations)", t.name, s.vehicle.id, s.speed_mph, report.evaluations);
+            assert!(
+                (fitted - s.speed_mph).abs() <= RECOVERY_TOLERANCE_MPH,
+                "{}: {}: {fitted} vs {}",
+                t.name,
+                s.vehicle.id,
+                s.speed_mph
+            );
+        }
+        assert_ne!(report.stopped, Stopped::TimeLimit);
+    }
+}
