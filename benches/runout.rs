@@ -154,6 +154,31 @@ fn secondary(c: &mut Criterion) {
                 group.bench_function(format!("{}/{label}/{which}", name.trim_end_matches(".json")), |b| {
                     b.iter(|| crashfit::pipeline::simulate_trial(&case, &case.settings, &mut buffers).expect("run"))
                 });
+                if on {
+                    // The joint driver alone from the post-impact states (what `on` runs when the
+                    // independent run-outs could have touched).
+                    let setup = case.collision.expect("a collision case");
+                    let vehicles = std::array::from_fn(|k| crashfit::motion::JointVehicle {
+                        model: &case.motions[k].model,
+                        initial: trial.starts[k],
+                        controls: &case.motions[k].controls,
+                    });
+                    let mut impacts = Vec::new();
+                    group.bench_function(format!("{}/{label}/joint_only", name.trim_end_matches(".json")), |b| {
+                        b.iter(|| {
+                            crashfit::motion::simulate_joint_runout(
+                                vehicles,
+                                case.friction,
+                                &case.settings,
+                                &case.obstacles,
+                                &setup.secondary,
+                                &mut buffers.runouts,
+                                &mut impacts,
+                            )
+                            .expect("run")
+                        })
+                    });
+                }
             }
         }
     }

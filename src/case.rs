@@ -9,7 +9,8 @@ use serde::Serialize;
 use crate::collision::{BrachRatio, CollisionError, CollisionModel, Contact, Outcome, Regime};
 pub use crate::document::case::{
     AfterImpactSpec, AtImpactSpec, BrakeFactorsSpec, CaseSpec, CollisionModelName, CollisionSpec, ImpulseRatioSpec,
-    IntegratorName, MotionSpec, ObstacleSpec, RoadSpec, SecondarySpec, SimulationSpec, CASE_FORMAT, DEFAULT_ADAPTIVE_TOLERANCE_M,
+    IntegratorName, MotionSpec, ObstacleSpec, RoadSpec, SecondarySpec, SimulationSpec, CASE_FORMAT,
+    DEFAULT_ADAPTIVE_TOLERANCE_M,
 };
 use crate::document::EvidenceSpec;
 use crate::evidence::Evidence;
@@ -381,8 +382,7 @@ fn collision_setup(c: &CollisionSpec, motions: &[VehicleMotion]) -> CollisionSet
             ratio: BrachRatio::FractionOfCritical(fraction_of_critical),
         },
     };
-    let secondary =
-        crate::motion::joint::secondary_model(&model, c.secondary.restitution, c.secondary.impulse_ratio);
+    let secondary = crate::motion::joint::secondary_model(&model, c.secondary.restitution, c.secondary.impulse_ratio);
     CollisionSetup { contact: Contact { point_m: Vec2::new(c.point_m[0], c.point_m[1]), normal }, model, secondary }
 }
 
@@ -1026,7 +1026,9 @@ pub fn simulate_case(case: &Case) -> Result<CaseResult, CaseError> {
     }
     let mut impacts = impacts_out(case, collision.as_ref(), &buffers);
     // Time order; the primary impact (t = 0) stays first.
-    impacts.sort_by(|a, b| a.t_s.total_cmp(&b.t_s).then((a.kind != ImpactKind::Primary).cmp(&(b.kind != ImpactKind::Primary))));
+    impacts.sort_by(|a, b| {
+        a.t_s.total_cmp(&b.t_s).then((a.kind != ImpactKind::Primary).cmp(&(b.kind != ImpactKind::Primary)))
+    });
     let vehicles = case
         .spec
         .vehicles

@@ -15,7 +15,8 @@ pub mod uncertainty;
 
 pub use case::{
     AfterImpactSpec, AtImpactSpec, BrakeFactorsSpec, CaseSpec, CollisionModelName, CollisionSpec, ImpulseRatioSpec,
-    IntegratorName, MotionSpec, ObstacleSpec, RoadSpec, SecondarySpec, SimulationSpec, CASE_FORMAT, DEFAULT_ADAPTIVE_TOLERANCE_M,
+    IntegratorName, MotionSpec, ObstacleSpec, RoadSpec, SecondarySpec, SimulationSpec, CASE_FORMAT,
+    DEFAULT_ADAPTIVE_TOLERANCE_M,
 };
 pub use evidence::{EdrEvidence, EdrQuantity, EvidenceSpec, IntermediateEvidence, RestEvidence, TireMarkEvidence};
 pub use fit::{FitSpec, ParamKind, VarySpec};

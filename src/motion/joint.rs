@@ -21,19 +21,17 @@ use crate::motion::obstacle::{
     Obstacle, Outline, CONTACT_SLOP_M, LANDING_ITERATIONS, MAX_NEAR_TRAVEL_M, MIN_LANDING_STEP_S,
     RESTING_ACCELERATION_MPS2, RESTING_APPROACH_MPS,
 };
-use crate::motion::runout::{
-    InitialState, ProposedStep, RunoutBuffers, RunoutError, RunoutSettings, RunoutStepper,
-};
+use crate::motion::runout::{InitialState, ProposedStep, RunoutBuffers, RunoutError, RunoutSettings, RunoutStepper};
 use crate::motion::summary::RunoutSummary;
 
 /// Most vehicle–vehicle impacts recorded in one joint run-out. Later contacts are resolved as
 /// resting (plastic, unrecorded) and the result carries a `vehicle_impact_cap` warning.
 pub const MAX_VEHICLE_IMPACTS: usize = 32;
 /// Default `collision.secondary.restitution`: a low-speed re-contact of already deformed
-/// structure is nearly plastic (physics.md §14.4).
+/// structure is nearly plastic (physics.md §14.5).
 pub const DEFAULT_SECONDARY_RESTITUTION: f64 = 0.1;
 /// Default `collision.secondary.impulse_ratio`: the Kudlich–Slibar friction bound of sheet metal
-/// sliding on sheet metal, or Brach's fraction of the critical ratio (physics.md §14.4).
+/// sliding on sheet metal, or Brach's fraction of the critical ratio (physics.md §14.5).
 pub const DEFAULT_SECONDARY_IMPULSE_RATIO: f64 = 0.5;
 /// The closing-speed bound of the horizon is the outline-point speed bound of both vehicles times
 /// this: the bound |v| + |ω|·r is taken at the horizon's start, and an obstacle impulse inside the
@@ -114,7 +112,8 @@ fn grid_pose(
     interval_s: f64,
     radius_m: f64,
 ) -> Option<((Vec2, f64), f64, f64)> {
-    let on_grid = |s: &crate::motion::runout::TrajectorySample| (s.t_s - k as f64 * interval_s).abs() <= 1e-6 * interval_s;
+    let on_grid =
+        |s: &crate::motion::runout::TrajectorySample| (s.t_s - k as f64 * interval_s).abs() <= 1e-6 * interval_s;
     let s = match trajectory.get(k) {
         Some(s) if on_grid(s) => s,
         _ => trajectory.last()?,
@@ -141,7 +140,8 @@ pub fn independent_runouts_may_touch(
         if circles > EXACT_GAP_BELOW_M {
             circles
         } else {
-            pair_contact(outlines[0], pa, outlines[1], pb, EXACT_GAP_BELOW_M + 1.0).map_or(circles.max(0.0), |c| c.distance_m)
+            pair_contact(outlines[0], pa, outlines[1], pb, EXACT_GAP_BELOW_M + 1.0)
+                .map_or(circles.max(0.0), |c| c.distance_m)
         }
     };
     let mut separated_at = None;
@@ -318,8 +318,8 @@ pub fn simulate_joint_runout(
             break;
         }
         // Every moving vehicle is at time t here; one at rest waits at its pose.
-        let closing = CLOSING_SPEED_SAFETY
-            * (0..2).filter(|&k| moving[k]).map(|k| s[k].outline_speed_bound_mps()).sum::<f64>();
+        let closing =
+            CLOSING_SPEED_SAFETY * (0..2).filter(|&k| moving[k]).map(|k| s[k].outline_speed_bound_mps()).sum::<f64>();
         let horizon = if !separated {
             0.0
         } else {
@@ -373,7 +373,8 @@ pub fn simulate_joint_runout(
             }
         }
         if separated {
-            let end_pose = |props: &[Option<ProposedStep>; 2], k: usize| props[k].map_or_else(|| pose(&s[k]), |p| p.pose());
+            let end_pose =
+                |props: &[Option<ProposedStep>; 2], k: usize| props[k].map_or_else(|| pose(&s[k]), |p| p.pose());
             let depth = |props: &[Option<ProposedStep>; 2]| {
                 pair_contact(&outlines[0], end_pose(props, 0), &outlines[1], end_pose(props, 1), CONTACT_SLOP_M)
                     .map_or(f64::INFINITY, |c| c.distance_m)

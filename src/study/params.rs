@@ -65,12 +65,10 @@ impl StudyParam {
                     _ => (0.0, 5.0),
                 }
             }
-            StudyParam::Fit(ParamKind::SecondaryImpulseRatio) => {
-                match spec.collision.as_ref().map(|c| c.model) {
-                    Some(crate::case::CollisionModelName::Brach) => (0.0, 1.0),
-                    _ => (0.0, 5.0),
-                }
-            }
+            StudyParam::Fit(ParamKind::SecondaryImpulseRatio) => match spec.collision.as_ref().map(|c| c.model) {
+                Some(crate::case::CollisionModelName::Brach) => (0.0, 1.0),
+                _ => (0.0, 5.0),
+            },
             StudyParam::Fit(kind) => kind.limits(),
             StudyParam::MassKg => (1.0, 100_000.0),
             StudyParam::YawInertiaKgm2 => (1.0, 1.0e6),

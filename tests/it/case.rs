@@ -52,8 +52,20 @@ fn removing_the_steering_changes_the_e250_run_out() {
         a.rotation_deg, b.rotation_deg
     );
     assert!(d_pos > 0.1 || d_rot.abs() > 1.0, "steering removal moved rest by {d_pos} m and {d_rot}°");
-    // The Expedition's run-out does not depend on the E250's steering.
-    assert_eq!(with.vehicles[0], without.vehicles[0]);
+    // Run out independently (secondary impacts off), the Expedition's run-out does not depend on
+    // the E250's steering; jointly it could only through a contact, and they never meet again.
+    let independent = |name: &str| {
+        let mut spec = fixture_spec(name);
+        spec.simulation.secondary_impacts = false;
+        run(spec)
+    };
+    assert_eq!(independent("flagship.json").vehicles[0], independent("flagship_no_steering.json").vehicles[0]);
+    for r in [&with, &without] {
+        assert!(r.impacts.iter().all(|i| i.kind != crashfit::case::ImpactKind::Vehicle));
+        let d = (r.vehicles[0].rest.position_m[0] - with.vehicles[0].rest.position_m[0])
+            .hypot(r.vehicles[0].rest.position_m[1] - with.vehicles[0].rest.position_m[1]);
+        assert!(d < 1e-3, "the Expedition's rest moved {d} m with the E250's steering");
+    }
 }
 
 #[test]

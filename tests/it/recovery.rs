@@ -579,13 +579,17 @@ fn recovery_with_secondary_impacts_finds_impact_speeds_within_one_mph() {
         let mut spec = fit_spec(t, truth);
         let fit = spec.fit.as_mut().unwrap();
         fit.vary.truncate(2);
-        fit.vary.push(serde_json::from_value(json!({ "param": "secondary_restitution", "min": 0.0, "max": 0.4 })).unwrap());
+        fit.vary
+            .push(serde_json::from_value(json!({ "param": "secondary_restitution", "min": 0.0, "max": 0.4 })).unwrap());
         fit.max_evaluations = 800.min(max_evaluations());
         let case = Case::try_from(spec).unwrap_or_else(|p| panic!("{}: {p}", t.name));
         let report = FitProblem::new(case).unwrap_or_else(|p| panic!("{}: {p}", t.name)).run(&mut ()).unwrap();
         for s in &t.sides {
             let fitted = speed_of(&report, &s.vehicle.id) / MPS_PER_MPH;
-            println!("{}: {}: truth {} mph, fitted {fitted:.2} mph ({} evaluations)", t.name, s.vehicle.id, s.speed_mph, report.evaluations);
+            println!(
+                "{}: {}: truth {} mph, fitted {fitted:.2} mph ({} evaluations)",
+                t.name, s.vehicle.id, s.speed_mph, report.evaluations
+            );
             assert!(
                 (fitted - s.speed_mph).abs() <= RECOVERY_TOLERANCE_MPH,
                 "{}: {}: {fitted} vs {}",

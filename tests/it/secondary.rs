@@ -29,7 +29,9 @@ fn overlap_m(a: &[Vec2; 4], b: &[Vec2; 4]) -> f64 {
             let edge = poly[(k + 1) % 4] - poly[k];
             let n = perp(edge).normalize();
             let project = |p: &[Vec2; 4]| {
-                p.iter().map(|q| q.dot(&n)).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| (lo.min(x), hi.max(x)))
+                p.iter()
+                    .map(|q| q.dot(&n))
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| (lo.min(x), hi.max(x)))
             };
             let ((a0, a1), (b0, b1)) = (project(a), project(b));
             depth = depth.min(a1.min(b1) - a0.max(b0));
@@ -105,7 +107,11 @@ fn random_case(rng: &mut SplitMix64, k: usize) -> (Value, [VehicleSpec; 2], Opti
             let y = 0.5 * b.width_m - inset;
             (Vec2::new(rng.range(-1.5, 1.5), if left { y } else { -y }), h1 + turn, rng.range(0.0, 15.0))
         }
-        1 => (Vec2::new(front(&b), rng.range(-0.6, 0.6)), h1 + std::f64::consts::PI + rng.range(-0.25, 0.25), rng.range(3.0, 20.0)),
+        1 => (
+            Vec2::new(front(&b), rng.range(-0.6, 0.6)),
+            h1 + std::f64::consts::PI + rng.range(-0.25, 0.25),
+            rng.range(3.0, 20.0),
+        ),
         _ => (Vec2::new(rear(&b), rng.range(-0.5, 0.5)), h1 + rng.range(-0.15, 0.15), rng.range(0.0, v1 - 3.0)),
     };
     let random_brakes = |rng: &mut SplitMix64| [rng.next_f64(), rng.next_f64(), rng.next_f64(), rng.next_f64()];
@@ -185,7 +191,8 @@ fn assert_impulse_invariants(models: [&VehicleModel; 2], i: &VehicleImpact, labe
     let (e0, e1) = (ke(&i.before), ke(&i.after));
     assert!(e1 <= e0 * (1.0 + 1e-9), "{label}: kinetic energy {e0} -> {e1} J");
     let p = |s: &[InitialState; 2]| models[0].mass_kg * s[0].velocity_mps + models[1].mass_kg * s[1].velocity_mps;
-    let scale_p = models[0].mass_kg * i.before[0].velocity_mps.norm() + models[1].mass_kg * i.before[1].velocity_mps.norm();
+    let scale_p =
+        models[0].mass_kg * i.before[0].velocity_mps.norm() + models[1].mass_kg * i.before[1].velocity_mps.norm();
     let dp = (p(&i.after) - p(&i.before)).norm();
     assert!(dp <= 1e-9 * scale_p.max(1.0), "{label}: linear momentum changed by {dp} N·s of {scale_p}");
     let l = |m: &VehicleModel, s: &InitialState| {
@@ -194,7 +201,10 @@ fn assert_impulse_invariants(models: [&VehicleModel; 2], i: &VehicleImpact, labe
     let l_scale = |m: &VehicleModel, s: &InitialState| {
         (m.yaw_inertia_kgm2 * s.yaw_rate_rps).abs() + m.mass_kg * s.position_m.norm() * s.velocity_mps.norm()
     };
-    let (l0, l1) = (l(models[0], &i.before[0]) + l(models[1], &i.before[1]), l(models[0], &i.after[0]) + l(models[1], &i.after[1]));
+    let (l0, l1) = (
+        l(models[0], &i.before[0]) + l(models[1], &i.before[1]),
+        l(models[0], &i.after[0]) + l(models[1], &i.after[1]),
+    );
     let scale_l = l_scale(models[0], &i.before[0]) + l_scale(models[1], &i.before[1]);
     assert!(
         (l1 - l0).abs() <= 1e-9 * scale_l.max(1.0),
@@ -394,10 +404,7 @@ fn secondary_parameters_out_of_range_name_their_pointer() {
         );
         doc["collision"]["model"] = json!(model);
         let problems = crashfit::case::case_from_json(&doc.to_string()).expect_err("refused");
-        assert!(
-            problems.0.iter().any(|p| p.pointer == pointer),
-            "{secondary} ({model}): {problems}"
-        );
+        assert!(problems.0.iter().any(|p| p.pointer == pointer), "{secondary} ({model}): {problems}");
     }
     let mut doc = collision_case(
         [&a, &b],
