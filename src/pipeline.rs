@@ -13,7 +13,6 @@ use crate::case::{Case, CollisionSetup, VehicleMotion};
 use crate::collision::{collide, Body, CollisionError, Outcome};
 use crate::evidence::{EvidenceScratch, SimulatedVehicle};
 use crate::geom::{world_to_body, Vec2};
-use crate::motion::joint::independent_runouts_may_touch as may_touch;
 use crate::motion::{
     simulate_joint_runout, simulate_runout_with, InitialState, JointReport, JointVehicle, RunoutBuffers, RunoutError,
     RunoutSettings, RunoutSummary, VehicleImpact,
@@ -114,32 +113,6 @@ pub fn simulate_trial_observed(
         trial.starts.copy_from_slice(&post);
         trial.collision = Some(outcome);
         if settings.secondary_impacts && n == 2 {
-            // The independent run-outs first: when they cannot have touched after separating,
-            // they are the joint run-out's result (physics.md §14.1); otherwise the two vehicles
-            // are run out again together.
-            for (k, m) in case.motions.iter().enumerate() {
-                let summary = simulate_runout_with(
-                    &m.model,
-                    case.friction,
-                    &trial.starts[k],
-                    &m.controls,
-                    settings,
-                    &case.obstacles,
-                    &mut buffers.runouts[k],
-                )
-                .map_err(|source| TrialError::Runout { vehicle: k, source })?;
-                trial.runouts.push(summary);
-            }
-            let (touch, separated_at_s) = may_touch(
-                [&case.motions[0].model.outline, &case.motions[1].model.outline],
-                [&buffers.runouts[0], &buffers.runouts[1]],
-                settings.trajectory_interval_s,
-            );
-            if !touch {
-                trial.joint = Some(JointReport { separated_at_s, ..JointReport::default() });
-                return Ok(trial);
-            }
-            trial.runouts.clear();
             let vehicles = std::array::from_fn(|k| JointVehicle {
                 model: &case.motions[k].model,
                 initial: post[k],

@@ -99,79 +99,6 @@ pub struct JointReport {
     pub energy_loss_j: f64,
     /// Common (synchronous) steps taken.
     pub common_steps: u64,
-    /// The joint driver ran: the independent run-outs could have touched after separating
-    /// ([`independent_runouts_may_touch`]). False: the independent run-outs are the result.
-    pub joint: bool,
-}
-
-/// The trajectory sample of `trajectory` at grid index `k` (time k·Δ), or the final state once
-/// the vehicle came to rest before it, with its outline-point speed bound (0 at rest).
-fn grid_pose(
-    trajectory: &[crate::motion::runout::TrajectorySample],
-    k: usize,
-    interval_s: f64,
-    radius_m: f64,
-) -> Option<((Vec2, f64), f64, f64)> {
-    let on_grid =
-        |s: &crate::motion::runout::TrajectorySample| (s.t_s - k as f64 * interval_s).abs() <= 1e-6 * interval_s;
-    let s = match trajectory.get(k) {
-        Some(s) if on_grid(s) => s,
-        _ => trajectory.last()?,
-    };
-    let speed = s.velocity_mps.norm() + s.yaw_rate_rps.abs() * radius_m;
-    Some(((s.position_m, s.heading_rad), speed, s.t_s))
-}
-
-/// Whether two run-outs computed independently could have touched after their outlines
-/// separated (physics.md §14.1): on the common grid of trajectory samples, separation is the
-/// first sample with the outlines more than the slop apart; after it, a sample interval of
-/// length Δ with gaps g₀, g₁ at its ends is clear when (g₀ + g₁ − v̄·Δ)/2 > slop, v̄ the
-/// closing-speed bound (larger of its ends). `false` means the joint run-out would apply no
-/// secondary impulse, and the independent run-outs are its result.
-pub fn independent_runouts_may_touch(
-    outlines: [&Outline; 2],
-    buffers: [&RunoutBuffers; 2],
-    interval_s: f64,
-) -> (bool, Option<f64>) {
-    let (ta, tb) = (&buffers[0].trajectory, &buffers[1].trajectory);
-    let radii = [outlines[0].radius_m(), outlines[1].radius_m()];
-    let gap = |pa: (Vec2, f64), pb: (Vec2, f64)| {
-        let circles = (pa.0 - pb.0).norm() - radii[0] - radii[1];
-        if circles > EXACT_GAP_BELOW_M {
-            circles
-        } else {
-            pair_contact(outlines[0], pa, outlines[1], pb, EXACT_GAP_BELOW_M + 1.0)
-                .map_or(circles.max(0.0), |c| c.distance_m)
-        }
-    };
-    let mut separated_at = None;
-    let mut previous: Option<(f64, f64, f64)> = None;
-    for k in 0..ta.len().max(tb.len()) {
-        let (Some((pa, va, t_a)), Some((pb, vb, t_b))) =
-            (grid_pose(ta, k, interval_s, radii[0]), grid_pose(tb, k, interval_s, radii[1]))
-        else {
-            return (true, separated_at);
-        };
-        let t = k as f64 * interval_s;
-        let g = gap(pa, pb);
-        let closing = CLOSING_SPEED_SAFETY * (va + vb);
-        if separated_at.is_none() {
-            if g > CONTACT_SLOP_M {
-                separated_at = Some(t);
-                previous = Some((t, g, closing));
-            }
-            continue;
-        }
-        let (t0, g0, c0) = previous.expect("set at separation");
-        if 0.5 * (g0 + g - c0.max(closing) * (t - t0)) <= CONTACT_SLOP_M {
-            return (true, separated_at);
-        }
-        previous = Some((t, g, closing));
-        if t_a < t - 1e-9 && t_b < t - 1e-9 {
-            break; // Both at rest: nothing moves any more.
-        }
-    }
-    (false, separated_at)
 }
 
 /// The contact of two outlines.
@@ -304,7 +231,7 @@ pub fn simulate_joint_runout(
         RunoutStepper::new(v.model, friction, &v.initial, v.controls, settings, obstacles, b).map_err(|e| (k, e))
     };
     let mut s = [new(0, bufs[0])?, new(1, bufs[1])?];
-    let mut report = JointReport { joint: true, ..JointReport::default() };
+    let mut report = JointReport::default();
     let mut separated = false;
     let mut t = 0.0f64;
     let t_max = settings.max_time_s;
