@@ -41,6 +41,10 @@ pub const CLOSING_SPEED_SAFETY: f64 = 1.5;
 pub const FREE_HORIZON_MIN_S: f64 = 0.02;
 /// Longest free horizon, s: the speed bound is refreshed at least this often.
 pub const FREE_HORIZON_MAX_S: f64 = 2.0;
+/// Most iterations of the joint loop (free horizons and common steps together): a lasting contact
+/// that stops the clock from advancing ends the simulation with
+/// [`RunoutError::VehicleImpact`] instead of running on.
+pub const MAX_JOINT_ITERATIONS: u64 = 1_000_000;
 /// Beyond this bounding-circle gap, m, the horizon uses the circles alone (no contact query).
 const EXACT_GAP_BELOW_M: f64 = 2.0;
 
@@ -239,10 +243,15 @@ pub fn simulate_joint_runout(
         let b = st.body_state();
         (b.position_m, b.heading_rad)
     };
+    let mut iterations = 0u64;
     loop {
         let moving = [s[0].moving(), s[1].moving()];
         if !moving[0] && !moving[1] {
             break;
+        }
+        iterations += 1;
+        if iterations > MAX_JOINT_ITERATIONS {
+            return Err((0, RunoutError::VehicleImpact { time_s: t }));
         }
         // Every moving vehicle is at time t here; one at rest waits at its pose.
         let closing =
