@@ -278,7 +278,10 @@ pub fn simulate_joint_runout(
             let t_sync = (t + horizon.min(FREE_HORIZON_MAX_S)).min(t_max);
             for k in 0..2 {
                 if moving[k] {
-                    while s[k].time_s() < t_sync && s[k].advance(t_sync, bufs[k]).map_err(|e| (k, e))? {}
+                    // At t_max the step's start marks the run-out ended (advance returns false).
+                    while (s[k].time_s() < t_sync || t_sync >= t_max)
+                        && s[k].advance(t_sync, bufs[k]).map_err(|e| (k, e))?
+                    {}
                 }
             }
             t = t_sync;
