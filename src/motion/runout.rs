@@ -43,8 +43,8 @@ pub struct RunoutSettings {
     /// paths are then never read (the paths stay empty).
     pub record_wheel_paths: bool,
     /// Run the two vehicles of a collision out together, with secondary impacts between them
-    /// (physics.md §14). Default true; false runs them out independently. A run-out of one
-    /// vehicle ignores it.
+    /// (physics.md §14). Default false (they are run out independently) until fits and the
+    /// calibrated posterior are validated with it. A run-out of one vehicle ignores it.
     pub secondary_impacts: bool,
 }
 
@@ -88,7 +88,7 @@ impl Default for RunoutSettings {
             trajectory_interval_s: 0.01,
             integrator: Integrator::Rk4,
             record_wheel_paths: true,
-            secondary_impacts: true,
+            secondary_impacts: false,
         }
     }
 }

@@ -1,8 +1,8 @@
 //! Synthetic collisions for calibrating the posterior (physics.md §13.5): a truth case of random
 //! geometry, vehicles, brake and steering pattern and road friction, its surveyed evidence with
 //! Gaussian measurement noise of the stated σ, and the case a user would submit (nominal
-//! friction, friction uncertain, speeds unknown). Used by `cargo run --release --example
-//! calibration` and the integration tests.
+//! friction, friction uncertain, speeds unknown), each with secondary impacts off. Used by
+//! `cargo run --release --example calibration` and the integration tests.
 //!
 //! Everything derives from the seed and the case index, so a suite is reproducible.
 
@@ -195,6 +195,9 @@ fn truth_spec(sides: &[Side; 2], friction: f64, normal_deg: f64, restitution: f6
         "vehicles": [sides[0].vehicle, sides[1].vehicle],
         "collision": { "point_m": [0.0, 0.0], "normal_deg": normal_deg, "restitution": restitution,
                        "impulse_ratio": impulse_ratio },
+        // The suite measures the posterior of the independent run-outs (physics.md §13.5): its
+        // calibration with secondary impacts between the vehicles is not measured yet.
+        "simulation": { "secondary_impacts": false },
         "motion": motion
     }))
     .expect("a generated truth is a well-formed document")

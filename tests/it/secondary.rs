@@ -77,7 +77,7 @@ fn collision_case(
                        "impulse_ratio": impulse_ratio, "secondary": secondary },
         "motion": motion,
         "obstacles": obstacles,
-        "simulation": { "max_time_s": 10.0 }
+        "simulation": { "max_time_s": 10.0, "secondary_impacts": true }
     })
 }
 
