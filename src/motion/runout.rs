@@ -226,7 +226,7 @@ pub fn simulate_runout_with(
 /// step clock, the integrator's step control, the trajectory sampler, the wheel-path recorder,
 /// the rest rule and the obstacle contacts. [`simulate_runout_with`] is a loop over
 /// [`RunoutStepper::advance`]; the joint run-out of two vehicles ([`crate::motion::joint`])
-/// drives two of them on one clock with [`RunoutStepper::propose`], [`RunoutStepper::retake`]
+/// drives two of them on one clock with [`RunoutStepper::propose`], [`RunoutStepper::retake_to`]
 /// and [`RunoutStepper::commit`].
 pub struct RunoutStepper<'a> {
     vehicle: &'a VehicleModel,
@@ -260,7 +260,7 @@ struct StepStart {
 }
 
 /// A step proposed by [`RunoutStepper::propose`] (or retaken shorter by
-/// [`RunoutStepper::retake`]), not yet taken: [`RunoutStepper::commit`] takes it.
+/// [`RunoutStepper::retake_to`]), not yet taken: [`RunoutStepper::commit`] takes it.
 #[derive(Clone, Copy)]
 pub struct ProposedStep {
     y: State,
