@@ -262,15 +262,16 @@ fn paper_experiment_steering_free_recovers_speeds_and_beats_no_steering() {
 #[test]
 fn early_exit_returns_a_lower_bound_and_exact_errors_below_the_threshold() {
     {
-        let p = problem(fixture_spec("fit_paper_steering_free.json"));
+        // With secondary impacts the vehicles run out together: no early exit, the error is exact.
+        let mut spec = fixture_spec("fit_paper_steering_free.json");
+        spec.simulation.secondary_impacts = true;
+        let p = problem(spec);
         let search = crashfit::fit::search_settings(&p.case);
         let objective = crashfit::fit::Objective { base: &p.case, space: &p.space, evidence: &p.evidence, search };
         let x = vec![0.5; p.space.dim()];
         assert_eq!(objective.error_percent_above(&x, 0.0), objective.error_percent(&x), "joint: exact");
     }
-    let mut spec = fixture_spec("fit_paper_steering_free.json");
-    spec.simulation.secondary_impacts = false;
-    let p = problem(spec);
+    let p = problem(fixture_spec("fit_paper_steering_free.json"));
     let search = crashfit::fit::search_settings(&p.case);
     let objective = crashfit::fit::Objective { base: &p.case, space: &p.space, evidence: &p.evidence, search };
     let d = p.space.dim();
