@@ -364,6 +364,25 @@ pub fn drag_factor(req: &DragFactorRequest) -> Result<DragFactorResponse, Proble
     let ke_start = 0.5 * mass * motion.start_speed_mps.powi(2) + 0.5 * inertia * w_start.powi(2);
     let ftlb = |j: f64| j / J_PER_FTLBF;
     let naive = segment_start_speed(end, friction.vehicle, cg);
+    let drag_factor = drag_factor_from_speeds(motion.start_speed_mps, end, cg);
+    // Valid but extreme inputs (a subnormal distance or load) can overflow a quotient: refuse
+    // them rather than answer a number that is not one.
+    let finite = |values: &[f64]| values.iter().all(|v| v.is_finite());
+    if !finite(&[
+        drag_factor,
+        terms.tire_distance_ratio,
+        terms.tire_distance_term,
+        terms.rotational_term,
+        terms.drag_factor,
+    ]) {
+        let key = if req.cg_distance_ft.is_some() { "/cg_distance_ft" } else { "/cg_distance_m" };
+        p.push(key, "too small for these speeds and distances: Eq. (4) and (5) overflow");
+        return Err(p);
+    }
+    if !finite(&[balance.implied_friction, balance.tire_work_j, balance.kinetic_energy_change_j, ke_start, naive]) {
+        p.push("/tires", "the tyre loads and distances are too small or too large: Eq. (3) overflows");
+        return Err(p);
+    }
     Ok(DragFactorResponse {
         tires: tires
             .iter()
@@ -405,7 +424,7 @@ pub fn drag_factor(req: &DragFactorRequest) -> Result<DragFactorResponse, Proble
         start_speed_source: source,
         end_speed_mps: end,
         end_speed_mph: mps_to_mph(end),
-        drag_factor: drag_factor_from_speeds(motion.start_speed_mps, end, cg),
+        drag_factor,
         drag_factor_terms: DragFactorTermsOut {
             tire_distance_ratio: terms.tire_distance_ratio,
             tire_distance_term: terms.tire_distance_term,

@@ -222,3 +222,17 @@ fn cli_analyze_prints_the_answer_and_exits_1_naming_the_field() {
     assert_eq!(out.status.code(), Some(1), "{err}");
     assert!(err.contains("/drag_factor/tires/0/load_lb"), "{err}");
 }
+
+#[test]
+fn inputs_whose_quotients_overflow_are_refused_not_answered_with_nulls() {
+    // A subnormal CG distance and tyre load pass the "> 0" checks, but Eq. (4) and (5) divide by
+    // them: the answer is a 422 naming the field, not a 200 with non-numbers.
+    let doc = serde_json::json!({
+        "start_speed_mps": 7.4e-134, "end_speed_mps": 108.13, "start_yaw_rate_dps": 2514.9,
+        "friction": 1.0593, "mass_kg": 236885.2, "yaw_inertia_kgm2": 2473365.7, "cg_distance_ft": 1e-323,
+        "tires": [{ "wheel": "rear_right", "load_n": 2.2250738585e-313, "distance_ft": 9672.17 }]
+    });
+    let req: DragFactorRequest = serde_json::from_value(doc).unwrap();
+    let problems = drag_factor(&req).expect_err("overflowing inputs are refused");
+    assert!(problems.0.iter().any(|p| p.pointer == "/cg_distance_ft"), "{problems}");
+}
