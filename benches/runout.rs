@@ -147,8 +147,14 @@ fn secondary(c: &mut Criterion) {
                 let trial = crashfit::pipeline::simulate_trial(&case, &case.settings, &mut buffers).expect("run");
                 let steps: u64 = trial.runouts.iter().map(|r| r.steps).sum();
                 let which = if on { "on" } else { "off" };
+                let joint = trial.joint.map_or(String::new(), |j| {
+                    format!(
+                        ", {} common and {} free steps, separated at {:?} s",
+                        j.common_steps, j.free_steps, j.separated_at_s
+                    )
+                });
                 eprintln!(
-                    "{name} {label} secondary {which}: {steps} steps, {} secondary impacts",
+                    "{name} {label} secondary {which}: {steps} steps, {} secondary impacts{joint}",
                     buffers.vehicle_impacts.len()
                 );
                 group.bench_function(format!("{}/{label}/{which}", name.trim_end_matches(".json")), |b| {

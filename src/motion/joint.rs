@@ -103,6 +103,9 @@ pub struct JointReport {
     pub energy_loss_j: f64,
     /// Common (synchronous) steps taken.
     pub common_steps: u64,
+    /// Steps one vehicle took on its own while a bound proved no contact possible (or to catch up
+    /// with the other's clock).
+    pub free_steps: u64,
 }
 
 /// The contact of two outlines.
@@ -238,12 +241,15 @@ pub fn simulate_joint_runout(
     let mut report = JointReport::default();
     let mut separated = false;
     let mut t = 0.0f64;
-    let t_max = settings.max_time_s;
     let pose = |st: &RunoutStepper<'_>| {
         let b = st.body_state();
         (b.position_m, b.heading_rad)
     };
     let mut iterations = 0u64;
+    // No contact is possible before t_safe (a bound proved it at an earlier configuration).
+    let mut t_safe = 0.0f64;
+    // Each vehicle's outline-speed bound over its last step (the larger of the bounds at its ends).
+    let mut recent = [s[0].outline_speed_bound_mps(), s[1].outline_speed_bound_mps()];
     loop {
         let moving = [s[0].moving(), s[1].moving()];
         if !moving[0] && !moving[1] {
@@ -253,12 +259,14 @@ pub fn simulate_joint_runout(
         if iterations > MAX_JOINT_ITERATIONS {
             return Err((0, RunoutError::VehicleImpact { time_s: t }));
         }
-        // Every moving vehicle is at time t here; one at rest waits at its pose.
-        let closing =
-            CLOSING_SPEED_SAFETY * (0..2).filter(|&k| moving[k]).map(|k| s[k].outline_speed_bound_mps()).sum::<f64>();
-        let horizon = if !separated {
-            0.0
-        } else {
+        // The lagging vehicle k: the moving one with the earlier clock. The other, j, is ahead of
+        // it by `ahead` s (or at rest or past t_max, where its pose holds at any time).
+        let k = if moving[0] && (!moving[1] || s[0].time_s() <= s[1].time_s()) { 0 } else { 1 };
+        let j = 1 - k;
+        t = s[k].time_s();
+        let ahead = if moving[j] { s[j].time_s() - t } else { 0.0 };
+        let closing = CLOSING_SPEED_SAFETY * (0..2).filter(|&m| moving[m]).map(|m| recent[m]).sum::<f64>();
+        if separated {
             let (pa, pb) = (pose(&s[0]), pose(&s[1]));
             let circles = (pa.0 - pb.0).norm() - outlines[0].radius_m() - outlines[1].radius_m();
             let gap = if circles > EXACT_GAP_BELOW_M {
@@ -267,26 +275,34 @@ pub fn simulate_joint_runout(
                 pair_contact(&outlines[0], pa, &outlines[1], pb, EXACT_GAP_BELOW_M + 1.0)
                     .map_or(circles.max(0.0), |c| c.distance_m)
             };
-            if closing > 0.0 {
-                (gap - 2.0 * CONTACT_SLOP_M) / closing
-            } else {
-                f64::INFINITY
-            }
+            // The vehicle ahead was at most its speed bound times `ahead` from its pose at t.
+            let gap = gap - ahead * CLOSING_SPEED_SAFETY * recent[j];
+            let horizon = if closing > 0.0 { (gap - 2.0 * CONTACT_SLOP_M) / closing } else { f64::INFINITY };
+            t_safe = t_safe.max(t + horizon.min(FREE_HORIZON_MAX_S));
+        }
+        let free = t_safe - t;
+        let step_k = |st: &mut RunoutStepper<'_>, cap: f64, b: &mut RunoutBuffers, r: &mut f64| {
+            let before = st.outline_speed_bound_mps();
+            st.advance(cap, b).map_err(|e| (k, e))?;
+            *r = before.max(st.outline_speed_bound_mps());
+            Ok::<(), (usize, RunoutError)>(())
         };
-        if horizon >= FREE_HORIZON_MIN_S {
-            // No contact is possible before t_sync: each vehicle takes its own steps up to it.
-            let t_sync = (t + horizon.min(FREE_HORIZON_MAX_S)).min(t_max);
-            for k in 0..2 {
-                if moving[k] {
-                    // At t_max the step's start marks the run-out ended (advance returns false).
-                    while (s[k].time_s() < t_sync || t_sync >= t_max)
-                        && s[k].advance(t_sync, bufs[k]).map_err(|e| (k, e))?
-                    {}
-                }
-            }
-            t = t_sync;
+        if separated && (free >= s[k].next_step_s() || free >= FREE_HORIZON_MIN_S) {
+            // No contact is possible before t_safe: the lagging vehicle takes its own step, cut
+            // only where it would pass t_safe.
+            step_k(&mut s[k], t_safe, bufs[k], &mut recent[k])?;
+            report.free_steps += 1;
             continue;
         }
+        if ahead > 0.0 {
+            // Contact may be near: the lagging vehicle catches up with the other (no contact is
+            // possible before the other's time, which is at most t_safe) for a common step.
+            let t_j = s[j].time_s();
+            step_k(&mut s[k], t_j, bufs[k], &mut recent[k])?;
+            report.free_steps += 1;
+            continue;
+        }
+        let horizon = free;
 
         // One common step.
         let near_h = if separated && closing > 0.0 {
@@ -349,7 +365,9 @@ pub fn simulate_joint_runout(
         let h = t_end - t;
         for k in 0..2 {
             if let Some(p) = props[k] {
+                let before = s[k].outline_speed_bound_mps();
                 s[k].commit(p, bufs[k]).map_err(|e| (k, e))?;
+                recent[k] = before.max(s[k].outline_speed_bound_mps());
             }
         }
         t = t_end;

@@ -582,6 +582,12 @@ impl<'a> RunoutStepper<'a> {
         }
     }
 
+    /// The length of the step the integrator tries next, s (the adaptive trial step, or the fixed
+    /// RK4 step): a step taken now ends no later than this after [`Self::time_s`].
+    pub fn next_step_s(&self) -> f64 {
+        self.adaptive.as_ref().map_or(self.settings.time_step_s, |a| a.h_trial)
+    }
+
     /// An upper bound on the speed of any outline point now, m/s: |v| + |ω|·(outline radius).
     pub fn outline_speed_bound_mps(&self) -> f64 {
         let y = &self.y;
