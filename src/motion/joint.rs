@@ -45,6 +45,9 @@ pub const FREE_HORIZON_MAX_S: f64 = 2.0;
 /// that stops the clock from advancing ends the simulation with
 /// [`RunoutError::VehicleImpact`] instead of running on.
 pub const MAX_JOINT_ITERATIONS: u64 = 1_000_000;
+/// The tyre-force bound of the relative-speed horizon is the tyre model's largest peak force per
+/// unit load times this, covering the aligning moments and the sampled loads (physics.md §14.1).
+pub const TYRE_FORCE_SAFETY: f64 = 1.25;
 /// Beyond this bounding-circle gap, m, the horizon uses the circles alone (no contact query).
 const EXACT_GAP_BELOW_M: f64 = 2.0;
 
@@ -203,6 +206,43 @@ fn with_restitution(model: &CollisionModel, e: f64) -> CollisionModel {
     }
 }
 
+/// An upper bound on the rate at which vehicle `model`'s outline-point speed relative to any
+/// other body can change under its tyre forces on a road of `friction`, m/s²: the translational
+/// acceleration bound κ·g plus the yaw acceleration bound κ·g·m·d/I times the outline radius, with
+/// κ the tyre's largest peak force per unit load (sampled over wheel loads up to the vehicle's
+/// weight) times [`TYRE_FORCE_SAFETY`] and d the farthest wheel from the CG.
+pub fn point_acceleration_bound_mps2(model: &VehicleModel, friction: f64) -> f64 {
+    let weight = model.mass_kg * crate::units::G;
+    let ratio = match &model.tire {
+        crate::tire::TireModel::TmEasy(p) => (1..=40)
+            .map(|i| {
+                let fz = weight * i as f64 / 40.0;
+                p.at_load(fz, friction).peak_force_bound_n() / fz
+            })
+            .fold(friction, f64::max),
+        crate::tire::TireModel::Linear => friction,
+    };
+    let a = TYRE_FORCE_SAFETY * ratio * crate::units::G;
+    let d = model.wheel_body_m.iter().map(|r| r.norm()).fold(0.0, f64::max);
+    a * (1.0 + model.mass_kg * d * model.outline.radius_m() / model.yaw_inertia_kgm2)
+}
+
+/// The time before which two outlines `gap_m` apart cannot touch when the speed of any outline
+/// point of one relative to the other is at most `speed_mps` now and changes by at most
+/// `acceleration_mps2`: the root of v·H + a·H²/2 = gap − 2·slop (0 when the gap is within it).
+fn relative_horizon_s(gap_m: f64, speed_mps: f64, acceleration_mps2: f64) -> f64 {
+    let g = gap_m - 2.0 * CONTACT_SLOP_M;
+    if g <= 0.0 {
+        return 0.0;
+    }
+    let root = (speed_mps * speed_mps + 2.0 * acceleration_mps2 * g).sqrt();
+    if speed_mps + root > 0.0 {
+        2.0 * g / (speed_mps + root)
+    } else {
+        f64::INFINITY
+    }
+}
+
 fn body(model: &VehicleModel, s: &InitialState) -> Body {
     Body {
         mass_kg: model.mass_kg,
@@ -250,6 +290,8 @@ pub fn simulate_joint_runout(
     let mut t_safe = 0.0f64;
     // Each vehicle's outline-speed bound over its last step (the larger of the bounds at its ends).
     let mut recent = [s[0].outline_speed_bound_mps(), s[1].outline_speed_bound_mps()];
+    let point_accel =
+        [point_acceleration_bound_mps2(models[0], friction), point_acceleration_bound_mps2(models[1], friction)];
     loop {
         let moving = [s[0].moving(), s[1].moving()];
         if !moving[0] && !moving[1] {
@@ -277,7 +319,26 @@ pub fn simulate_joint_runout(
             };
             // The vehicle ahead was at most its speed bound times `ahead` from its pose at t.
             let gap = gap - ahead * CLOSING_SPEED_SAFETY * recent[j];
-            let horizon = if closing > 0.0 { (gap - 2.0 * CONTACT_SLOP_M) / closing } else { f64::INFINITY };
+            let mut horizon = if closing > 0.0 { (gap - 2.0 * CONTACT_SLOP_M) / closing } else { f64::INFINITY };
+            if obstacles.is_empty() {
+                // Without obstacles only tyre forces act between contacts: the relative speed of
+                // the outlines grows by at most `relative_acceleration` (physics.md §14.1).
+                let state = |m: usize| {
+                    let b = s[m].body_state();
+                    if moving[m] {
+                        (b.velocity_mps, b.yaw_rate_rps)
+                    } else {
+                        (Vec2::zeros(), 0.0)
+                    }
+                };
+                let ((vk, wk), (vj, wj)) = (state(k), state(j));
+                let accel = |m: usize| if moving[m] { point_accel[m] } else { 0.0 };
+                let speed = (vk - vj).norm()
+                    + wk.abs() * outlines[k].radius_m()
+                    + wj.abs() * outlines[j].radius_m()
+                    + accel(j) * ahead;
+                horizon = horizon.max(relative_horizon_s(gap, speed, accel(0) + accel(1)));
+            }
             t_safe = t_safe.max(t + horizon.min(FREE_HORIZON_MAX_S));
         }
         let free = t_safe - t;
