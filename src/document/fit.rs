@@ -148,6 +148,29 @@ impl ParamKind {
         )
     }
 
+    /// The bounds a `fit.vary` entry (or a study's range) of this parameter may take in case
+    /// `spec`: [`Self::limits`], with the impulse ratios narrowed to what the case's collision
+    /// model accepts. The primary ratio: Kudlich–Slibar's friction bound in [0, 5], Brach's signed
+    /// ratio in [−5, 5], a fraction of the critical ratio in [0, 1]; the secondary ratio: [0, 5]
+    /// for Kudlich–Slibar, a fraction of the critical ratio in [0, 1] for Brach. Obstacle impulses
+    /// are Kudlich–Slibar's whatever the collision model, [0, 5].
+    pub fn limits_for(self, spec: &crate::document::CaseSpec) -> (f64, f64) {
+        use crate::case::CollisionModelName;
+        use crate::document::ImpulseRatioSpec;
+        match self {
+            ParamKind::ImpulseRatio => match spec.collision.as_ref().map(|c| (c.model, c.impulse_ratio)) {
+                Some((CollisionModelName::Brach, ImpulseRatioSpec::Value(_))) => (-5.0, 5.0),
+                Some((_, ImpulseRatioSpec::FractionOfCritical { .. })) => (0.0, 1.0),
+                _ => (0.0, 5.0),
+            },
+            ParamKind::SecondaryImpulseRatio => match spec.collision.as_ref().map(|c| c.model) {
+                Some(CollisionModelName::Brach) => (0.0, 1.0),
+                _ => (0.0, 5.0),
+            },
+            kind => kind.limits(),
+        }
+    }
+
     /// The widest bounds accepted, in the parameter's unit.
     pub fn limits(self) -> (f64, f64) {
         match self {

@@ -155,7 +155,7 @@ impl ParameterSpace {
                 }
                 (None, false) => None,
             };
-            let (lo, hi) = v.param.limits();
+            let (lo, hi) = v.param.limits_for(spec);
             problems.range(&format!("{p}/min"), v.min, lo, hi, "");
             problems.range(&format!("{p}/max"), v.max, lo, hi, "");
             if v.min.is_finite() && v.max.is_finite() && v.max <= v.min {

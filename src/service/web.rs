@@ -76,6 +76,7 @@ const FIXTURES: &[Fixture] = &[
     Fixture { name: "braked_steered", json: include_str!("../../fixtures/braked_steered.json") },
     Fixture { name: "straight_skid", json: include_str!("../../fixtures/straight_skid.json") },
     Fixture { name: "barrier_and_pole", json: include_str!("../../fixtures/barrier_and_pole.json") },
+    Fixture { name: "secondary_rear_end", json: include_str!("../../fixtures/secondary_rear_end.json") },
 ];
 
 /// One shipped example case.

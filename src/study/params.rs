@@ -10,7 +10,7 @@ use std::sync::OnceLock;
 use serde::{Deserialize, Serialize};
 
 use crate::case::Case;
-use crate::document::{CaseSpec, ImpulseRatioSpec, ParamKind};
+use crate::document::{CaseSpec, ParamKind};
 use crate::fit::space::{resolve_entry, Param, ParamTarget, ParameterSpace};
 use crate::motion::VehicleModel;
 use crate::study::spec::StudyParam;
@@ -58,18 +58,7 @@ impl StudyParam {
     /// with the impulse ratio narrowed to what the case's collision model accepts.
     pub fn limits(self, spec: &CaseSpec) -> (f64, f64) {
         match self {
-            StudyParam::Fit(ParamKind::ImpulseRatio) => {
-                match spec.collision.as_ref().map(|c| (c.model, c.impulse_ratio)) {
-                    Some((crate::case::CollisionModelName::Brach, ImpulseRatioSpec::Value(_))) => (-5.0, 5.0),
-                    Some((_, ImpulseRatioSpec::FractionOfCritical { .. })) => (0.0, 1.0),
-                    _ => (0.0, 5.0),
-                }
-            }
-            StudyParam::Fit(ParamKind::SecondaryImpulseRatio) => match spec.collision.as_ref().map(|c| c.model) {
-                Some(crate::case::CollisionModelName::Brach) => (0.0, 1.0),
-                _ => (0.0, 5.0),
-            },
-            StudyParam::Fit(kind) => kind.limits(),
+            StudyParam::Fit(kind) => kind.limits_for(spec),
             StudyParam::MassKg => (1.0, 100_000.0),
             StudyParam::YawInertiaKgm2 => (1.0, 1.0e6),
             StudyParam::CgHeightM => (0.0, 3.0),

@@ -289,3 +289,39 @@ fn early_exit_returns_a_lower_bound_and_exact_errors_below_the_threshold() {
     }
     assert!(cut_short > 0, "the second run-out was never skipped");
 }
+
+/// A `fit.vary` bound of an impulse ratio that the collision model cannot take is refused up
+/// front, naming the bound: the secondary ratio under Brach is a fraction of the critical ratio
+/// ([0, 1]), a Kudlich–Slibar ratio (primary or secondary) a friction bound ([0, 5]), an obstacle's
+/// ratio Kudlich–Slibar's whatever the collision model.
+#[test]
+fn vary_bounds_of_impulse_ratios_follow_the_collision_model() {
+    let check = |fixture: &str, brach: bool, entry: serde_json::Value, pointer: Option<&str>| {
+        let mut v = serde_json::to_value(fixture_spec(fixture)).unwrap();
+        if brach {
+            v["collision"]["model"] = "brach".into();
+            v["collision"]["impulse_ratio"] = 0.3.into();
+        }
+        v["fit"] = serde_json::json!({ "vary": [entry] });
+        let spec = crashfit::case::parse_case(&v.to_string()).expect("parses");
+        let problems = match Case::try_from(spec) {
+            Ok(_) => Vec::new(),
+            Err(p) => p.0.into_iter().filter(|p| p.pointer.starts_with("/fit/vary/0/")).collect(),
+        };
+        match pointer {
+            Some(pointer) => assert!(problems.iter().any(|p| p.pointer == pointer), "{pointer} not in {problems:?}"),
+            None => assert!(problems.is_empty(), "{entry}: {problems:?}"),
+        }
+    };
+    let secondary = |max: f64| serde_json::json!({ "param": "secondary_impulse_ratio", "min": 0.0, "max": max });
+    check("flagship.json", true, secondary(1.5), Some("/fit/vary/0/max"));
+    check("flagship.json", true, secondary(1.0), None);
+    check("flagship.json", false, secondary(1.5), None);
+    check("flagship.json", false, secondary(5.5), Some("/fit/vary/0/max"));
+    let primary = serde_json::json!({ "param": "impulse_ratio", "min": -0.2, "max": 0.8 });
+    check("flagship.json", false, primary.clone(), Some("/fit/vary/0/min"));
+    check("flagship.json", true, primary, None);
+    let obstacle = |max: f64| serde_json::json!({ "param": "obstacle_impulse_ratio", "obstacle": "barrier", "min": 0.0, "max": max });
+    check("barrier_and_pole.json", false, obstacle(6.0), Some("/fit/vary/0/max"));
+    check("barrier_and_pole.json", false, obstacle(2.0), None);
+}

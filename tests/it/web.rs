@@ -713,6 +713,7 @@ async fn drive(driver: &Path) {
 
     c.set_window_size(1280, 800).await.expect("resize");
     obstacle_scene(&c, &http, &base, &out).await;
+    secondary_impact_scene(&c, &http, &base, &out).await;
     server.stop().await;
 
     // A server with a token: the page asks for it, then sends it on every call, the fit's event
@@ -766,6 +767,55 @@ async fn load_example(c: &Client, name: &str) {
     );
     wait_js(c, &format!("the example {name} to load"), &loaded, STEP_TIMEOUT).await;
     until_simulated(c, &format!("the simulation of {name}")).await;
+}
+
+/// A rear-end whose struck car, locked, stops sooner, so that the striker runs into it again: the
+/// page marks each secondary vehicle–vehicle impact with a diamond at the impulse point the API
+/// reports, at its time.
+async fn secondary_impact_scene(c: &Client, http: &reqwest::Client, base: &str, out: &Path) {
+    const SCENE: &str = "secondary_rear_end";
+    load_example(c, SCENE).await;
+
+    let case: Value = serde_json::from_str(&fixture_text(&format!("{SCENE}.json"))).unwrap();
+    let result = json_of(http.post(format!("{base}/v1/simulate")).json(&case)).await;
+    let expected: Vec<&Value> =
+        result["impacts"].as_array().unwrap().iter().filter(|i| i["kind"] == "vehicle").collect();
+    assert!(!expected.is_empty(), "the striker meets the struck car again: {}", result["impacts"]);
+    let counts = drawn(c).await;
+    assert_eq!(count(&counts, "vehicle-impact"), expected.len() as u64, "{counts}");
+    let shown = c
+        .execute(
+            "return [...document.querySelectorAll('#scene [data-kind=vehicle-impact]')].map(n => {
+               const d = n.querySelector('path');
+               const box = d.getBBox();
+               return { t: Number(n.dataset.t), d: d.getAttribute('d'),
+                        centre: [box.x + box.width / 2, box.y + box.height / 2],
+                        fill: getComputedStyle(d).fill, drawn: box.width > 0 && box.height > 0 };
+             })",
+            vec![],
+        )
+        .await
+        .unwrap();
+    for (marker, impact) in shown.as_array().unwrap().iter().zip(&expected) {
+        assert!((marker["t"].as_f64().unwrap() - impact["t_s"].as_f64().unwrap()).abs() < 1e-9, "{shown}");
+        assert_eq!(marker["drawn"], json!(true), "{shown}");
+        // A diamond (four corners, closed) centred on the impulse point.
+        assert_eq!(marker["d"].as_str().unwrap().matches('L').count(), 3, "{shown}");
+        for k in 0..2 {
+            let (c, p) = (marker["centre"][k].as_f64().unwrap(), impact["point_m"][k].as_f64().unwrap());
+            assert!((c - p).abs() < 1e-6, "marker centre {c} vs impulse point {p}: {shown}");
+        }
+        // Orange: more red than green, more green than blue.
+        let fill = marker["fill"].as_str().unwrap();
+        let rgb: Vec<f64> = fill
+            .trim_start_matches("rgb(")
+            .trim_end_matches(')')
+            .split(',')
+            .filter_map(|v| v.trim().parse().ok())
+            .collect();
+        assert!(rgb.len() == 3 && rgb[0] > rgb[1] && rgb[1] > rgb[2], "fill {fill} is not orange: {shown}");
+    }
+    c.screenshot().await.map(|png| std::fs::write(out.join("secondary_impact.png"), png)).expect("screenshot").unwrap();
 }
 
 /// A run-out among fixed obstacles: the page draws each obstacle and marks each impact at the
