@@ -290,6 +290,11 @@ pub fn simulate_joint_runout(
     let mut t_safe = 0.0f64;
     // Each vehicle's outline-speed bound over its last step (the larger of the bounds at its ends).
     let mut recent = [s[0].outline_speed_bound_mps(), s[1].outline_speed_bound_mps()];
+    // The overlap at the impact pose (the crush zone), m.
+    let crush_m = {
+        let (pa, pb) = (pose(&s[0]), pose(&s[1]));
+        pair_contact(&outlines[0], pa, &outlines[1], pb, 0.0).map_or(0.0, |c| (-c.distance_m).max(0.0))
+    };
     let point_accel =
         [point_acceleration_bound_mps2(models[0], friction), point_acceleration_bound_mps2(models[1], friction)];
     loop {
@@ -388,12 +393,15 @@ pub fn simulate_joint_runout(
                 props[0] = Some(s[0].retake_to(&p0, p1.end_time_s()));
             }
         }
-        if separated {
+        // Before the outlines have separated, the crush overlap is allowed: only a penetration
+        // deeper than it is a contact.
+        let allow = if separated { 0.0 } else { crush_m };
+        {
             let end_pose =
                 |props: &[Option<ProposedStep>; 2], k: usize| props[k].map_or_else(|| pose(&s[k]), |p| p.pose());
             let depth = |props: &[Option<ProposedStep>; 2]| {
                 pair_contact(&outlines[0], end_pose(props, 0), &outlines[1], end_pose(props, 1), CONTACT_SLOP_M)
-                    .map_or(f64::INFINITY, |c| c.distance_m)
+                    .map_or(f64::INFINITY, |c| c.distance_m + allow)
             };
             if depth(&props) < -CONTACT_SLOP_M {
                 // Land on the contact: bisection of the common step on the overlap.
@@ -434,16 +442,20 @@ pub fn simulate_joint_runout(
         t = t_end;
         report.common_steps += 1;
         let (pa, pb) = (pose(&s[0]), pose(&s[1]));
-        if !separated {
-            let apart = pair_contact(&outlines[0], pa, &outlines[1], pb, CONTACT_SLOP_M).is_none();
-            if apart {
+        let Some(c) = pair_contact(&outlines[0], pa, &outlines[1], pb, CONTACT_SLOP_M) else {
+            if !separated {
                 separated = true;
                 report.separated_at_s = Some(t);
             }
             continue;
+        };
+        // Before separation the outlines meet again where they overlap by more than the crush:
+        // the contact is the penetration beyond it (a pair pushed together after a plastic or
+        // nearly plastic impact is held apart there instead of passing into each other).
+        let c = PairContact { distance_m: c.distance_m + allow, ..c };
+        if c.distance_m <= CONTACT_SLOP_M {
+            resolve_pair(&mut s, &mut bufs, models, c, t, h, secondary, impacts, &mut report)?;
         }
-        let Some(c) = pair_contact(&outlines[0], pa, &outlines[1], pb, CONTACT_SLOP_M) else { continue };
-        resolve_pair(&mut s, &mut bufs, models, c, t, h, secondary, impacts, &mut report)?;
     }
     let [a, b] = s;
     let summaries = [a.finish(bufs[0]), b.finish(bufs[1])];

@@ -572,7 +572,9 @@ fn rear_end_truths() -> Vec<Truth> {
 fn recovery_with_secondary_impacts_finds_impact_speeds_within_one_mph() {
     let mut chosen = Vec::new();
     for t in truths().into_iter().chain(rear_end_truths()) {
-        let truth = run(truth_spec(&t));
+        let mut spec = truth_spec(&t);
+        spec.simulation.secondary_impacts = true;
+        let truth = run(spec);
         let secondary = truth.impacts.iter().filter(|i| i.kind == crashfit::case::ImpactKind::Vehicle).count();
         println!("{:<38} {secondary} secondary impacts", t.name);
         if secondary > 0 && chosen.len() < 3 {
@@ -582,6 +584,7 @@ fn recovery_with_secondary_impacts_finds_impact_speeds_within_one_mph() {
     assert_eq!(chosen.len(), 3, "fewer than three truth cases with a secondary impact");
     for (t, truth) in &chosen {
         let mut spec = fit_spec(t, truth);
+        spec.simulation.secondary_impacts = true;
         let fit = spec.fit.as_mut().unwrap();
         fit.vary.truncate(2);
         fit.vary
