@@ -559,29 +559,30 @@ fn rear_end_truths() -> Vec<Truth> {
         .collect()
 }
 
-/// Secondary impacts (physics.md §14): three truth cases whose joint run-out has a secondary
-/// vehicle–vehicle impact (taken from the suite's ten, then the rear-ends above, in that order)
-/// are fitted from far-off speeds with the secondary restitution free as well, on a small budget
-/// (800 evaluations), and must recover both impact speeds within 1 mph.
-///
-/// Ignored: only two of the ten suite cases have a secondary impact, and simulating the rear-end
-/// truths (a rolling striker pushing a locked car, a lasting contact) did not finish within
-/// minutes, so this suite has not passed yet.
+/// Secondary impacts (physics.md §14): the first three of the suite's truth cases whose joint
+/// run-out has a secondary vehicle–vehicle impact, and the first rear-end above (a rolling striker
+/// that meets a locked car again and pushes it to rest, a lasting contact), are fitted with
+/// secondary impacts on from far-off speeds with the secondary restitution free as well, on a
+/// small budget (800 evaluations), and must recover both impact speeds within 1 mph.
 #[test]
-#[ignore = "the lasting-push rear-end truths do not finish in reasonable time yet"]
 fn recovery_with_secondary_impacts_finds_impact_speeds_within_one_mph() {
     let mut chosen = Vec::new();
-    for t in truths().into_iter().chain(rear_end_truths()) {
+    let mut rear_end = None;
+    let suite = truths().into_iter().map(|t| (t, false));
+    for (t, pushed) in suite.chain(rear_end_truths().into_iter().map(|t| (t, true))) {
         let mut spec = truth_spec(&t);
         spec.simulation.secondary_impacts = true;
         let truth = run(spec);
         let secondary = truth.impacts.iter().filter(|i| i.kind == crashfit::case::ImpactKind::Vehicle).count();
         println!("{:<38} {secondary} secondary impacts", t.name);
-        if secondary > 0 && chosen.len() < 3 {
+        if secondary > 0 && !pushed && chosen.len() < 3 {
             chosen.push((t, truth));
+        } else if secondary > 0 && pushed && rear_end.is_none() {
+            rear_end = Some((t, truth));
         }
     }
-    assert_eq!(chosen.len(), 3, "fewer than three truth cases with a secondary impact");
+    chosen.extend(rear_end);
+    assert_eq!(chosen.len(), 4, "fewer than three suite truths and one rear-end with a secondary impact");
     for (t, truth) in &chosen {
         let mut spec = fit_spec(t, truth);
         spec.simulation.secondary_impacts = true;
