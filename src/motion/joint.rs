@@ -1,13 +1,16 @@
 //! The joint run-out of the two vehicles of a collision (physics.md §14): both advanced on one
 //! clock, with contact between their outlines and a secondary impulse at each new contact.
 //!
-//! Each vehicle is a [`RunoutStepper`]. While the outlines are far apart, a safe horizon (a lower
-//! bound of their gap over an upper bound of their closing speed) lets each vehicle take its own
-//! steps up to it; near contact both take one common short step at a time, and a step ending
-//! with the outlines overlapping by more than [`CONTACT_SLOP_M`] is landed on the contact by
-//! bisection. At a contact the case's collision model is applied at the contact point with the
+//! Each vehicle is a [`RunoutStepper`] with its own clock. While a bound proves that no contact is
+//! possible before a time t_safe (a lower bound of the gap over an upper bound of the closing
+//! speed: the sum of the outline-point speeds, or, with no obstacles, the relative speed and a
+//! bound on its growth under tyre forces), the lagging vehicle takes its own steps, cut only where
+//! they would pass t_safe; near contact both take one common short step at a time, and a step
+//! ending with the outlines overlapping by more than [`CONTACT_SLOP_M`] is landed on the contact
+//! by bisection. At a contact the case's collision model is applied at the contact point with the
 //! normal of parry's contact geometry. The overlap the primary impact leaves (the crush zone) is
-//! not a contact until the outlines have been apart by more than the slop at a common step.
+//! not a contact until the outlines have been apart by more than the slop at a common step; until
+//! then only a penetration deeper than the crush is.
 
 use parry2d_f64::math::{Pose, Vector};
 use parry2d_f64::query;
@@ -37,7 +40,8 @@ pub const DEFAULT_SECONDARY_IMPULSE_RATIO: f64 = 0.5;
 /// this: the bound |v| + |ω|·r is taken at the horizon's start, and an obstacle impulse inside the
 /// horizon may turn rotation into translation.
 pub const CLOSING_SPEED_SAFETY: f64 = 1.5;
-/// Horizons shorter than this, s, are not stepped freely: both vehicles take common steps.
+/// A proved-safe time at least this far ahead, s, lets the lagging vehicle step on its own even
+/// when its next trial step is longer (the step is cut there); nearer, both take common steps.
 pub const FREE_HORIZON_MIN_S: f64 = 0.02;
 /// Longest free horizon, s: the speed bound is refreshed at least this often.
 pub const FREE_HORIZON_MAX_S: f64 = 2.0;
