@@ -1,13 +1,16 @@
 //! The joint run-out of the two vehicles of a collision (physics.md §14): both advanced on one
 //! clock, with contact between their outlines and a secondary impulse at each new contact.
 //!
-//! Each vehicle is a [`RunoutStepper`]. While the outlines are far apart, a safe horizon (a lower
-//! bound of their gap over an upper bound of their closing speed) lets each vehicle take its own
-//! steps up to it; near contact both take one common short step at a time, and a step ending
-//! with the outlines overlapping by more than [`CONTACT_SLOP_M`] is landed on the contact by
-//! bisection. At a contact the case's collision model is applied at the contact point with the
+//! Each vehicle is a [`RunoutStepper`] with its own clock. While a bound proves that no contact is
+//! possible before a time t_safe (a lower bound of the gap over an upper bound of the closing
+//! speed: the sum of the outline-point speeds, or, with no obstacles, the relative speed and a
+//! bound on its growth under tyre forces), the lagging vehicle takes its own steps, cut only where
+//! they would pass t_safe; near contact both take one common short step at a time, and a step
+//! ending with the outlines overlapping by more than [`CONTACT_SLOP_M`] is landed on the contact
+//! by bisection. At a contact the case's collision model is applied at the contact point with the
 //! normal of parry's contact geometry. The overlap the primary impact leaves (the crush zone) is
-//! not a contact until the outlines have been apart by more than the slop at a common step.
+//! not a contact until the outlines have been apart by more than the slop at a common step; until
+//! then only a penetration deeper than the crush is.
 
 use parry2d_f64::math::{Pose, Vector};
 use parry2d_f64::query;
@@ -37,7 +40,8 @@ pub const DEFAULT_SECONDARY_IMPULSE_RATIO: f64 = 0.5;
 /// this: the bound |v| + |ω|·r is taken at the horizon's start, and an obstacle impulse inside the
 /// horizon may turn rotation into translation.
 pub const CLOSING_SPEED_SAFETY: f64 = 1.5;
-/// Horizons shorter than this, s, are not stepped freely: both vehicles take common steps.
+/// A proved-safe time at least this far ahead, s, lets the lagging vehicle step on its own even
+/// when its next trial step is longer (the step is cut there); nearer, both take common steps.
 pub const FREE_HORIZON_MIN_S: f64 = 0.02;
 /// Longest free horizon, s: the speed bound is refreshed at least this often.
 pub const FREE_HORIZON_MAX_S: f64 = 2.0;
@@ -45,6 +49,9 @@ pub const FREE_HORIZON_MAX_S: f64 = 2.0;
 /// that stops the clock from advancing ends the simulation with
 /// [`RunoutError::VehicleImpact`] instead of running on.
 pub const MAX_JOINT_ITERATIONS: u64 = 1_000_000;
+/// The tyre-force bound of the relative-speed horizon is the tyre model's largest peak force per
+/// unit load times this, covering the aligning moments and the sampled loads (physics.md §14.1).
+pub const TYRE_FORCE_SAFETY: f64 = 1.25;
 /// Beyond this bounding-circle gap, m, the horizon uses the circles alone (no contact query).
 const EXACT_GAP_BELOW_M: f64 = 2.0;
 
@@ -103,6 +110,9 @@ pub struct JointReport {
     pub energy_loss_j: f64,
     /// Common (synchronous) steps taken.
     pub common_steps: u64,
+    /// Steps one vehicle took on its own while a bound proved no contact possible (or to catch up
+    /// with the other's clock).
+    pub free_steps: u64,
 }
 
 /// The contact of two outlines.
@@ -200,6 +210,43 @@ fn with_restitution(model: &CollisionModel, e: f64) -> CollisionModel {
     }
 }
 
+/// An upper bound on the rate at which vehicle `model`'s outline-point speed relative to any
+/// other body can change under its tyre forces on a road of `friction`, m/s²: the translational
+/// acceleration bound κ·g plus the yaw acceleration bound κ·g·m·d/I times the outline radius, with
+/// κ the tyre's largest peak force per unit load (sampled over wheel loads up to the vehicle's
+/// weight) times [`TYRE_FORCE_SAFETY`] and d the farthest wheel from the CG.
+pub fn point_acceleration_bound_mps2(model: &VehicleModel, friction: f64) -> f64 {
+    let weight = model.mass_kg * crate::units::G;
+    let ratio = match &model.tire {
+        crate::tire::TireModel::TmEasy(p) => (1..=40)
+            .map(|i| {
+                let fz = weight * i as f64 / 40.0;
+                p.at_load(fz, friction).peak_force_bound_n() / fz
+            })
+            .fold(friction, f64::max),
+        crate::tire::TireModel::Linear => friction,
+    };
+    let a = TYRE_FORCE_SAFETY * ratio * crate::units::G;
+    let d = model.wheel_body_m.iter().map(|r| r.norm()).fold(0.0, f64::max);
+    a * (1.0 + model.mass_kg * d * model.outline.radius_m() / model.yaw_inertia_kgm2)
+}
+
+/// The time before which two outlines `gap_m` apart cannot touch when the speed of any outline
+/// point of one relative to the other is at most `speed_mps` now and changes by at most
+/// `acceleration_mps2`: the root of v·H + a·H²/2 = gap − 2·slop (0 when the gap is within it).
+fn relative_horizon_s(gap_m: f64, speed_mps: f64, acceleration_mps2: f64) -> f64 {
+    let g = gap_m - 2.0 * CONTACT_SLOP_M;
+    if g <= 0.0 {
+        return 0.0;
+    }
+    let root = (speed_mps * speed_mps + 2.0 * acceleration_mps2 * g).sqrt();
+    if speed_mps + root > 0.0 {
+        2.0 * g / (speed_mps + root)
+    } else {
+        f64::INFINITY
+    }
+}
+
 fn body(model: &VehicleModel, s: &InitialState) -> Body {
     Body {
         mass_kg: model.mass_kg,
@@ -238,12 +285,22 @@ pub fn simulate_joint_runout(
     let mut report = JointReport::default();
     let mut separated = false;
     let mut t = 0.0f64;
-    let t_max = settings.max_time_s;
     let pose = |st: &RunoutStepper<'_>| {
         let b = st.body_state();
         (b.position_m, b.heading_rad)
     };
     let mut iterations = 0u64;
+    // No contact is possible before t_safe (a bound proved it at an earlier configuration).
+    let mut t_safe = 0.0f64;
+    // Each vehicle's outline-speed bound over its last step (the larger of the bounds at its ends).
+    let mut recent = [s[0].outline_speed_bound_mps(), s[1].outline_speed_bound_mps()];
+    // The overlap at the impact pose (the crush zone), m.
+    let crush_m = {
+        let (pa, pb) = (pose(&s[0]), pose(&s[1]));
+        pair_contact(&outlines[0], pa, &outlines[1], pb, 0.0).map_or(0.0, |c| (-c.distance_m).max(0.0))
+    };
+    let point_accel =
+        [point_acceleration_bound_mps2(models[0], friction), point_acceleration_bound_mps2(models[1], friction)];
     loop {
         let moving = [s[0].moving(), s[1].moving()];
         if !moving[0] && !moving[1] {
@@ -253,12 +310,14 @@ pub fn simulate_joint_runout(
         if iterations > MAX_JOINT_ITERATIONS {
             return Err((0, RunoutError::VehicleImpact { time_s: t }));
         }
-        // Every moving vehicle is at time t here; one at rest waits at its pose.
-        let closing =
-            CLOSING_SPEED_SAFETY * (0..2).filter(|&k| moving[k]).map(|k| s[k].outline_speed_bound_mps()).sum::<f64>();
-        let horizon = if !separated {
-            0.0
-        } else {
+        // The lagging vehicle k: the moving one with the earlier clock. The other, j, is ahead of
+        // it by `ahead` s (or at rest or past t_max, where its pose holds at any time).
+        let k = if moving[0] && (!moving[1] || s[0].time_s() <= s[1].time_s()) { 0 } else { 1 };
+        let j = 1 - k;
+        t = s[k].time_s();
+        let ahead = if moving[j] { s[j].time_s() - t } else { 0.0 };
+        let closing = CLOSING_SPEED_SAFETY * (0..2).filter(|&m| moving[m]).map(|m| recent[m]).sum::<f64>();
+        if separated {
             let (pa, pb) = (pose(&s[0]), pose(&s[1]));
             let circles = (pa.0 - pb.0).norm() - outlines[0].radius_m() - outlines[1].radius_m();
             let gap = if circles > EXACT_GAP_BELOW_M {
@@ -267,26 +326,53 @@ pub fn simulate_joint_runout(
                 pair_contact(&outlines[0], pa, &outlines[1], pb, EXACT_GAP_BELOW_M + 1.0)
                     .map_or(circles.max(0.0), |c| c.distance_m)
             };
-            if closing > 0.0 {
-                (gap - 2.0 * CONTACT_SLOP_M) / closing
-            } else {
-                f64::INFINITY
+            // The vehicle ahead was at most its speed bound times `ahead` from its pose at t.
+            let gap = gap - ahead * CLOSING_SPEED_SAFETY * recent[j];
+            let mut horizon = if closing > 0.0 { (gap - 2.0 * CONTACT_SLOP_M) / closing } else { f64::INFINITY };
+            if obstacles.is_empty() {
+                // Without obstacles only tyre forces act between contacts: the relative speed of
+                // the outlines grows by at most `relative_acceleration` (physics.md §14.1).
+                let state = |m: usize| {
+                    let b = s[m].body_state();
+                    if moving[m] {
+                        (b.velocity_mps, b.yaw_rate_rps)
+                    } else {
+                        (Vec2::zeros(), 0.0)
+                    }
+                };
+                let ((vk, wk), (vj, wj)) = (state(k), state(j));
+                let accel = |m: usize| if moving[m] { point_accel[m] } else { 0.0 };
+                let speed = (vk - vj).norm()
+                    + wk.abs() * outlines[k].radius_m()
+                    + wj.abs() * outlines[j].radius_m()
+                    + accel(j) * ahead;
+                horizon = horizon.max(relative_horizon_s(gap, speed, accel(0) + accel(1)));
             }
+            t_safe = t_safe.max(t + horizon.min(FREE_HORIZON_MAX_S));
+        }
+        let free = t_safe - t;
+        let step_k = |st: &mut RunoutStepper<'_>, cap: f64, b: &mut RunoutBuffers, r: &mut f64| {
+            let before = st.outline_speed_bound_mps();
+            st.advance(cap, b).map_err(|e| (k, e))?;
+            *r = before.max(st.outline_speed_bound_mps());
+            Ok::<(), (usize, RunoutError)>(())
         };
-        if horizon >= FREE_HORIZON_MIN_S {
-            // No contact is possible before t_sync: each vehicle takes its own steps up to it.
-            let t_sync = (t + horizon.min(FREE_HORIZON_MAX_S)).min(t_max);
-            for k in 0..2 {
-                if moving[k] {
-                    // At t_max the step's start marks the run-out ended (advance returns false).
-                    while (s[k].time_s() < t_sync || t_sync >= t_max)
-                        && s[k].advance(t_sync, bufs[k]).map_err(|e| (k, e))?
-                    {}
-                }
-            }
-            t = t_sync;
+        if separated && (free >= s[k].next_step_s() || free >= FREE_HORIZON_MIN_S) {
+            // No contact is possible before t_safe: the lagging vehicle takes its own step, cut
+            // only where it would pass t_safe.
+            step_k(&mut s[k], t_safe, bufs[k], &mut recent[k])?;
+            report.free_steps += 1;
             continue;
         }
+        if ahead > 0.0 {
+            // Contact may be near: the lagging vehicle catches up with the other (no contact is
+            // possible before the other's time, which is at most t_safe) for a common step.
+            let t_j = s[j].time_s();
+            step_k(&mut s[k], t_j, bufs[k], &mut recent[k])?;
+            report.free_steps += 1;
+            continue;
+        }
+        let horizon = free;
 
         // One common step.
         let near_h = if separated && closing > 0.0 {
@@ -311,12 +397,15 @@ pub fn simulate_joint_runout(
                 props[0] = Some(s[0].retake_to(&p0, p1.end_time_s()));
             }
         }
-        if separated {
+        // Before the outlines have separated, the crush overlap is allowed: only a penetration
+        // deeper than it is a contact.
+        let allow = if separated { 0.0 } else { crush_m };
+        {
             let end_pose =
                 |props: &[Option<ProposedStep>; 2], k: usize| props[k].map_or_else(|| pose(&s[k]), |p| p.pose());
             let depth = |props: &[Option<ProposedStep>; 2]| {
                 pair_contact(&outlines[0], end_pose(props, 0), &outlines[1], end_pose(props, 1), CONTACT_SLOP_M)
-                    .map_or(f64::INFINITY, |c| c.distance_m)
+                    .map_or(f64::INFINITY, |c| c.distance_m + allow)
             };
             if depth(&props) < -CONTACT_SLOP_M {
                 // Land on the contact: bisection of the common step on the overlap.
@@ -349,22 +438,28 @@ pub fn simulate_joint_runout(
         let h = t_end - t;
         for k in 0..2 {
             if let Some(p) = props[k] {
+                let before = s[k].outline_speed_bound_mps();
                 s[k].commit(p, bufs[k]).map_err(|e| (k, e))?;
+                recent[k] = before.max(s[k].outline_speed_bound_mps());
             }
         }
         t = t_end;
         report.common_steps += 1;
         let (pa, pb) = (pose(&s[0]), pose(&s[1]));
-        if !separated {
-            let apart = pair_contact(&outlines[0], pa, &outlines[1], pb, CONTACT_SLOP_M).is_none();
-            if apart {
+        let Some(c) = pair_contact(&outlines[0], pa, &outlines[1], pb, CONTACT_SLOP_M) else {
+            if !separated {
                 separated = true;
                 report.separated_at_s = Some(t);
             }
             continue;
+        };
+        // Before separation the outlines meet again where they overlap by more than the crush:
+        // the contact is the penetration beyond it (a pair pushed together after a plastic or
+        // nearly plastic impact is held apart there instead of passing into each other).
+        let c = PairContact { distance_m: c.distance_m + allow, ..c };
+        if c.distance_m <= CONTACT_SLOP_M {
+            resolve_pair(&mut s, &mut bufs, models, c, t, h, secondary, impacts, &mut report)?;
         }
-        let Some(c) = pair_contact(&outlines[0], pa, &outlines[1], pb, CONTACT_SLOP_M) else { continue };
-        resolve_pair(&mut s, &mut bufs, models, c, t, h, secondary, impacts, &mut report)?;
     }
     let [a, b] = s;
     let summaries = [a.finish(bufs[0]), b.finish(bufs[1])];
