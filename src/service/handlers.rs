@@ -338,6 +338,7 @@ pub fn prepare(kind: JobKind, document: &[u8], limits: &Limits) -> Result<Work, 
         JobKind::Fit => prepare_fit(document, limits),
         JobKind::Study => super::studies::prepare_study(document, limits),
         JobKind::Uncertainty => super::uncertainties::prepare_uncertainty(document, limits),
+        JobKind::StudyChunk => super::studies::prepare_chunk(document, limits),
     };
     submission.map(|s| s.work).map_err(|e| format!("the submitted document does not pass this worker's checks: {e}"))
 }

@@ -47,8 +47,9 @@ use tokio::sync::{watch, Notify, OwnedSemaphorePermit, Semaphore};
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
+use crate::fit::Stage;
 use crate::fit::{Progress, Snapshot};
-use crate::store::{Claim, Finish, JobKind, JobStatus, JobStore, Renewal};
+use crate::store::{ChunkRecord, Claim, Finish, JobKind, JobStatus, JobStore, Renewal};
 use crate::uncertainty::UncertaintySnapshot;
 
 use super::error::{cause_chain, ApiError};
@@ -301,6 +302,12 @@ fn metrics_of(kind: JobKind) -> JobMetrics {
             running: "crashfit_uncertainties_running",
             finished_total: "crashfit_uncertainties_finished_total",
             progress_total: "crashfit_uncertainty_evaluations_total",
+        },
+        JobKind::StudyChunk => JobMetrics {
+            queued: "crashfit_study_chunks_queued",
+            running: "crashfit_study_chunks_running",
+            finished_total: "crashfit_study_chunks_finished_total",
+            progress_total: "crashfit_study_chunk_runs_total",
         },
     }
 }
@@ -630,6 +637,17 @@ impl Jobs {
                 ..Finish::without_result(status, Some(SHUT_DOWN_STRAGGLER))
             };
             let attempt = live.attempt.load(Ordering::SeqCst);
+            if self.store.shared() && status == JobStatus::Interrupted {
+                // Another process's worker runs it again from its document.
+                match self.store.release(&live.id, attempt).await {
+                    Ok(true) => {
+                        self.hand_off(&live);
+                        continue;
+                    }
+                    Ok(false) => {}
+                    Err(e) => tracing::error!(error = %cause_chain(&e), "cannot give a job back to the queue"),
+                }
+            }
             if let Err(e) = self.store.finish_of(&live.id, attempt, &finish).await {
                 tracing::error!(error = %cause_chain(&e), %status, "cannot persist the end of a job");
             }
@@ -699,6 +717,12 @@ impl Jobs {
         let _entered = span.enter();
         let (status, detail) = match result {
             Ok(Ended::Stored(status, detail)) => (status, detail),
+            Ok(Ended::Released) => {
+                tracing::info!("{kind} given back to the queue for another process");
+                drop(_entered);
+                self.hand_off(&live);
+                return;
+            }
             Ok(Ended::Lost) => {
                 // Re-queued after its lease expired, or ended by another process: the row says.
                 match self.store.get(kind, &live.id).await.ok().flatten() {
@@ -886,6 +910,19 @@ impl StoreOnThread {
     fn save_progress(&self, id: &str, progress_json: &str) -> Result<bool, crate::store::StoreError> {
         self.runtime.block_on(self.store.save_progress_of(id, self.attempt, progress_json))
     }
+
+    fn release(&self, id: &str) -> Result<bool, crate::store::StoreError> {
+        self.runtime.block_on(self.store.release(id, self.attempt))
+    }
+
+    /// The same store for another attempt (a chunk task this job's thread claimed).
+    fn for_attempt(&self, attempt: u32) -> Self {
+        Self { store: self.store.clone(), runtime: self.runtime.clone(), attempt }
+    }
+
+    fn block<T>(&self, call: impl std::future::Future<Output = T>) -> T {
+        self.runtime.block_on(call)
+    }
 }
 
 /// How a job's run ended.
@@ -894,6 +931,21 @@ enum Ended {
     Stored(JobStatus, Option<String>),
     /// Its row is no longer this attempt's: nothing was written.
     Lost,
+    /// Stopped by this process's shutdown on a shared store: given back to the queue for
+    /// another process's worker ([`JobStore::release`]).
+    Released,
+}
+
+/// How a release of a job back to the queue ended.
+fn released(ok: Result<bool, crate::store::StoreError>) -> Ended {
+    match ok {
+        Ok(true) => Ended::Released,
+        Ok(false) => Ended::Lost,
+        Err(e) => {
+            tracing::error!(error = %cause_chain(&e), "cannot give a job back to the queue");
+            Ended::Lost
+        }
+    }
 }
 
 /// Run one claimed job on a blocking thread and persist its end.
@@ -911,6 +963,9 @@ fn execute(store: &StoreOnThread, live: &LiveJob, work: Result<Work, String>) ->
     // Cancelled between being claimed and starting: it ends as a queued job would.
     if live.cancel.is_cancelled() {
         let status = live.stopped_status();
+        if status == JobStatus::Interrupted && store.store.shared() {
+            return released(store.release(&live.id));
+        }
         let detail = (status == JobStatus::Interrupted).then_some(SHUT_DOWN_QUEUED);
         let ok = store.finish(&live.id, &Finish::without_result(status, detail));
         return stored(ok, status, detail.map(String::from), "cancelling");
@@ -936,6 +991,10 @@ fn execute(store: &StoreOnThread, live: &LiveJob, work: Result<Work, String>) ->
     let progress_json = last.as_ref().and_then(|s| serde_json::to_string(s).ok());
     let user_cancelled = live.user_cancelled.load(Ordering::SeqCst);
     let (status, output, detail) = match outcome {
+        // Stopped by this process's shutdown: on a shared store another process runs it again.
+        Ok(output) if output.stopped_early && !user_cancelled && store.store.shared() => {
+            return released(store.release(&live.id));
+        }
         Ok(output) => {
             let (status, detail) = match output.stopped_early {
                 true if user_cancelled => (JobStatus::Cancelled, None),
@@ -1018,4 +1077,363 @@ impl Progress for ServiceProgress<'_> {
     fn cancel_requested(&self) -> bool {
         self.live.cancel.is_cancelled()
     }
+}
+
+/// How often the coordinator of a sharded job looks at its chunk tasks while other workers run
+/// them.
+pub const CHUNKS_POLL: Duration = Duration::from_millis(250);
+
+/// How long the coordinator of a sharded job that was cancelled (or reached its time limit)
+/// waits for its running chunks to store what they have.
+const CHUNKS_STOP_WAIT: Duration = Duration::from_secs(10);
+
+/// One chunk task of a sharded job: its stored document (what a worker rebuilds its work from)
+/// and how many units of progress (a study's runs) it holds.
+#[derive(Clone, Debug)]
+pub struct ChunkTask {
+    /// The chunk's document (JSON).
+    pub input_json: String,
+    /// Its runs.
+    pub size: u64,
+}
+
+/// How the chunk tasks of a sharded job ended ([`ServiceProgress::run_chunks`]).
+#[derive(Clone, Debug, PartialEq)]
+pub enum ChunksEnd {
+    /// Every chunk ended `done`, or the job stopped (a cancel, its time limit, the shutdown): the
+    /// stored result of each chunk that has one, by chunk index.
+    Results(Vec<Option<String>>),
+    /// A chunk failed (its work failed, or its lease expired on every attempt): the detail the
+    /// parent fails with.
+    Failed(String),
+}
+
+/// Runs chunk `index` of a sharded job on the coordinator's own thread with the progress
+/// adapter given: its result (JSON) and whether it finished every one of its runs.
+pub type RunChunk<'a> = dyn FnMut(usize, &mut dyn Progress) -> Result<(String, bool), JobFailure> + 'a;
+
+/// What the store said of a chunk task this thread runs: a cancel was asked, or the attempt is
+/// no longer this worker's.
+#[derive(Debug, Default)]
+struct ChunkControl {
+    cancel: AtomicBool,
+    lost: AtomicBool,
+}
+
+/// [`control`] for a chunk task run by its coordinator's thread.
+async fn chunk_control(
+    store: Arc<dyn JobStore>,
+    id: String,
+    attempt: u32,
+    flags: Arc<ChunkControl>,
+    stop: CancellationToken,
+) {
+    loop {
+        tokio::select! {
+            _ = stop.cancelled() => return,
+            _ = tokio::time::sleep(CONTROL_EVERY) => {}
+        }
+        match store.renew(&id, attempt).await {
+            Ok(Renewal::Held { cancel_requested }) => {
+                if cancel_requested {
+                    flags.cancel.store(true, Ordering::SeqCst);
+                }
+            }
+            Ok(Renewal::Lost) => {
+                flags.lost.store(true, Ordering::SeqCst);
+                return;
+            }
+            Err(e) => tracing::warn!(error = %cause_chain(&e), job_id = %id, "cannot renew a chunk's lease"),
+        }
+    }
+}
+
+/// The runs a chunk has finished by its stored progress (all of them once it is `done`).
+fn chunk_runs(chunk: &ChunkRecord, size: u64) -> u64 {
+    if chunk.status == JobStatus::Done {
+        return size;
+    }
+    let evaluations = chunk
+        .progress_json
+        .as_deref()
+        .and_then(|p| serde_json::from_str::<serde_json::Value>(p).ok())
+        .and_then(|v| v["evaluations"].as_u64());
+    evaluations.unwrap_or(0).min(size)
+}
+
+/// The lowest `best_error_percent` (with its `best_params`) of a snapshot in JSON.
+fn chunk_best(progress_json: Option<&str>) -> Option<(f64, Vec<f64>)> {
+    let v: serde_json::Value = serde_json::from_str(progress_json?).ok()?;
+    let best = v["best_error_percent"].as_f64()?;
+    let params = v["best_params"].as_array()?.iter().filter_map(serde_json::Value::as_f64).collect();
+    Some((best, params))
+}
+
+/// What the coordinator knows of its chunks between two looks at the store.
+struct ChunkBoard {
+    ids: Vec<String>,
+    sizes: Vec<u64>,
+    rows: Vec<ChunkRecord>,
+    started: Instant,
+}
+
+impl ChunkBoard {
+    /// The parent's snapshot: runs finished over every chunk (`here`: the one this thread runs,
+    /// with its own latest snapshot), and the lowest error among them.
+    fn snapshot(&self, here: Option<(usize, &Snapshot)>) -> Snapshot {
+        let mut runs = 0;
+        let mut best: Option<(f64, Vec<f64>)> = None;
+        let mut consider = |candidate: Option<(f64, Vec<f64>)>| {
+            if let Some(c) = candidate.filter(|c| c.0.is_finite()) {
+                if best.as_ref().is_none_or(|b| c.0 < b.0) {
+                    best = Some(c);
+                }
+            }
+        };
+        for (k, id) in self.ids.iter().enumerate() {
+            if let Some((here_k, snap)) = here.filter(|(h, _)| *h == k) {
+                runs += snap.evaluations.min(self.sizes[here_k]);
+                consider(Some((snap.best_error_percent, snap.best_params.clone())));
+                continue;
+            }
+            if let Some(row) = self.rows.iter().find(|r| &r.id == id) {
+                runs += chunk_runs(row, self.sizes[k]);
+                consider(chunk_best(row.progress_json.as_deref()));
+            }
+        }
+        let total: u64 = self.sizes.iter().sum();
+        let (best_error_percent, best_params) = best.unwrap_or((f64::NAN, Vec::new()));
+        Snapshot {
+            stage: if runs >= total { Stage::Done } else { Stage::Global },
+            evaluations: runs,
+            best_error_percent,
+            best_params,
+            elapsed_s: self.started.elapsed().as_secs_f64(),
+        }
+    }
+}
+
+/// The progress adapter of a chunk the coordinator runs on its own thread: every snapshot
+/// becomes the parent's (over all chunks), and it stops on the parent's cancel, the chunk's own
+/// cancel or lost lease, and the parent's time limit.
+struct InlineChunk<'p, 'a> {
+    parent: &'p mut ServiceProgress<'a>,
+    board: &'p ChunkBoard,
+    index: usize,
+    flags: &'p ChunkControl,
+    deadline: Instant,
+}
+
+impl InlineChunk<'_, '_> {
+    fn stop(&self) -> bool {
+        self.parent.live.cancel.is_cancelled()
+            || self.flags.cancel.load(Ordering::SeqCst)
+            || self.flags.lost.load(Ordering::SeqCst)
+            || Instant::now() >= self.deadline
+    }
+}
+
+impl Progress for InlineChunk<'_, '_> {
+    fn report(&mut self, snapshot: &Snapshot) -> ControlFlow<()> {
+        let total = self.board.snapshot(Some((self.index, snapshot)));
+        let flow = self.parent.publish(JobProgress::Fit(total));
+        if flow.is_break() || self.stop() {
+            ControlFlow::Break(())
+        } else {
+            ControlFlow::Continue(())
+        }
+    }
+
+    fn cancel_requested(&self) -> bool {
+        self.stop()
+    }
+}
+
+impl ServiceProgress<'_> {
+    /// Run this job as chunk tasks any worker may claim (a sharded study): store `tasks` as
+    /// [`JobKind::StudyChunk`] jobs of this one (kept as they are when a later attempt of this
+    /// job finds them), then, until every chunk has ended, claim queued ones and run them here
+    /// with `run_here`, and otherwise follow those other workers run, every [`CHUNKS_POLL`].
+    /// Progress is this job's over all chunks. So a process with one worker finishes a sharded
+    /// job alone, and with more workers (here or in other processes) the chunks run side by side.
+    ///
+    /// A cancel of this job, or `deadline`, cancels every chunk not yet finished (the running
+    /// ones keep what they have) and waits up to [`CHUNKS_STOP_WAIT`] for them; a shutdown
+    /// leaves the chunks to the other processes on a shared store. A chunk that fails ends the
+    /// job with [`ChunksEnd::Failed`].
+    pub fn run_chunks(
+        &mut self,
+        tasks: &[ChunkTask],
+        deadline: Instant,
+        run_here: &mut RunChunk<'_>,
+    ) -> Result<ChunksEnd, JobFailure> {
+        let internal =
+            |what: &str, e: crate::store::StoreError| JobFailure::Internal(format!("{what}: {}", cause_chain(&e)));
+        let parent = self.live.id.clone();
+        let ids: Vec<String> = (0..tasks.len()).map(|k| format!("{parent}.{k}")).collect();
+        let rows: Vec<(String, String)> =
+            ids.iter().zip(tasks).map(|(id, t)| (id.clone(), t.input_json.clone())).collect();
+        let store = self.store;
+        let jobs = store.store.clone();
+        store.block(jobs.insert_chunks(&parent, &rows)).map_err(|e| internal("cannot store the chunks", e))?;
+        let mut board = ChunkBoard {
+            ids,
+            sizes: tasks.iter().map(|t| t.size).collect(),
+            rows: Vec::new(),
+            started: Instant::now(),
+        };
+        let index_of = |id: &str| board_index(&parent, id, tasks.len());
+        loop {
+            if self.live.cancel.is_cancelled() || Instant::now() >= deadline {
+                break;
+            }
+            match store.block(jobs.claim_chunk_of(&parent)) {
+                Ok(Some(claim)) => {
+                    match index_of(&claim.id) {
+                        Some(k) => self.run_chunk_here(&claim, k, &board, deadline, run_here),
+                        None => tracing::error!(chunk = %claim.id, "a chunk of this job that it did not make"),
+                    }
+                    continue;
+                }
+                Ok(None) => {}
+                Err(e) => tracing::warn!(error = %cause_chain(&e), "cannot claim a chunk"),
+            }
+            match store.block(jobs.chunks_of(&parent)) {
+                Ok(rows) => board.rows = rows,
+                Err(e) => {
+                    tracing::warn!(error = %cause_chain(&e), "cannot read the chunks");
+                    std::thread::sleep(CHUNKS_POLL);
+                    continue;
+                }
+            }
+            if let Some((k, failed)) = board
+                .rows
+                .iter()
+                .filter_map(|r| Some((index_of(&r.id)?, r)))
+                .find(|(_, r)| r.status == JobStatus::Failed)
+            {
+                let detail = failed.detail.as_deref().unwrap_or("no detail");
+                return Ok(ChunksEnd::Failed(format!(
+                    "chunk {} of {} ({} runs) failed after {} attempt(s): {detail}",
+                    k + 1,
+                    tasks.len(),
+                    tasks[k].size,
+                    failed.attempts
+                )));
+            }
+            if board.rows.len() == tasks.len() && board.rows.iter().all(|r| r.status == JobStatus::Done) {
+                break;
+            }
+            if let Some(ended) = board.rows.iter().find(|r| r.status.is_terminal() && r.status != JobStatus::Done) {
+                // Cancelled with this job (a `DELETE` reaches the chunks and this job's worker at
+                // once): the cancel is this job's. Anything else cannot be completed.
+                match store.block(jobs.renew(&parent, store.attempt)) {
+                    Ok(Renewal::Held { cancel_requested: true }) => {
+                        self.live.user_cancelled.store(true, Ordering::SeqCst);
+                        self.live.cancel.cancel();
+                        break;
+                    }
+                    Ok(Renewal::Lost) => {
+                        self.live.cancel.cancel();
+                        break;
+                    }
+                    _ if self.live.cancel.is_cancelled() => break,
+                    _ => {
+                        return Ok(ChunksEnd::Failed(format!(
+                            "chunk {} ended {} without this job being cancelled",
+                            ended.id, ended.status
+                        )))
+                    }
+                }
+            }
+            let snapshot = board.snapshot(None);
+            let _ = self.publish(JobProgress::Fit(snapshot));
+            std::thread::sleep(CHUNKS_POLL);
+        }
+        let every_done = board.rows.len() == tasks.len() && board.rows.iter().all(|r| r.status == JobStatus::Done);
+        let stopping_for_good = self.live.user_cancelled.load(Ordering::SeqCst)
+            || (Instant::now() >= deadline && !self.live.cancel.is_cancelled());
+        if !every_done && (stopping_for_good || !jobs.shared()) {
+            if let Err(e) = store.block(jobs.cancel_chunks(&parent)) {
+                tracing::warn!(error = %cause_chain(&e), "cannot cancel the chunks");
+            }
+            let until = Instant::now() + CHUNKS_STOP_WAIT;
+            while Instant::now() < until {
+                match store.block(jobs.chunks_of(&parent)) {
+                    Ok(rows) if rows.iter().all(|r| r.status.is_terminal()) => break,
+                    _ => std::thread::sleep(CHUNKS_POLL),
+                }
+            }
+        }
+        let stored = store.block(jobs.chunk_results(&parent)).map_err(|e| internal("cannot read the chunks", e))?;
+        let mut results = vec![None; tasks.len()];
+        for (id, json) in stored {
+            if let Some(k) = index_of(&id) {
+                results[k] = Some(json);
+            }
+        }
+        Ok(ChunksEnd::Results(results))
+    }
+
+    /// Run the chunk task this thread claimed and store its end under the chunk's attempt.
+    fn run_chunk_here(
+        &mut self,
+        claim: &Claim,
+        index: usize,
+        board: &ChunkBoard,
+        deadline: Instant,
+        run_here: &mut RunChunk<'_>,
+    ) {
+        let store = self.store;
+        let flags = Arc::new(ChunkControl::default());
+        let stop_control = CancellationToken::new();
+        store.runtime.spawn(chunk_control(
+            store.store.clone(),
+            claim.id.clone(),
+            claim.attempt,
+            flags.clone(),
+            stop_control.clone(),
+        ));
+        tracing::info!(chunk = %claim.id, attempt = claim.attempt, "chunk running here");
+        let outcome = {
+            let mut adapter = InlineChunk { parent: self, board, index, flags: &flags, deadline };
+            run_here(index, &mut adapter)
+        };
+        stop_control.cancel();
+        let chunk_store = store.for_attempt(claim.attempt);
+        let cancelled = self.live.user_cancelled.load(Ordering::SeqCst)
+            || flags.cancel.load(Ordering::SeqCst)
+            || Instant::now() >= deadline;
+        let (status, json, detail) = match outcome {
+            Ok((json, true)) => (JobStatus::Done, Some(json), None),
+            Ok(_) if flags.lost.load(Ordering::SeqCst) => return,
+            Ok((json, false)) if cancelled => (JobStatus::Cancelled, Some(json), None),
+            Ok(_) if store.store.shared() => {
+                let _ = released(chunk_store.release(&claim.id));
+                return;
+            }
+            Ok((json, false)) => (JobStatus::Interrupted, Some(json), Some(SHUT_DOWN_RUNNING.to_string())),
+            Err(JobFailure::Input(message)) => (JobStatus::Failed, None, Some(message)),
+            Err(JobFailure::Internal(message)) => {
+                tracing::error!(error = %message, chunk = %claim.id, "chunk failed");
+                (JobStatus::Failed, None, Some("internal error while running the chunk (logged)".into()))
+            }
+        };
+        let finish = Finish { result_json: json.as_deref(), ..Finish::without_result(status, detail.as_deref()) };
+        match chunk_store.finish(&claim.id, &finish) {
+            Ok(_) => tracing::info!(chunk = %claim.id, %status, "chunk finished here"),
+            Err(e) => tracing::error!(error = %cause_chain(&e), chunk = %claim.id, "cannot persist the end of a chunk"),
+        }
+    }
+
+    /// The id of the job this adapter reports for.
+    pub fn job_id(&self) -> &str {
+        &self.live.id
+    }
+}
+
+/// The index of chunk `id` of `parent` (`{parent}.{index}`), if it is one of its `n`.
+fn board_index(parent: &str, id: &str, n: usize) -> Option<usize> {
+    let k: usize = id.strip_prefix(parent)?.strip_prefix('.')?.parse().ok()?;
+    (k < n).then_some(k)
 }

@@ -17,7 +17,7 @@ use axum::Json;
 
 use crate::fit::{Progress, Snapshot};
 use crate::store::{JobKind, JobRecord};
-use crate::study::{render_svg, Study, StudyLimits, StudyResult, StudySpec, StudyStopped};
+use crate::study::{render_svg, Study, StudyChunk, StudyLimits, StudyResult, StudySpec, StudyStopped};
 use crate::validate::Problems;
 
 use super::body::{parse_checked, JsonBody};
@@ -27,7 +27,7 @@ use super::handlers::{
     cancel_and_answer, case_caps, create_job, fit_time_cap, get_job, job_events, list_page, load, submitted_document,
     typed_response, Submission,
 };
-use super::jobs::{result_json, JobFailure, JobOutput, Work};
+use super::jobs::{result_json, ChunkTask, ChunksEnd, JobFailure, JobOutput, ServiceProgress, Work};
 use super::model::{CreateParams, JobEvent, ListParams, StudyList, StudyResource};
 use super::{AppState, Limits};
 
@@ -99,6 +99,38 @@ fn best_error_percent(result: &StudyResult) -> Option<f64> {
     result.rows.iter().filter_map(|r| r[column]).min_by(f64::total_cmp)
 }
 
+/// Runs per chunk task of a sharded study: about a second of work on two cores, next to a few
+/// milliseconds of store calls per chunk.
+pub const CHUNK_RUNS: usize = 1000;
+
+/// Chunk tasks of one study at most; a study of more than `CHUNK_RUNS × MAX_CHUNKS` runs gets
+/// chunks of `ceil(runs / MAX_CHUNKS)`.
+pub const MAX_CHUNKS: usize = 64;
+
+/// Whether the service runs `study` as chunk tasks: a grid or Monte Carlo study
+/// ([`Study::is_shardable`]) of at least two chunks' worth of runs (`2 × CHUNK_RUNS`).
+pub fn is_sharded(study: &Study) -> bool {
+    study.is_shardable() && study.run_count() >= 2 * CHUNK_RUNS
+}
+
+/// Runs per chunk of a sharded study of `runs` runs.
+pub fn runs_per_chunk(runs: usize) -> usize {
+    CHUNK_RUNS.max(runs.div_ceil(MAX_CHUNKS))
+}
+
+/// The stored document of one chunk task: the study's document as submitted, and the runs.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct ChunkDocument {
+    /// The study's id.
+    parent: String,
+    /// First run of the chunk.
+    start: usize,
+    /// One past its last run.
+    end: usize,
+    /// The `crashfit.study/1` document exactly as submitted.
+    study: String,
+}
+
 /// A study's work: run it within the server's time cap, then render its table and plot.
 fn study_work(study: &Study, time_cap: Duration, progress: &mut dyn Progress) -> Result<JobOutput, JobFailure> {
     let mut capped = TimeCap { inner: progress, deadline: Instant::now() + time_cap, reached: AtomicBool::new(false) };
@@ -107,6 +139,61 @@ fn study_work(study: &Study, time_cap: Duration, progress: &mut dyn Progress) ->
     if capped.reached.load(Ordering::Relaxed) && !user_cancelled && result.stopped == StudyStopped::Cancelled {
         result.stopped = StudyStopped::TimeLimit;
     }
+    study_output(result)
+}
+
+/// A sharded study's work: its runs as chunk tasks any worker may claim, this thread running
+/// those no other worker has taken ([`ServiceProgress::run_chunks`]), merged in run order into
+/// the result one process gives for the same seed ([`Study::merge_chunks`]).
+fn sharded_study_work(
+    study: &Study,
+    document: &str,
+    time_cap: Duration,
+    progress: &mut ServiceProgress<'_>,
+) -> Result<JobOutput, JobFailure> {
+    let started = Instant::now();
+    let deadline = started + time_cap;
+    let ranges = study.chunk_ranges(runs_per_chunk(study.run_count()));
+    let parent = progress.job_id().to_string();
+    let tasks = ranges
+        .iter()
+        .map(|r| {
+            let doc = ChunkDocument { parent: parent.clone(), start: r.start, end: r.end, study: document.to_string() };
+            Ok(ChunkTask { input_json: result_json(&doc)?, size: r.len() as u64 })
+        })
+        .collect::<Result<Vec<_>, JobFailure>>()?;
+    let mut run_here = |k: usize, p: &mut dyn Progress| {
+        let chunk = study.run_chunk(ranges[k].clone(), p);
+        Ok((result_json(&chunk)?, chunk.stopped == StudyStopped::Completed))
+    };
+    let results = match progress.run_chunks(&tasks, deadline, &mut run_here)? {
+        ChunksEnd::Failed(detail) => return Err(JobFailure::Input(detail)),
+        ChunksEnd::Results(results) => results,
+    };
+    // The finished prefix: every chunk up to the first missing or cut short.
+    let mut chunks = Vec::new();
+    for json in results {
+        let Some(json) = json else { break };
+        let chunk: StudyChunk = serde_json::from_str(&json)
+            .map_err(|e| JobFailure::Internal(format!("a stored chunk cannot be read: {e}")))?;
+        let complete = chunk.stopped == StudyStopped::Completed;
+        chunks.push(chunk);
+        if !complete {
+            break;
+        }
+    }
+    let mut result = study
+        .merge_chunks(&chunks, started.elapsed().as_secs_f64())
+        .map_err(|e| JobFailure::Internal(format!("the chunks do not merge: {e}")))?;
+    // Cut short by the time cap alone (a cancel or a shutdown leaves it `cancelled`).
+    if result.stopped == StudyStopped::Cancelled && !progress.cancel_requested() && Instant::now() >= deadline {
+        result.stopped = StudyStopped::TimeLimit;
+    }
+    study_output(result)
+}
+
+/// A finished study's job output: its JSON, table and plot.
+fn study_output(result: StudyResult) -> Result<JobOutput, JobFailure> {
     let svg = render_svg(&result).map_err(|e| tracing::warn!(error = %e, "the study's plot cannot be drawn")).ok();
     Ok(JobOutput {
         stopped_early: result.stopped == StudyStopped::Cancelled,
@@ -159,10 +246,48 @@ pub(super) fn prepare_study(bytes: &[u8], limits: &Limits) -> Result<Submission,
     })?;
     let name = study.spec.name.clone();
     let (time_cap, max_bytes) = (limits.max_study_time, limits.max_response_bytes);
+    let document = input_json.clone();
     let work: Work = Box::new(move |progress| {
-        study_work(&study, time_cap, progress)?.within(max_bytes, "ask for fewer runs or outputs")
+        let output = if is_sharded(&study) {
+            sharded_study_work(&study, &document, time_cap, progress)?
+        } else {
+            study_work(&study, time_cap, progress)?
+        };
+        output.within(max_bytes, "ask for fewer runs or outputs")
     });
     Ok(Submission { work, input_json, name })
+}
+
+/// Parse a chunk task's document into its work: the runs of its range of the study, checked as
+/// the study's `POST` checks it; the result is the [`StudyChunk`] as JSON.
+pub(super) fn prepare_chunk(bytes: &[u8], limits: &Limits) -> Result<Submission, ApiError> {
+    let doc: ChunkDocument = serde_json::from_slice(bytes)
+        .map_err(|e| ApiError::BadRequest(format!("not a study chunk's document: {e}")))?;
+    let (study, _) = parse_checked(doc.study.as_bytes(), |spec: StudySpec, problems| {
+        study_caps(limits, &spec, problems);
+        Study::new(spec, &limits.study_limits())
+    })?;
+    if !study.is_shardable() || doc.start >= doc.end || doc.end > study.run_count() {
+        return Err(ApiError::BadRequest(format!(
+            "runs {}..{} are not a chunk of study {} ({} runs)",
+            doc.start,
+            doc.end,
+            doc.parent,
+            study.run_count()
+        )));
+    }
+    let runs = doc.start..doc.end;
+    let work: Work = Box::new(move |progress| {
+        let chunk = study.run_chunk(runs, progress);
+        Ok(JobOutput {
+            stopped_early: chunk.stopped != StudyStopped::Completed,
+            result_json: result_json(&chunk)?,
+            result_csv: None,
+            result_svg: None,
+            error_percent: None,
+        })
+    });
+    Ok(Submission { work, input_json: String::from_utf8_lossy(bytes).into_owned(), name: None })
 }
 
 /// List studies, newest first.

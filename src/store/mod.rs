@@ -14,7 +14,8 @@
 //! so a data directory written by an older crashfit opens unchanged; 3 widens the `kind` check to
 //! uncertainty runs (SQLite cannot alter a check, so the table is rebuilt with its rows and `seq`s);
 //! 4 adds `worker`, `attempts` and `cancel_requested`, the columns of a job claimed by a worker
-//! ([`JobStore::claim`]), as on PostgreSQL.
+//! ([`JobStore::claim`]), as on PostgreSQL; 5 adds `parent_id` and the `study_chunk` kind (the
+//! table rebuilt again, rows and `seq`s kept), the chunk tasks of a sharded study.
 //!
 //! One server at a time: [`Store::open`] takes an exclusive advisory lock on
 //! `<data_dir>/crashfit.lock` (holding the owner's pid) for as long as the store is open, so a
@@ -52,7 +53,7 @@ const APPLICATION_ID: i64 = 0x6372_6674;
 const SQLITE_HEADER: &[u8; 16] = b"SQLite format 3\0";
 
 /// Schema version written to `PRAGMA user_version`.
-const SCHEMA_VERSION: i64 = 4;
+const SCHEMA_VERSION: i64 = 5;
 
 /// What a job computes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -63,6 +64,9 @@ pub enum JobKind {
     Study,
     /// A posterior over a fit (`crashfit.uncertainty/1`, its sample table as CSV and its SVG plot).
     Uncertainty,
+    /// A chunk of a sharded study's runs (a [`crate::study::StudyChunk`] as its result), a task
+    /// of the study named by its `parent_id`; never listed or served on its own.
+    StudyChunk,
 }
 
 impl JobKind {
@@ -72,6 +76,7 @@ impl JobKind {
             JobKind::Fit => "fit",
             JobKind::Study => "study",
             JobKind::Uncertainty => "uncertainty",
+            JobKind::StudyChunk => "study_chunk",
         }
     }
 }
@@ -328,6 +333,24 @@ impl Reaped {
     }
 }
 
+/// A chunk task of a sharded job as its parent follows it ([`JobStore::chunks_of`]), without its
+/// result.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ChunkRecord {
+    /// Public id (`{parent}.{index}`).
+    pub id: String,
+    /// Current status.
+    pub status: JobStatus,
+    /// The last persisted progress snapshot (JSON).
+    pub progress_json: Option<String>,
+    /// Why it failed.
+    pub detail: Option<String>,
+    /// The process that claimed it last.
+    pub worker: Option<String>,
+    /// How many times a worker has started it.
+    pub attempts: u32,
+}
+
 /// Detail of a job that used every attempt: `attempts` starts, each of whose workers stopped
 /// renewing its lease.
 pub fn attempts_exhausted_detail(attempts: u32) -> String {
@@ -532,21 +555,31 @@ impl Store {
 
     /// Claim the oldest queued job in one transaction: `running`, this worker's, one more attempt.
     pub fn claim(&self) -> Result<Option<Claim>, StoreError> {
+        self.claim_where("1 = 1", None)
+    }
+
+    /// Claim the oldest queued job that also matches `filter` (whose `?1` is `arg`).
+    fn claim_where(&self, filter: &str, arg: Option<&str>) -> Result<Option<Claim>, StoreError> {
         let mut conn = self.conn();
         let tx = conn.transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)?;
-        let next = tx
-            .query_row(
-                "SELECT id, kind, input_json, attempts FROM jobs WHERE status = 'queued' ORDER BY seq LIMIT 1",
-                [],
-                |r| Ok((r.get::<_, String>(0)?, r.get::<_, String>(1)?, r.get::<_, String>(2)?, r.get::<_, i64>(3)?)),
-            )
-            .optional()?;
+        let select = format!(
+            "SELECT id, kind, input_json, attempts FROM jobs WHERE status = 'queued' AND {filter} ORDER BY seq LIMIT 1"
+        );
+        let row = |r: &rusqlite::Row<'_>| {
+            Ok((r.get::<_, String>(0)?, r.get::<_, String>(1)?, r.get::<_, String>(2)?, r.get::<_, i64>(3)?))
+        };
+        let next = match arg {
+            Some(a) => tx.query_row(&select, params![a], row),
+            None => tx.query_row(&select, [], row),
+        }
+        .optional()?;
         let Some((id, kind, input_json, attempts)) = next else {
             return Ok(None);
         };
         tx.execute(
             &format!(
-                "UPDATE jobs SET status = 'running', started_at = {NOW}, attempts = attempts + 1, worker = ?2
+                "UPDATE jobs SET status = 'running', started_at = {NOW}, attempts = attempts + 1, worker = ?2,
+                     cancel_requested = 0
                  WHERE id = ?1"
             ),
             params![id, self.inner.worker],
@@ -631,14 +664,99 @@ impl Store {
                     ),
                     params![id],
                 )?;
+                cancel_chunks_on(&conn, id)?;
                 Ok(CancelRequest::Cancelled)
             }
             JobStatus::Running => {
                 conn.execute("UPDATE jobs SET cancel_requested = 1 WHERE id = ?1 AND status = 'running'", params![id])?;
+                // A sharded job's chunks stop with it, whichever process runs them.
+                cancel_chunks_on(&conn, id)?;
                 Ok(CancelRequest::Requested)
             }
             done => Ok(CancelRequest::Finished(done)),
         }
+    }
+
+    /// Record the chunk tasks `(id, input_json)` of `parent` as queued `study_chunk` jobs, in one
+    /// transaction; ids already stored are left as they are (a parent's later attempt finds its
+    /// chunks). Returns how many were new.
+    pub fn insert_chunks(&self, parent: &str, chunks: &[(String, String)]) -> Result<u64, StoreError> {
+        let mut conn = self.conn();
+        let tx = conn.transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)?;
+        let mut n = 0;
+        for (id, input_json) in chunks {
+            n += tx.execute(
+                &format!(
+                    "INSERT OR IGNORE INTO jobs (kind, id, status, input_json, created_at, parent_id)
+                     VALUES ('study_chunk', ?1, 'queued', ?2, {NOW}, ?3)"
+                ),
+                params![id, input_json, parent],
+            )? as u64;
+        }
+        tx.commit()?;
+        Ok(n)
+    }
+
+    /// Claim the oldest queued chunk task of `parent`, as [`Store::claim`] claims any job.
+    pub fn claim_chunk_of(&self, parent: &str) -> Result<Option<Claim>, StoreError> {
+        self.claim_where("parent_id = ?1", Some(parent))
+    }
+
+    /// The chunk tasks of `parent`, in `seq` order.
+    pub fn chunks_of(&self, parent: &str) -> Result<Vec<ChunkRecord>, StoreError> {
+        let conn = self.conn();
+        let mut stmt = conn.prepare_cached(
+            "SELECT id, status, progress_json, detail, worker, attempts FROM jobs WHERE parent_id = ?1 ORDER BY seq",
+        )?;
+        let rows = stmt.query_map(params![parent], |r| {
+            Ok((
+                r.get::<_, String>(1)?,
+                ChunkRecord {
+                    id: r.get(0)?,
+                    status: JobStatus::Queued,
+                    progress_json: r.get(2)?,
+                    detail: r.get(3)?,
+                    worker: r.get(4)?,
+                    attempts: u32::try_from(r.get::<_, i64>(5)?).unwrap_or(0),
+                },
+            ))
+        })?;
+        rows.map(|row| {
+            let (status, mut rec) = row?;
+            rec.status = parse_status(&rec.id, &status)?;
+            Ok(rec)
+        })
+        .collect()
+    }
+
+    /// The stored result of every chunk task of `parent` that has one: `(id, result_json)`.
+    pub fn chunk_results(&self, parent: &str) -> Result<Vec<(String, String)>, StoreError> {
+        let conn = self.conn();
+        let mut stmt = conn.prepare_cached(
+            "SELECT id, result_json FROM jobs WHERE parent_id = ?1 AND result_json IS NOT NULL ORDER BY seq",
+        )?;
+        let rows = stmt.query_map(params![parent], |r| Ok((r.get(0)?, r.get(1)?)))?;
+        Ok(rows.collect::<Result<_, _>>()?)
+    }
+
+    /// Cancel the queued chunk tasks of `parent` and ask its running ones to stop; returns how
+    /// many were reached.
+    pub fn cancel_chunks(&self, parent: &str) -> Result<u64, StoreError> {
+        let conn = self.conn();
+        Ok(cancel_chunks_on(&conn, parent)?)
+    }
+
+    /// Give a running job of this worker's `attempt` back to the queue (a graceful stop on a
+    /// shared store): `queued`, no worker, the attempt not counted. False when it was not that
+    /// attempt.
+    pub fn release(&self, id: &str, attempt: u32) -> Result<bool, StoreError> {
+        let n = self.conn().execute(
+            "UPDATE jobs SET status = 'queued', worker = NULL, started_at = NULL, attempts = attempts - 1,
+                 cancel_requested = 0
+             WHERE id = ?1 AND status = 'running' AND worker = ?2 AND attempts = ?3",
+            params![id, self.inner.worker, attempt],
+        )?;
+        Ok(n == 1)
     }
 
     /// Queued jobs of every kind.
@@ -923,6 +1041,31 @@ pub trait JobStore: Send + Sync + std::fmt::Debug {
     /// Queued jobs of every kind.
     async fn queue_depth(&self) -> Result<u64, StoreError>;
 
+    /// Record the chunk tasks `(id, input_json)` of the running job `parent` as queued
+    /// [`JobKind::StudyChunk`] jobs whose `parent_id` is `parent`, which any worker may claim
+    /// ([`JobStore::claim`]) with the same lease, renewal, reaping and attempt rules as any job.
+    /// Ids already stored are kept as they are (a parent's later attempt finds its chunks as
+    /// they stand). Returns how many were new.
+    async fn insert_chunks(&self, parent: &str, chunks: &[(String, String)]) -> Result<u64, StoreError>;
+
+    /// Claim the oldest queued chunk task of `parent` (its coordinator running chunks itself).
+    async fn claim_chunk_of(&self, parent: &str) -> Result<Option<Claim>, StoreError>;
+
+    /// The chunk tasks of `parent`, in the order they were stored, without their results.
+    async fn chunks_of(&self, parent: &str) -> Result<Vec<ChunkRecord>, StoreError>;
+
+    /// `(id, result_json)` of every chunk task of `parent` that stored a result.
+    async fn chunk_results(&self, parent: &str) -> Result<Vec<(String, String)>, StoreError>;
+
+    /// Cancel the queued chunk tasks of `parent` and flag its running ones for their workers
+    /// (also done by [`JobStore::request_cancel`] of the parent); returns how many it reached.
+    async fn cancel_chunks(&self, parent: &str) -> Result<u64, StoreError>;
+
+    /// Give this worker's `attempt` of a running job back to the queue, for another process's
+    /// worker (a graceful stop on a shared store): `queued` again, without worker or lease, and
+    /// the attempt not counted. False when the job is no longer that attempt.
+    async fn release(&self, id: &str, attempt: u32) -> Result<bool, StoreError>;
+
     /// Wait until a job may have been queued by another process, or `timeout` passes. Stores
     /// that cannot tell (SQLite: only this process queues) just wait.
     async fn wait_for_queued(&self, timeout: std::time::Duration) {
@@ -939,6 +1082,19 @@ pub trait JobStore: Send + Sync + std::fmt::Debug {
     fn queued_signal(&self) -> Option<Arc<tokio::sync::Notify>> {
         None
     }
+}
+
+/// Cancel the queued chunk tasks of `parent` and flag its running ones; returns how many.
+fn cancel_chunks_on(conn: &Connection, parent: &str) -> Result<u64, rusqlite::Error> {
+    let queued = conn.execute(
+        &format!(
+            "UPDATE jobs SET status = 'cancelled', finished_at = {NOW} WHERE parent_id = ?1 AND status = 'queued'"
+        ),
+        params![parent],
+    )?;
+    let running = conn
+        .execute("UPDATE jobs SET cancel_requested = 1 WHERE parent_id = ?1 AND status = 'running'", params![parent])?;
+    Ok((queued + running) as u64)
 }
 
 /// Run a synchronous SQLite call on tokio's blocking pool.
@@ -1050,6 +1206,36 @@ impl JobStore for Store {
 
     async fn queue_depth(&self) -> Result<u64, StoreError> {
         blocking(self, |s| s.queue_depth()).await
+    }
+
+    async fn insert_chunks(&self, parent: &str, chunks: &[(String, String)]) -> Result<u64, StoreError> {
+        let (parent, chunks) = (parent.to_string(), chunks.to_vec());
+        blocking(self, move |s| s.insert_chunks(&parent, &chunks)).await
+    }
+
+    async fn claim_chunk_of(&self, parent: &str) -> Result<Option<Claim>, StoreError> {
+        let parent = parent.to_string();
+        blocking(self, move |s| s.claim_chunk_of(&parent)).await
+    }
+
+    async fn chunks_of(&self, parent: &str) -> Result<Vec<ChunkRecord>, StoreError> {
+        let parent = parent.to_string();
+        blocking(self, move |s| s.chunks_of(&parent)).await
+    }
+
+    async fn chunk_results(&self, parent: &str) -> Result<Vec<(String, String)>, StoreError> {
+        let parent = parent.to_string();
+        blocking(self, move |s| s.chunk_results(&parent)).await
+    }
+
+    async fn cancel_chunks(&self, parent: &str) -> Result<u64, StoreError> {
+        let parent = parent.to_string();
+        blocking(self, move |s| s.cancel_chunks(&parent)).await
+    }
+
+    async fn release(&self, id: &str, attempt: u32) -> Result<bool, StoreError> {
+        let id = id.to_string();
+        blocking(self, move |s| s.release(&id, attempt)).await
     }
 }
 
@@ -1171,7 +1357,7 @@ pub fn worker_id() -> String {
 }
 
 fn parse_kind(id: &str, s: &str) -> Result<JobKind, StoreError> {
-    [JobKind::Fit, JobKind::Study, JobKind::Uncertainty]
+    [JobKind::Fit, JobKind::Study, JobKind::Uncertainty, JobKind::StudyChunk]
         .into_iter()
         .find(|k| k.as_str() == s)
         .ok_or_else(|| StoreError::Corrupt { id: id.into(), what: format!("unknown kind {s:?}") })
@@ -1252,6 +1438,45 @@ const MIGRATIONS: [&str; SCHEMA_VERSION as usize] = [
      ALTER TABLE jobs ADD COLUMN cancel_requested INTEGER NOT NULL DEFAULT 0;
      UPDATE jobs SET attempts = 1 WHERE started_at IS NOT NULL;
      PRAGMA user_version = 4;
+     COMMIT;",
+    // Sharded studies: chunk tasks are jobs of kind `study_chunk` under their study's id. The
+    // `kind` check is widened by rebuilding the table, every row and sequence number kept.
+    "BEGIN;
+     CREATE TABLE jobs_v5 (
+         seq              INTEGER PRIMARY KEY AUTOINCREMENT,
+         id               TEXT NOT NULL UNIQUE,
+         status           TEXT NOT NULL CHECK (status IN
+                              ('queued', 'running', 'done', 'cancelled', 'failed', 'interrupted')),
+         name             TEXT,
+         input_json       TEXT NOT NULL,
+         progress_json    TEXT,
+         result_json      TEXT,
+         detail           TEXT,
+         error_percent    REAL,
+         created_at       TEXT NOT NULL,
+         started_at       TEXT,
+         finished_at      TEXT,
+         kind             TEXT NOT NULL DEFAULT 'fit'
+                              CHECK (kind IN ('fit', 'study', 'uncertainty', 'study_chunk')),
+         result_csv       TEXT,
+         result_svg       TEXT,
+         worker           TEXT,
+         attempts         INTEGER NOT NULL DEFAULT 0,
+         cancel_requested INTEGER NOT NULL DEFAULT 0,
+         parent_id        TEXT
+     );
+     INSERT INTO jobs_v5 (seq, id, status, name, input_json, progress_json, result_json, detail, error_percent,
+                          created_at, started_at, finished_at, kind, result_csv, result_svg, worker, attempts,
+                          cancel_requested)
+         SELECT seq, id, status, name, input_json, progress_json, result_json, detail, error_percent,
+                created_at, started_at, finished_at, kind, result_csv, result_svg, worker, attempts,
+                cancel_requested FROM jobs;
+     DROP TABLE jobs;
+     ALTER TABLE jobs_v5 RENAME TO jobs;
+     CREATE INDEX IF NOT EXISTS jobs_status ON jobs (status);
+     CREATE INDEX IF NOT EXISTS jobs_kind_seq ON jobs (kind, seq);
+     CREATE INDEX IF NOT EXISTS jobs_parent ON jobs (parent_id) WHERE parent_id IS NOT NULL;
+     PRAGMA user_version = 5;
      COMMIT;",
 ];
 

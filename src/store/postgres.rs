@@ -30,14 +30,15 @@ use tokio_postgres::{NoTls, Row};
 use tokio_util::sync::CancellationToken;
 
 use super::{
-    attempts_exhausted_detail, redact_url, CancelRequest, Claim, DatabaseUrl, Finish, JobKind, JobRecord, JobStatus,
-    JobStore, JobSummaryRecord, Reaped, Renewal, StoreError,
+    attempts_exhausted_detail, redact_url, CancelRequest, ChunkRecord, Claim, DatabaseUrl, Finish, JobKind, JobRecord,
+    JobStatus, JobStore, JobSummaryRecord, Reaped, Renewal, StoreError,
 };
 
 /// The versioned migrations: (version, name, SQL), in order. A version once shipped never changes.
 const MIGRATIONS: &[(i32, &str, &str)] = &[
     (1, "jobs", include_str!("../../migrations/postgres/0001_jobs.sql")),
     (2, "claims", include_str!("../../migrations/postgres/0002_claims.sql")),
+    (3, "chunks", include_str!("../../migrations/postgres/0003_chunks.sql")),
 ];
 
 /// The channel a trigger notifies whenever a job becomes queued.
@@ -271,6 +272,33 @@ async fn migrate(pool: &Pool) -> Result<(), StoreError> {
     Ok(())
 }
 
+/// The [`Claim`] of a claiming `UPDATE … RETURNING id, kind, input_json, attempts`.
+fn claim_of(r: &Row) -> Result<Claim, StoreError> {
+    let id: String = r.try_get(0)?;
+    let kind: String = r.try_get(1)?;
+    Ok(Claim {
+        kind: super::parse_kind(&id, &kind)?,
+        input_json: r.try_get(2)?,
+        attempt: u32::try_from(r.try_get::<_, i32>(3)?).unwrap_or(0),
+        id,
+    })
+}
+
+/// Cancel the queued chunk tasks of `parent` and flag its running ones; returns how many.
+async fn cancel_chunks_on(client: &tokio_postgres::Client, parent: &str) -> Result<u64, StoreError> {
+    let queued = client
+        .execute(
+            "UPDATE jobs SET status = 'cancelled', finished_at = now(), lease_expires_at = NULL
+             WHERE parent_id = $1 AND status = 'queued'",
+            &[&parent],
+        )
+        .await?;
+    let running = client
+        .execute("UPDATE jobs SET cancel_requested = true WHERE parent_id = $1 AND status = 'running'", &[&parent])
+        .await?;
+    Ok(queued + running)
+}
+
 fn status_of(id: &str, row: &Row, idx: usize) -> Result<JobStatus, StoreError> {
     let s: String = row.try_get(idx)?;
     super::parse_status(id, &s)
@@ -491,17 +519,8 @@ impl JobStore for PgStore {
                  RETURNING id, kind, input_json, attempts",
             )
             .await?;
-        let Some(r) = client.query_opt(&stmt, &[&self.worker, &self.lease_s]).await? else {
-            return Ok(None);
-        };
-        let id: String = r.try_get(0)?;
-        let kind: String = r.try_get(1)?;
-        Ok(Some(Claim {
-            kind: super::parse_kind(&id, &kind)?,
-            input_json: r.try_get(2)?,
-            attempt: u32::try_from(r.try_get::<_, i32>(3)?).unwrap_or(0),
-            id,
-        }))
+        let row = client.query_opt(&stmt, &[&self.worker, &self.lease_s]).await?;
+        row.map(|r| claim_of(&r)).transpose()
     }
 
     async fn renew(&self, id: &str, attempt: u32) -> Result<Renewal, StoreError> {
@@ -587,6 +606,7 @@ impl JobStore for PgStore {
             )
             .await?;
         if cancelled == 1 {
+            cancel_chunks_on(&client, id).await?;
             return Ok(CancelRequest::Cancelled);
         }
         let flagged = client
@@ -596,6 +616,8 @@ impl JobStore for PgStore {
             )
             .await?;
         if flagged == 1 {
+            // A sharded job's chunks stop with it, whichever process runs them.
+            cancel_chunks_on(&client, id).await?;
             return Ok(CancelRequest::Requested);
         }
         let row =
@@ -659,5 +681,92 @@ impl JobStore for PgStore {
 
     fn queued_signal(&self) -> Option<Arc<Notify>> {
         Some(self.queued.clone())
+    }
+
+    async fn insert_chunks(&self, parent: &str, chunks: &[(String, String)]) -> Result<u64, StoreError> {
+        let mut client = self.pool.get().await.map_err(pool_error)?;
+        let tx = client.transaction().await?;
+        let stmt = tx
+            .prepare_cached(
+                "INSERT INTO jobs (kind, id, status, input_json, created_at, parent_id)
+                 VALUES ('study_chunk', $1, 'queued', $2, now(), $3)
+                 ON CONFLICT (id) DO NOTHING",
+            )
+            .await?;
+        let mut n = 0;
+        for (id, input_json) in chunks {
+            n += tx.execute(&stmt, &[id, input_json, &parent]).await?;
+        }
+        tx.commit().await?;
+        Ok(n)
+    }
+
+    async fn claim_chunk_of(&self, parent: &str) -> Result<Option<Claim>, StoreError> {
+        let client = self.pool.get().await.map_err(pool_error)?;
+        let stmt = client
+            .prepare_cached(
+                "UPDATE jobs SET status = 'running', worker = $1, attempts = attempts + 1, started_at = now(),
+                     lease_expires_at = now() + make_interval(secs => $2), cancel_requested = false
+                 WHERE id = (SELECT id FROM jobs WHERE status = 'queued' AND parent_id = $3
+                             ORDER BY seq FOR UPDATE SKIP LOCKED LIMIT 1)
+                 RETURNING id, kind, input_json, attempts",
+            )
+            .await?;
+        let row = client.query_opt(&stmt, &[&self.worker, &self.lease_s, &parent]).await?;
+        row.map(|r| claim_of(&r)).transpose()
+    }
+
+    async fn chunks_of(&self, parent: &str) -> Result<Vec<ChunkRecord>, StoreError> {
+        let client = self.pool.get().await.map_err(pool_error)?;
+        let stmt = client
+            .prepare_cached(
+                "SELECT id, status, progress_json, detail, worker, attempts FROM jobs
+                 WHERE parent_id = $1 ORDER BY seq",
+            )
+            .await?;
+        let rows = client.query(&stmt, &[&parent]).await?;
+        rows.iter()
+            .map(|r| {
+                let id: String = r.try_get(0)?;
+                Ok(ChunkRecord {
+                    status: status_of(&id, r, 1)?,
+                    progress_json: r.try_get(2)?,
+                    detail: r.try_get(3)?,
+                    worker: r.try_get(4)?,
+                    attempts: u32::try_from(r.try_get::<_, i32>(5)?).unwrap_or(0),
+                    id,
+                })
+            })
+            .collect()
+    }
+
+    async fn chunk_results(&self, parent: &str) -> Result<Vec<(String, String)>, StoreError> {
+        let client = self.pool.get().await.map_err(pool_error)?;
+        let rows = client
+            .query(
+                "SELECT id, result_json FROM jobs WHERE parent_id = $1 AND result_json IS NOT NULL ORDER BY seq",
+                &[&parent],
+            )
+            .await?;
+        rows.iter().map(|r| Ok((r.try_get(0)?, r.try_get(1)?))).collect()
+    }
+
+    async fn cancel_chunks(&self, parent: &str) -> Result<u64, StoreError> {
+        let client = self.pool.get().await.map_err(pool_error)?;
+        cancel_chunks_on(&client, parent).await
+    }
+
+    async fn release(&self, id: &str, attempt: u32) -> Result<bool, StoreError> {
+        let client = self.pool.get().await.map_err(pool_error)?;
+        let attempt = i32::try_from(attempt).unwrap_or(i32::MAX);
+        let n = client
+            .execute(
+                "UPDATE jobs SET status = 'queued', worker = NULL, started_at = NULL, attempts = attempts - 1,
+                     lease_expires_at = NULL, cancel_requested = false
+                 WHERE id = $1 AND status = 'running' AND worker = $2 AND attempts = $3",
+                &[&id, &self.worker, &attempt],
+            )
+            .await?;
+        Ok(n == 1)
     }
 }

@@ -295,7 +295,7 @@ async fn opening_twice_leaves_the_schema_alone(backend: Backend) {
     drop(store);
     if let Backend::Postgres(url) = &backend {
         let (store, _) = PgStore::open(url, PgOptions::default()).await.unwrap();
-        assert_eq!(store.applied_migrations().await.unwrap(), [1, 2], "each migration is applied once");
+        assert_eq!(store.applied_migrations().await.unwrap(), [1, 2, 3], "each migration is applied once");
     }
 }
 
@@ -327,7 +327,7 @@ async fn postgres_two_stores_opening_one_empty_database_at_once_both_succeed_wit
         );
         let (a, _) = a.unwrap().expect("the first opener succeeds");
         let (b, _) = b.unwrap().expect("the second opener succeeds");
-        assert_eq!(a.applied_migrations().await.unwrap(), [1, 2]);
+        assert_eq!(a.applied_migrations().await.unwrap(), [1, 2, 3]);
         assert_ne!(a.worker(), b.worker(), "each store is its own worker");
         a.insert_queued(JobKind::Fit, "from-a", None, "{}").await.unwrap();
         assert!(b.get(JobKind::Fit, "from-a").await.unwrap().is_some(), "one schema, one table");
