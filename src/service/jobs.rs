@@ -1035,6 +1035,12 @@ pub struct ServiceProgress<'a> {
 }
 
 impl ServiceProgress<'_> {
+    /// [`ServiceProgress::publish`], persisting the snapshot whenever it was last persisted.
+    fn publish_now(&mut self, progress: JobProgress) -> ControlFlow<()> {
+        self.last_persist = Instant::now().checked_sub(PERSIST_PROGRESS_EVERY).unwrap_or_else(Instant::now);
+        self.publish(progress)
+    }
+
     fn publish(&mut self, progress: JobProgress) -> ControlFlow<()> {
         let evaluations = progress.evaluations();
         metrics::counter!(self.progress_total).increment(evaluations.saturating_sub(self.evaluations));
@@ -1293,6 +1299,10 @@ impl ServiceProgress<'_> {
                         Some(k) => self.run_chunk_here(&claim, k, &board, deadline, run_here),
                         None => tracing::error!(chunk = %claim.id, "a chunk of this job that it did not make"),
                     }
+                    // What the others finished meanwhile, for the next chunk's progress.
+                    if let Ok(rows) = store.block(jobs.chunks_of(&parent)) {
+                        board.rows = rows;
+                    }
                     continue;
                 }
                 Ok(None) => {}
@@ -1350,7 +1360,14 @@ impl ServiceProgress<'_> {
             let _ = self.publish(JobProgress::Fit(snapshot));
             std::thread::sleep(CHUNKS_POLL);
         }
+        if let Ok(rows) = store.block(jobs.chunks_of(&parent)) {
+            board.rows = rows;
+        }
         let every_done = board.rows.len() == tasks.len() && board.rows.iter().all(|r| r.status == JobStatus::Done);
+        if every_done {
+            // The last word of the job's progress: every run of every chunk.
+            let _ = self.publish_now(JobProgress::Fit(board.snapshot(None)));
+        }
         let stopping_for_good = self.live.user_cancelled.load(Ordering::SeqCst)
             || (Instant::now() >= deadline && !self.live.cancel.is_cancelled());
         if !every_done && (stopping_for_good || !jobs.shared()) {

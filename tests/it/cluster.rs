@@ -18,6 +18,7 @@ use crashfit::store::DatabaseUrl;
 use serde_json::Value;
 
 use crate::service::{case_body, long_fit, skid_fit};
+use crate::service_studies::monte_carlo;
 use crate::store::{connect, fresh_database};
 
 /// One spawned `crashfit serve` or `crashfit worker`; killed (SIGKILL) on drop.
@@ -87,6 +88,12 @@ impl Proc {
 
     fn url(&self, path: &str) -> String {
         format!("http://{}{path}", self.addr.expect("a serve instance"))
+    }
+
+    /// SIGTERM: the graceful stop.
+    fn terminate(&self) {
+        let status = Command::new("kill").arg("-TERM").arg(self.child.id().to_string()).status().unwrap();
+        assert!(status.success(), "kill -TERM");
     }
 
     fn kill9(&mut self) {
@@ -322,6 +329,137 @@ async fn postgres_two_instances_starting_on_an_empty_database_at_once_both_come_
         let id = submit_fit(&client, &b, &skid_fit(40)).await;
         let fit = wait_for(&client, &a, &format!("/v1/fits/{id}"), LIMIT, is_terminal).await;
         assert_eq!(fit["status"], "done", "{fit}");
+    })
+    .await
+    .expect("within the test timeout");
+}
+
+async fn submit_study(client: &reqwest::Client, to: &Proc, doc: &Value) -> String {
+    let res = client.post(to.url("/v1/studies")).json(doc).send().await.unwrap();
+    assert_eq!(res.status(), 202);
+    let body: Value = res.json().await.unwrap();
+    body["id"].as_str().unwrap().to_string()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn postgres_a_ten_thousand_run_study_is_sharded_across_processes_and_a_cancel_reaches_every_chunk() {
+    let Some(url) = database().await else { return };
+    tokio::time::timeout(Duration::from_secs(400), async {
+        let one = ["--workers", "1", "--job-threads", "1"];
+        let a = Proc::serve(&url, &one);
+        let b = Proc::serve(&url, &one);
+        let c = Proc::worker(&url, &one);
+        let names = HashMap::from([(a.worker.clone(), "a"), (b.worker.clone(), "b"), (c.worker.clone(), "c")]);
+        let client = reqwest::Client::new();
+        let doc = monte_carlo(10_000);
+        let started = Instant::now();
+        let id = submit_study(&client, &a, &doc).await;
+        // Followed through the other API instance: the progress aggregates over the chunks.
+        let mut seen = Vec::new();
+        let study = loop {
+            let s = get_json(&client, b.url(&format!("/v1/studies/{id}"))).await;
+            if is_terminal(&s) {
+                break s;
+            }
+            if let Some(n) = s["progress"]["evaluations"].as_u64() {
+                seen.push(n);
+            }
+            assert!(started.elapsed() < Duration::from_secs(300), "the study did not end: {s}");
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        };
+        let took = started.elapsed();
+        assert_eq!(study["status"], "done", "{study}");
+        assert_eq!(study["progress"]["evaluations"], 10_000, "{study}");
+        assert!(seen.windows(2).all(|w| w[0] <= w[1]), "progress never goes back: {seen:?}");
+        assert!(seen.iter().any(|&n| n > 0 && n < 10_000), "progress between start and end: {seen:?}");
+        let db = connect(url.expose()).await;
+        let rows = db
+            .query("SELECT worker, status, attempts FROM jobs WHERE parent_id = $1 ORDER BY seq", &[&id])
+            .await
+            .unwrap();
+        assert_eq!(rows.len(), 10, "10,000 runs in chunks of 1,000");
+        let mut by: HashMap<&str, usize> = HashMap::new();
+        for r in &rows {
+            let (worker, status, attempts): (String, String, i32) = (r.get(0), r.get(1), r.get(2));
+            assert_eq!((status.as_str(), attempts), ("done", 1));
+            *by.entry(names.get(&worker).copied().expect("one of the three processes")).or_default() += 1;
+        }
+        assert!(by.len() >= 2, "the chunks ran in more than one process: {by:?}");
+        eprintln!("10,000-run study on three single-thread processes: {took:?}, chunks by process {by:?}");
+        let csv = client.get(b.url(&format!("/v1/studies/{id}.csv"))).send().await.unwrap();
+        assert_eq!(csv.status(), 200);
+        let csv = csv.bytes().await.unwrap();
+        let dir = crate::service::TempDir::new("cluster-study");
+        let file = dir.0.join("study.json");
+        std::fs::write(&file, doc.to_string()).unwrap();
+        let cli_started = Instant::now();
+        let out = Command::new(env!("CARGO_BIN_EXE_crashfit")).arg("study").arg(&file).arg("--csv").output().unwrap();
+        eprintln!("crashfit study --csv of the same document: {:?}", cli_started.elapsed());
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(out.stdout == csv.as_ref(), "the sharded study's CSV differs from `crashfit study --csv`");
+
+        // A long sharded study cancelled through the other instance: every chunk ends.
+        let long = submit_study(&client, &a, &monte_carlo(100_000)).await;
+        wait_for(&client, &b, &format!("/v1/studies/{long}"), LIMIT, |s| {
+            s["status"] == "running" && s["progress"]["evaluations"].as_u64().unwrap_or(0) > 0
+        })
+        .await;
+        let res = client.delete(b.url(&format!("/v1/studies/{long}"))).send().await.unwrap();
+        assert!(res.status() == 200 || res.status() == 202, "{}", res.status());
+        let study = wait_for(&client, &b, &format!("/v1/studies/{long}"), Duration::from_secs(60), is_terminal).await;
+        assert_eq!(study["status"], "cancelled", "{study}");
+        let completed = study["result"]["completed"].as_u64().unwrap();
+        assert!(completed < 100_000, "{completed}");
+        let csv = client.get(b.url(&format!("/v1/studies/{long}.csv"))).send().await.unwrap().text().await.unwrap();
+        assert_eq!(csv.lines().count() as u64, completed + 1, "the table holds the finished prefix");
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            let open: i64 = db
+                .query_one(
+                    "SELECT COUNT(*) FROM jobs WHERE parent_id = $1 AND status IN ('queued', 'running')",
+                    &[&long],
+                )
+                .await
+                .unwrap()
+                .get(0);
+            if open == 0 {
+                break;
+            }
+            assert!(Instant::now() < deadline, "{open} chunks still queued or running after the cancel");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        let cancelled: i64 = db
+            .query_one("SELECT COUNT(*) FROM jobs WHERE parent_id = $1 AND status = 'cancelled'", &[&long])
+            .await
+            .unwrap()
+            .get(0);
+        assert!(cancelled > 0, "the cancel reached the chunks");
+    })
+    .await
+    .expect("within the test timeout");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn postgres_a_worker_stopped_by_sigterm_gives_its_fit_back_and_another_process_finishes_it() {
+    let Some(url) = database().await else { return };
+    tokio::time::timeout(LIMIT, async {
+        let api = Proc::serve(&url, &["--workers", "0"]);
+        let mut first = Proc::worker(&url, &["--workers", "1", "--job-threads", "1"]);
+        let client = reqwest::Client::new();
+        let mut spec = long_fit();
+        spec.fit.as_mut().unwrap().time_limit_s = 3.0;
+        let id = submit_fit(&client, &api, &spec).await;
+        let running = wait_for(&client, &api, &format!("/v1/fits/{id}"), LIMIT, |j| j["status"] == "running").await;
+        assert_eq!(running["worker"].as_str(), Some(first.worker.as_str()), "{running}");
+        let second = Proc::worker(&url, &["--workers", "1", "--job-threads", "1"]);
+        first.terminate();
+        let exit = first.child.wait().unwrap();
+        assert!(exit.success(), "the stopped worker exits cleanly: {exit}");
+        let fit = wait_for(&client, &api, &format!("/v1/fits/{id}"), LIMIT, is_terminal).await;
+        assert_eq!(fit["status"], "done", "{fit}");
+        assert_eq!(fit["worker"].as_str(), Some(second.worker.as_str()), "{fit}");
+        assert_eq!(fit["attempts"], 1, "a start given back by a graceful stop is not counted: {fit}");
+        assert!(first.done().is_empty(), "the stopped worker finished nothing");
     })
     .await
     .expect("within the test timeout");

@@ -30,7 +30,7 @@ fn study_doc(case: &str, kind: Value) -> Value {
 }
 
 /// Monte Carlo over the spin check's speed and spin rate: each run is a few milliseconds.
-fn monte_carlo(runs: u64) -> Value {
+pub(crate) fn monte_carlo(runs: u64) -> Value {
     study_doc(
         "spin_check.json",
         json!({
@@ -306,6 +306,41 @@ async fn cancelling_a_running_study_keeps_the_finished_runs() {
         assert_eq!(csv.status, StatusCode::OK);
         assert_eq!(String::from_utf8(csv.body).unwrap().lines().count() as u64, completed + 1);
         send(&app, delete(&format!("/v1/studies/{id}"))).await.assert_problem(StatusCode::CONFLICT);
+    })
+    .await
+    .unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_sharded_study_on_one_single_worker_sqlite_server_gives_the_clis_bytes() {
+    tokio::time::timeout(TEST_TIMEOUT, async {
+        let dir = TempDir::new("study-sharded");
+        let mut c = config(&dir);
+        c.limits.workers = 1;
+        let st = state(c);
+        let app = crashfit::service::app(st.clone());
+        // 2,500 runs: three chunk tasks (1,000, 1,000 and 500 runs), all run by the one worker
+        // that holds the study.
+        let doc = monte_carlo(2_500);
+        let id = accepted_id(&send(&app, post("/v1/studies", body(&doc))).await);
+        let study = poll_study(&app, &id, "the end", |s| s["status"] != "queued" && s["status"] != "running").await;
+        assert_eq!(study["status"], "done", "{study}");
+        assert_eq!(study["progress"]["evaluations"], 2_500, "progress counts the runs of every chunk");
+        assert_eq!(study["result"]["completed"], 2_500);
+        let csv = send(&app, get(&format!("/v1/studies/{id}.csv"))).await;
+        assert_eq!(csv.status, StatusCode::OK);
+        let file = dir.0.join("study.json");
+        std::fs::write(&file, doc.to_string()).unwrap();
+        let out = Command::new(env!("CARGO_BIN_EXE_crashfit")).arg("study").arg(&file).arg("--csv").output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(out.stdout == csv.body, "the sharded study's CSV differs from the CLI's");
+        // The chunks are jobs of the study in the store, each done once by this process.
+        let chunks = st.store().chunks_of(&id).await.unwrap();
+        assert_eq!(chunks.len(), 3);
+        for chunk in &chunks {
+            assert_eq!((chunk.status, chunk.attempts), (crashfit::store::JobStatus::Done, 1), "{chunk:?}");
+            assert_eq!(chunk.worker.as_deref(), Some(st.store().worker()));
+        }
     })
     .await
     .unwrap();

@@ -10,8 +10,8 @@ use std::sync::Arc;
 use axum::http::StatusCode;
 use crashfit::service::{app, AppState, Config};
 use crashfit::store::{
-    redact_url, DatabaseUrl, Finish, JobKind, JobStatus, JobStore, PgOptions, PgStore, Store, StoreError,
-    INTERRUPTED_ON_OPEN,
+    redact_url, CancelRequest, DatabaseUrl, Finish, JobKind, JobStatus, JobStore, PgOptions, PgStore, Renewal, Store,
+    StoreError, INTERRUPTED_ON_OPEN,
 };
 use tokio_postgres::NoTls;
 
@@ -134,6 +134,7 @@ on_both_stores!(
     jobs_survive_a_restart,
     opening_twice_leaves_the_schema_alone,
     the_health_check_writes_and_reads_back,
+    chunk_tasks_are_claimed_guarded_released_and_cancelled_with_their_parent,
 );
 
 // ---------------------------------------------------------------------------------------------
@@ -150,6 +151,56 @@ fn done_with(result: &str) -> Finish<'_> {
         progress_json: None,
         detail: None,
     }
+}
+
+async fn chunk_tasks_are_claimed_guarded_released_and_cancelled_with_their_parent(backend: Backend) {
+    let (store, _) = backend.open().await;
+    store.insert_queued(JobKind::Study, "p", Some("sharded"), "{}").await.unwrap();
+    let parent = store.claim().await.unwrap().expect("the study is claimed");
+    assert_eq!(parent.id, "p");
+    let chunks: Vec<(String, String)> = (0..3).map(|k| (format!("p.{k}"), format!("{{\"k\":{k}}}"))).collect();
+    assert_eq!(store.insert_chunks("p", &chunks).await.unwrap(), 3);
+    assert_eq!(store.insert_chunks("p", &chunks).await.unwrap(), 0, "a later attempt of the parent keeps them");
+    // Chunks are jobs of their own kind: not studies, not listed with them.
+    assert!(store.get(JobKind::Study, "p.0").await.unwrap().is_none());
+    assert_eq!(store.list(JobKind::Study, 10, None).await.unwrap().len(), 1);
+    assert_eq!(store.queue_depth().await.unwrap(), 3);
+    // The parent's worker claims them oldest first; any worker's claim takes them too.
+    assert_eq!(store.claim_chunk_of("other").await.unwrap(), None);
+    let c0 = store.claim_chunk_of("p").await.unwrap().expect("a queued chunk");
+    assert_eq!(
+        (c0.id.as_str(), c0.kind, c0.attempt, c0.input_json.as_str()),
+        ("p.0", JobKind::StudyChunk, 1, r#"{"k":0}"#)
+    );
+    let c1 = store.claim().await.unwrap().expect("a chunk is claimed like any job");
+    assert_eq!((c1.id.as_str(), c1.kind), ("p.1", JobKind::StudyChunk));
+    // Progress and the finish are guarded by the attempt, as for every job.
+    assert!(store.save_progress_of("p.0", 1, r#"{"evaluations":5}"#).await.unwrap());
+    let done = Finish { result_json: Some(r#"{"rows":[]}"#), ..Finish::without_result(JobStatus::Done, None) };
+    assert!(!store.finish_of("p.0", 2, &done).await.unwrap(), "a stale attempt cannot finish a chunk");
+    assert!(store.finish_of("p.0", 1, &done).await.unwrap());
+    let rows = store.chunks_of("p").await.unwrap();
+    let ids: Vec<&str> = rows.iter().map(|r| r.id.as_str()).collect();
+    assert_eq!(ids, ["p.0", "p.1", "p.2"], "in the order they were stored");
+    let statuses: Vec<JobStatus> = rows.iter().map(|r| r.status).collect();
+    assert_eq!(statuses, [JobStatus::Done, JobStatus::Running, JobStatus::Queued]);
+    assert_eq!(rows[0].progress_json.as_deref(), Some(r#"{"evaluations":5}"#));
+    assert_eq!((rows[1].worker.as_deref(), rows[1].attempts), (Some(store.worker()), 1));
+    assert_eq!(store.chunk_results("p").await.unwrap(), [("p.0".to_string(), r#"{"rows":[]}"#.to_string())]);
+    // A graceful stop gives a running chunk back to the queue, its attempt not counted.
+    assert!(store.release("p.1", 1).await.unwrap());
+    assert!(!store.release("p.1", 1).await.unwrap(), "released once");
+    let p1 = store.chunks_of("p").await.unwrap().remove(1);
+    assert_eq!((p1.status, p1.worker, p1.attempts), (JobStatus::Queued, None, 0));
+    let again = store.claim_chunk_of("p").await.unwrap().expect("the released chunk is queued again");
+    assert_eq!((again.id.as_str(), again.attempt), ("p.1", 1));
+    // A DELETE of the parent reaches every chunk: queued ones end, running ones are asked to stop.
+    assert_eq!(store.request_cancel(JobKind::Study, "p").await.unwrap(), CancelRequest::Requested);
+    assert_eq!(store.renew("p.1", 1).await.unwrap(), Renewal::Held { cancel_requested: true });
+    let statuses: Vec<JobStatus> = store.chunks_of("p").await.unwrap().iter().map(|r| r.status).collect();
+    assert_eq!(statuses, [JobStatus::Done, JobStatus::Running, JobStatus::Cancelled]);
+    assert_eq!(store.cancel_chunks("p").await.unwrap(), 1, "only the running chunk is left to reach");
+    assert_eq!(store.queue_depth().await.unwrap(), 0);
 }
 
 async fn insert_get_list_and_count(backend: Backend) {
@@ -559,7 +610,7 @@ async fn postgres_a_database_of_a_newer_crashfit_is_refused() {
         .await
         .unwrap();
     match PgStore::open(&url, PgOptions::default()).await {
-        Err(StoreError::NewerPgSchema { found: 9999, known: 2 }) => {}
+        Err(StoreError::NewerPgSchema { found: 9999, known: 3 }) => {}
         other => panic!("expected NewerPgSchema, got {:?}", other.map(|_| ())),
     }
 }
