@@ -35,7 +35,13 @@
 //! Shutdown stops claiming, cancels every running job, waits up to a grace period for them to
 //! store what they have, and then records any job still going as `interrupted` (or `cancelled`,
 //! when a `DELETE` came first) with its last progress. Jobs accepted here and still queued end
-//! `interrupted` with SQLite, and stay queued for the other processes on a shared store.
+//! `interrupted` with SQLite, and stay queued for the other processes on a shared store. On a
+//! shared store a running job stopped by the shutdown is given back to the queue instead
+//! ([`JobStore::release`], the start not counted), so another process runs it.
+//!
+//! A sharded job (a large grid or Monte Carlo study) runs as chunk tasks in the store
+//! ([`ServiceProgress::run_chunks`]): the worker holding the job stores them, runs queued ones
+//! itself and follows those other workers claimed, so one worker alone still finishes it.
 
 use std::collections::HashMap;
 use std::ops::ControlFlow;

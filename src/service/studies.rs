@@ -2,6 +2,10 @@
 //! the one job store, queue and worker pool, cancellation, SSE and restart rules — with the
 //! result's CSV table and SVG plot rendered once, when the study ends, and stored beside it.
 //!
+//! A grid or Monte Carlo study of at least `2 × CHUNK_RUNS` runs is sharded: its runs become
+//! chunk tasks of [`CHUNK_RUNS`] runs (at most [`MAX_CHUNKS`]) that any worker claims, merged in
+//! run order into the table one process gives.
+//!
 //! The table is `GET /v1/studies/{id}.csv`: axum's router cannot match a parameter followed by a
 //! suffix in one segment, so `GET /v1/studies/{id}` answers it when the id ends in `.csv`.
 
