@@ -1329,6 +1329,10 @@ impl ServiceProgress<'_> {
                 .find(|(_, r)| r.status == JobStatus::Failed)
             {
                 let detail = failed.detail.as_deref().unwrap_or("no detail");
+                // The job cannot be completed: the other chunks' work would be lost anyway.
+                if let Err(e) = store.block(jobs.cancel_chunks(&parent)) {
+                    tracing::warn!(error = %cause_chain(&e), "cannot cancel the chunks");
+                }
                 return Ok(ChunksEnd::Failed(format!(
                     "chunk {} of {} ({} runs) failed after {} attempt(s): {detail}",
                     k + 1,

@@ -464,3 +464,62 @@ async fn postgres_a_worker_stopped_by_sigterm_gives_its_fit_back_and_another_pro
     .await
     .expect("within the test timeout");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn postgres_a_chunk_that_exhausts_its_attempts_fails_its_study_with_a_detail_naming_it() {
+    let Some(url) = database().await else { return };
+    tokio::time::timeout(LIMIT, async {
+        let once = ["--workers", "1", "--job-threads", "1", "--lease-s", "2", "--max-attempts", "1"];
+        let api = Proc::serve(&url, &["--workers", "0", "--lease-s", "2", "--max-attempts", "1"]);
+        let mut w1 = Proc::worker(&url, &once);
+        let mut w2 = Proc::worker(&url, &once);
+        let client = reqwest::Client::new();
+        let id = submit_study(&client, &api, &monte_carlo(10_000)).await;
+        let running = wait_for(&client, &api, &format!("/v1/studies/{id}"), LIMIT, |s| s["status"] == "running").await;
+        let holder = running["worker"].as_str().unwrap().to_string();
+        // Kill -9 the process that does not hold the study while it runs one of its chunks.
+        let other = if holder == w1.worker { &mut w2 } else { &mut w1 };
+        let db = connect(url.expose()).await;
+        let deadline = Instant::now() + Duration::from_secs(60);
+        let chunk: String = loop {
+            let row = db
+                .query_opt(
+                    "SELECT id FROM jobs WHERE parent_id = $1 AND status = 'running' AND worker = $2",
+                    &[&id, &other.worker],
+                )
+                .await
+                .unwrap();
+            if let Some(r) = row {
+                break r.get(0);
+            }
+            assert!(Instant::now() < deadline, "the other worker never ran a chunk");
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        };
+        other.kill9();
+        let study = wait_for(&client, &api, &format!("/v1/studies/{id}"), LIMIT, is_terminal).await;
+        assert_eq!(study["status"], "failed", "{study}");
+        let detail = study["detail"].as_str().unwrap();
+        let k: usize = chunk.rsplit('.').next().unwrap().parse().unwrap();
+        assert!(
+            detail.starts_with(&format!("chunk {} of 10 (1000 runs) failed after 1 attempt(s)", k + 1)),
+            "{detail}"
+        );
+        assert!(detail.contains("lease expired"), "{detail}");
+        // The study's other chunks are cancelled with it.
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            let open: i64 = db
+                .query_one("SELECT COUNT(*) FROM jobs WHERE status IN ('queued', 'running')", &[])
+                .await
+                .unwrap()
+                .get(0);
+            if open == 0 {
+                break;
+            }
+            assert!(Instant::now() < deadline, "{open} jobs still queued or running");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    })
+    .await
+    .expect("within the test timeout");
+}
