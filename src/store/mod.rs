@@ -1565,6 +1565,32 @@ mod tests {
     }
 
     #[test]
+    fn a_version_4_data_dir_keeps_its_jobs_and_takes_chunk_tasks() {
+        let dir = empty_data_dir("v4");
+        {
+            // What crashfit wrote before studies were sharded: schema 4, a running study.
+            let conn = Connection::open(dir.join(DATABASE_FILE)).unwrap();
+            for step in &MIGRATIONS[..4] {
+                conn.execute_batch(step).unwrap();
+            }
+            conn.execute(
+                "INSERT INTO jobs (kind, id, status, input_json, created_at, worker, attempts)
+                 VALUES ('study', 's', 'done', '{}', 't0', 'w', 2)",
+                [],
+            )
+            .unwrap();
+        }
+        let (store, _) = Store::open(&dir).unwrap();
+        let s = store.get(JobKind::Study, "s").unwrap().unwrap();
+        assert_eq!((s.seq, s.status, s.worker.as_deref(), s.attempts), (1, JobStatus::Done, Some("w"), 2));
+        assert_eq!(store.insert_chunks("s", &[("s.0".into(), "{}".into())]).unwrap(), 1);
+        assert_eq!(store.chunks_of("s").unwrap().len(), 1);
+        assert!(store.chunks_of("other").unwrap().is_empty());
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
     fn a_version_3_data_dir_gains_the_claim_columns_and_its_jobs_are_claimed_in_order() {
         let dir = empty_data_dir("v3");
         {
