@@ -1097,7 +1097,7 @@ pub const CHUNKS_POLL: Duration = Duration::from_millis(250);
 
 /// How long the coordinator of a sharded job that was cancelled (or reached its time limit)
 /// waits for its running chunks to store what they have.
-const CHUNKS_STOP_WAIT: Duration = Duration::from_secs(10);
+pub const CHUNKS_STOP_WAIT: Duration = Duration::from_secs(10);
 
 /// One chunk task of a sharded job: its stored document (what a worker rebuilds its work from)
 /// and how many units of progress (a study's runs) it holds.
