@@ -1036,7 +1036,10 @@ async fn cors_is_off_by_default_and_allows_the_configured_origin() {
     };
     let closed = send(&app(state(config(&dir))), preflight()).await;
     assert!(closed.header("access-control-allow-origin").is_none());
-    let mut c = config(&dir);
+    // A second store of its own: the first server's background tasks may still hold the
+    // directory's lock for a moment after it is dropped.
+    let other = TempDir::new("cors-open");
+    let mut c = config(&other);
     c.cors_origin = Some("https://front.example".into());
     let open = send(&app(state(c)), preflight()).await;
     assert_eq!(open.header("access-control-allow-origin"), Some("https://front.example"));
