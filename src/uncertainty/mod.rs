@@ -42,9 +42,8 @@ pub use posterior::Posterior;
 pub use prior::Prior;
 pub use report::{Diagnostics, ParamSummary, RestDraw, SampleTable, UncertaintyReport, UNCERTAINTY_FORMAT};
 
-/// Factor on the measured cost of the run's closing simulations (the best point's residuals and
-/// the rest draws) reserved out of the time limit: the draws' run-outs vary in length around the
-/// best point's, which is the one timed.
+/// Factor on the measured cost of the run's closing rest draws reserved out of the time limit:
+/// the draws' run-outs vary in length around the best point's, which is the one timed.
 pub const EPILOGUE_MARGIN: f64 = 2.0;
 /// Time reserved out of the limit for building and writing the report, s.
 pub const REPORT_ALLOWANCE_S: f64 = 0.1;
@@ -409,18 +408,20 @@ impl UncertaintyProblem {
         let centre: Vec<f64> = self.inputs.iter().map(|i| i.prior.centre()).collect();
         let best_theta: Vec<f64> = best.params.iter().map(|p| p.value).chain(centre.iter().copied()).collect();
         let best_log_density = posterior.log_density(&best_theta);
-        // The run ends with the best point's residuals (simulated as the case asks) and the rest
-        // poses of up to MAX_REST_DRAWS draws (as the sampler simulates): the sampling stops early
-        // enough that they too fit in the time limit.
-        let epilogue_s = {
+        // The report's residuals at the best point (simulated as the case asks), computed before
+        // sampling rather than after it. The run ends with the rest poses of up to MAX_REST_DRAWS
+        // draws (simulated as the sampler does), timed here on the best point: sampling stops
+        // early enough that those draws and the report fit in the time limit.
+        let best_residuals = posterior.standard_residuals(&best_theta, &self.fit.case.settings);
+        let draw_s = if cancelled() {
+            0.0
+        } else {
             let timer = Instant::now();
-            let _ = posterior.rest_poses(&best_theta, &self.fit.case.settings);
-            let residuals_s = timer.elapsed().as_secs_f64();
             let _ = posterior.rest_poses(&best_theta, &posterior.settings);
-            let draw_s = timer.elapsed().as_secs_f64() - residuals_s;
-            let rounds = report::MAX_REST_DRAWS.div_ceil(rayon::current_num_threads().max(1));
-            EPILOGUE_MARGIN * (residuals_s + rounds as f64 * draw_s) + REPORT_ALLOWANCE_S
+            timer.elapsed().as_secs_f64()
         };
+        let rounds = report::MAX_REST_DRAWS.div_ceil(rayon::current_num_threads().max(1));
+        let epilogue_s = EPILOGUE_MARGIN * rounds as f64 * draw_s + REPORT_ALLOWANCE_S;
         let mut anchors = vec![best_theta.clone()];
         for basin in best.near_optimal.basins.iter().skip(1) {
             let theta: Vec<f64> = basin.values.iter().copied().chain(centre.iter().copied()).collect();
@@ -504,13 +505,16 @@ impl UncertaintyProblem {
         let mut ensemble = Ensemble::new(start, start_density, &scales, seed);
         let log_density = |x: &[f64], threshold: f64| posterior.log_density_above(x, threshold);
         let mut diagnostics = None;
-        // The longest step so far: a step is begun only when one as long still ends in time.
+        // The longest step so far, and the latest convergence check (whose cost grows with the
+        // chains, and which the report repeats): a step is begun only when one as long, the next
+        // check and the report's still end in time.
         let mut longest_step_s = 0.0f64;
+        let mut diagnose_s = 0.0f64;
         let stopped = loop {
             if cancel.load(Ordering::Relaxed) {
                 break SamplingStopped::Cancelled;
             }
-            if started.elapsed().as_secs_f64() + longest_step_s + epilogue_s >= time_limit_s {
+            if started.elapsed().as_secs_f64() + longest_step_s + 2.0 * diagnose_s + epilogue_s >= time_limit_s {
                 break SamplingStopped::TimeLimit;
             }
             if evaluations + walkers as u64 > self.spec.max_evaluations {
@@ -519,8 +523,12 @@ impl UncertaintyProblem {
             let step_started = Instant::now();
             evaluations += ensemble.step(&log_density);
             let steps = ensemble.chains.steps() - 1;
-            let checked =
-                (steps >= MIN_STEPS && steps.is_multiple_of(CHECK_EVERY)).then(|| report::diagnose(&ensemble.chains));
+            let checked = (steps >= MIN_STEPS && steps.is_multiple_of(CHECK_EVERY)).then(|| {
+                let timer = Instant::now();
+                let d = report::diagnose(&ensemble.chains);
+                diagnose_s = timer.elapsed().as_secs_f64();
+                d
+            });
             longest_step_s = longest_step_s.max(step_started.elapsed().as_secs_f64());
             let latest: &Option<Diagnostics> = if checked.is_some() { &checked } else { &diagnostics };
             let snapshot = UncertaintySnapshot {
@@ -551,11 +559,7 @@ impl UncertaintyProblem {
             _ => report::diagnose(&chains),
         };
         let elapsed_s = started.elapsed().as_secs_f64();
-        let unexplained = posterior
-            .standard_residuals(&best_theta, &self.fit.case.settings)
-            .into_iter()
-            .filter(|r| r.z > 3.0)
-            .collect();
+        let unexplained = best_residuals.into_iter().filter(|r| r.z > 3.0).collect();
         let mut report = report::build(report::Parts {
             problem: self,
             posterior: &posterior,
