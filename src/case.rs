@@ -17,6 +17,7 @@ use crate::evidence::Evidence;
 use crate::geom::{unit, Vec2};
 use crate::motion::joint::MAX_VEHICLE_IMPACTS;
 use crate::motion::obstacle::{Outline, CONTACT_SLOP_M, MAX_OBSTACLE_IMPACTS};
+use crate::motion::runout::MAX_WHEEL_PATH_POINTS;
 use crate::motion::{
     BrakeFactors, Controls, InitialState, Obstacle, ObstacleShape, RunoutError, RunoutResult, RunoutSettings,
     SteeringProgramme, VehicleModel,
@@ -1014,6 +1015,13 @@ pub fn simulate_case(case: &Case) -> Result<CaseResult, CaseError> {
             warnings.push(format!(
                 "obstacle_impact_cap: {} reached {MAX_OBSTACLE_IMPACTS} obstacle impacts; later contacts were \
                  resolved as plastic resting contacts",
+                spec.id
+            ));
+        }
+        if summary.wheel_paths_truncated {
+            warnings.push(format!(
+                "wheel_path_cap: {} reached {MAX_WHEEL_PATH_POINTS} points on a wheel path; its later travel \
+                 leaves no tyre marks",
                 spec.id
             ));
         }

@@ -20,6 +20,11 @@ pub const REST_SPEED_MPS: f64 = 0.01;
 pub const REST_STEPS: u32 = 5;
 /// Wheel-path sampling distance, m of that wheel's travel.
 pub const WHEEL_PATH_SPACING_M: f64 = 0.05;
+/// Most points one wheel's path may hold in one run-out: 2.5 km of travel at
+/// [`WHEEL_PATH_SPACING_M`], far beyond any run-out to rest, and about 2 MB. A trial whose wheels
+/// slide or spin through more (a pathological vehicle in a fit's search, say) stops recording
+/// there rather than growing without bound; [`RunoutSummary::wheel_paths_truncated`] says so.
+pub const MAX_WHEEL_PATH_POINTS: usize = 50_000;
 
 /// Numerical settings of a run-out.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -514,7 +519,7 @@ impl<'a> RunoutStepper<'a> {
             }
             // Wheel paths between the step ends: candidates every quarter spacing, so that a
             // point is stored within a quarter spacing of where the fixed step would store it.
-            if self.settings.record_wheel_paths {
+            if self.settings.record_wheel_paths && !self.recorder.truncated {
                 let travel =
                     (0..4).map(|k| accepted.y[idx::S_WHEEL + k] - self.y[idx::S_WHEEL + k]).fold(0.0f64, f64::max);
                 let pieces = (4.0 * travel / WHEEL_PATH_SPACING_M).ceil().min(4000.0) as usize;
@@ -670,6 +675,7 @@ impl<'a> RunoutStepper<'a> {
             resting_contacts: self.contacts.resting,
             resting_contact_steps: self.contacts.resting_steps,
             impact_cap_reached: self.contacts.cap_reached,
+            wheel_paths_truncated: self.recorder.truncated,
             obstacle_energy_loss_j: self.contacts.energy_loss_j,
         }
     }
@@ -1166,16 +1172,22 @@ fn sample(y: &State, t: f64, road_wheel_rad: f64) -> TrajectorySample {
 }
 
 /// Decides when a wheel's contact point is stored: every [`WHEEL_PATH_SPACING_M`] of its travel
-/// and whenever its mark state changes.
+/// and whenever its mark state changes, until a path holds [`MAX_WHEEL_PATH_POINTS`].
 #[derive(Default)]
 struct PathRecorder {
     last_s: [f64; 4],
     last_marking: [bool; 4],
     started: bool,
+    /// A path reached [`MAX_WHEEL_PATH_POINTS`]: no wheel records any further point, so that the
+    /// four paths end at one time.
+    truncated: bool,
 }
 
 impl PathRecorder {
     fn record(&mut self, vehicle: &VehicleModel, y: &State, t: f64, report: &StageReport, buffers: &mut RunoutBuffers) {
+        if self.truncated {
+            return;
+        }
         let mut due = [false; 4];
         let mut any = false;
         for k in 0..4 {
@@ -1192,6 +1204,9 @@ impl PathRecorder {
     }
 
     fn finish(&mut self, vehicle: &VehicleModel, y: &State, t: f64, report: &StageReport, buffers: &mut RunoutBuffers) {
+        if self.truncated {
+            return;
+        }
         let due = [0, 1, 2, 3].map(|k| buffers.wheel_paths[k].last().is_none_or(|p| p.t_s < t));
         self.push(vehicle, y, t, report, buffers, due);
     }
@@ -1205,6 +1220,10 @@ impl PathRecorder {
         buffers: &mut RunoutBuffers,
         due: [bool; 4],
     ) {
+        if buffers.wheel_paths.iter().zip(due).any(|(path, due)| due && path.len() >= MAX_WHEEL_PATH_POINTS) {
+            self.truncated = true;
+            return;
+        }
         let cg = Vec2::new(y[idx::X], y[idx::Y]);
         let (sin, cos) = y[idx::PSI].sin_cos();
         for k in 0..4 {

@@ -87,6 +87,9 @@ pub struct RunoutSummary {
     pub resting_contact_steps: u64,
     /// An impact was resolved as resting because the cap of recorded impacts was reached.
     pub impact_cap_reached: bool,
+    /// A wheel path reached [`MAX_WHEEL_PATH_POINTS`](crate::motion::runout::MAX_WHEEL_PATH_POINTS)
+    /// and recording stopped there: the tyre marks end early.
+    pub wheel_paths_truncated: bool,
     /// Kinetic energy dissipated by every obstacle impulse (impacts and resting contacts), J.
     pub obstacle_energy_loss_j: f64,
 }

@@ -287,6 +287,41 @@ fn wheel_path_record_is_only_output() {
     assert!(!scoring("fit_paper_steering_free.json").record_wheel_paths);
 }
 
+/// A run-out longer than the wheel-path cap (a car rolling out from 60 m/s on the rolling
+/// resistance alone travels about 3.4 km in 60 s): every path stops at the cap's point count,
+/// all four at one time, well before the run-out ends, with points at least a spacing apart;
+/// the motion is that of the unrecorded run to the bit, and the result says the marks end early.
+#[test]
+fn wheel_paths_stop_at_their_cap_and_the_result_says_so() {
+    use crashfit::motion::runout::{MAX_WHEEL_PATH_POINTS, WHEEL_PATH_SPACING_M};
+    let mut spec = rolling_variant();
+    spec.simulation.min_brake_factor = 0.0;
+    spec.motion[0].at_impact.speed_mps = 60.0;
+    spec.motion[0].at_impact.yaw_rate_dps = 0.0;
+    let case = crashfit::case::Case::try_from(spec.clone()).unwrap();
+    let (m, start) = (&case.motions[0], &case.motions[0].state);
+    let mut with = RunoutBuffers::default();
+    let mut without = RunoutBuffers::default();
+    let a = simulate_runout(&m.model, case.friction, start, &m.controls, &case.settings, &mut with).unwrap();
+    let off = RunoutSettings { record_wheel_paths: false, ..case.settings };
+    let b = simulate_runout(&m.model, case.friction, start, &m.controls, &off, &mut without).unwrap();
+    assert!(a.wheel_paths_truncated && !b.wheel_paths_truncated);
+    assert!(a.end.travel_m > 3000.0, "travel {} m", a.end.travel_m);
+    assert_eq!((a.end, a.steps), (b.end, b.steps));
+    assert_eq!(with.trajectory, without.trajectory);
+    let last_t = with.wheel_paths[0].last().unwrap().t_s;
+    for path in &with.wheel_paths {
+        assert!(path.len() <= MAX_WHEEL_PATH_POINTS && path.len() > MAX_WHEEL_PATH_POINTS - 4, "{}", path.len());
+        assert!((path.last().unwrap().t_s - last_t).abs() < 0.01, "paths end at {} and {last_t}", path.last().unwrap().t_s);
+        // Points are at least a spacing apart (a 1 ms step at 60 m/s is 6 cm, so some are more).
+        let travel: f64 = path.windows(2).map(|w| (w[1].position_m - w[0].position_m).norm()).sum();
+        assert!(travel >= (path.len() - 1) as f64 * WHEEL_PATH_SPACING_M * 0.999, "{travel} m recorded");
+        assert!(last_t < a.end_time_s - 5.0, "recording ended at {last_t} s of {} s", a.end_time_s);
+    }
+    let result = run(spec);
+    assert!(result.warnings.iter().any(|w| w.starts_with("wheel_path_cap:")), "{:?}", result.warnings);
+}
+
 #[test]
 fn locked_skid_leaves_four_straight_marks() {
     let r = single(&fixture_spec("straight_skid.json"));
