@@ -52,6 +52,10 @@ pub const MAX_JOINT_ITERATIONS: u64 = 1_000_000;
 /// The tyre-force bound of the relative-speed horizon is the tyre model's largest peak force per
 /// unit load times this, covering the aligning moments and the sampled loads (physics.md §14.1).
 pub const TYRE_FORCE_SAFETY: f64 = 1.25;
+/// Clocks closer than this, s, are one time: the vehicles take a common step rather than the
+/// lagging one a sliver of a step to catch up by a rounding difference (at 50 m/s a nanosecond is
+/// 50 nm of travel).
+const SAME_TIME_S: f64 = 1e-9;
 /// Beyond this bounding-circle gap, m, the horizon uses the circles alone (no contact query).
 const EXACT_GAP_BELOW_M: f64 = 2.0;
 
@@ -364,7 +368,7 @@ pub fn simulate_joint_runout(
             report.free_steps += 1;
             continue;
         }
-        if ahead > 0.0 {
+        if ahead > SAME_TIME_S {
             // Contact may be near: the lagging vehicle catches up with the other (no contact is
             // possible before the other's time, which is at most t_safe) for a common step.
             let t_j = s[j].time_s();

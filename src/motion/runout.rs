@@ -48,8 +48,8 @@ pub struct RunoutSettings {
     /// paths are then never read (the paths stay empty).
     pub record_wheel_paths: bool,
     /// Run the two vehicles of a collision out together, with secondary impacts between them
-    /// (physics.md §14). Default false (they are run out independently) until fits and the
-    /// calibrated posterior are validated with it. A run-out of one vehicle ignores it.
+    /// (physics.md §14). Default true; false runs them out independently, each as if the other
+    /// were not there. A run-out of one vehicle ignores it.
     pub secondary_impacts: bool,
 }
 
@@ -93,7 +93,7 @@ impl Default for RunoutSettings {
             trajectory_interval_s: 0.01,
             integrator: Integrator::Rk4,
             record_wheel_paths: true,
-            secondary_impacts: false,
+            secondary_impacts: true,
         }
     }
 }
@@ -895,11 +895,20 @@ impl StepClock<'_> {
 struct AccelerationHistory {
     /// Start of the next step's first-stage fixed point.
     guess: (f64, f64),
-    /// First-stage accelerations of the step before.
-    last: (f64, f64),
-    /// Length of the step before, s (0 before the first step).
-    last_h: f64,
+    /// First-stage accelerations at the start of the step the rate is measured from.
+    anchor: Option<(f64, f64)>,
+    /// Time since the anchor, s.
+    since_anchor_s: f64,
+    /// The latest rate ȧ, m/s³.
+    rate: (f64, f64),
 }
+
+/// Shortest span, s, over which the rate ȧ of the first-stage accelerations is measured. A step
+/// cut to a sliver (one vehicle's clock catching up with the other's by rounding, a steering
+/// breakpoint a rounding error away) would divide the loads' fixed-point residual by nearly
+/// nothing; the rate then holds its last value until the span is long enough. Every step of
+/// either integrator is longer than this except such slivers, so ordinary steps are unaffected.
+const MIN_RATE_SPAN_S: f64 = 1e-6;
 
 /// a(t + τ) ≈ a(t) + τ·ȧ across one step.
 struct Extrapolation {
@@ -915,17 +924,24 @@ impl Extrapolation {
 
 impl AccelerationHistory {
     fn extrapolate_from(&mut self, start: (f64, f64)) -> Extrapolation {
-        let rate = if self.last_h > 0.0 {
-            ((start.0 - self.last.0) / self.last_h, (start.1 - self.last.1) / self.last_h)
-        } else {
-            (0.0, 0.0)
-        };
-        self.last = start;
-        Extrapolation { start, rate }
+        match self.anchor {
+            None => {
+                self.anchor = Some(start);
+                self.rate = (0.0, 0.0);
+            }
+            Some(anchor) if self.since_anchor_s >= MIN_RATE_SPAN_S => {
+                let h = self.since_anchor_s;
+                self.rate = ((start.0 - anchor.0) / h, (start.1 - anchor.1) / h);
+                self.anchor = Some(start);
+                self.since_anchor_s = 0.0;
+            }
+            Some(_) => {}
+        }
+        Extrapolation { start, rate: self.rate }
     }
 
     fn accept_step(&mut self, extrapolation: &Extrapolation, h: f64) {
-        self.last_h = h;
+        self.since_anchor_s += h;
         self.guess = extrapolation.at(h);
     }
 }

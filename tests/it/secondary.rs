@@ -352,6 +352,33 @@ fn secondary_impacts_off_is_the_independent_runouts() {
     }
 }
 
+/// Without a second contact the joint run-out is the independent run-outs but for where steps
+/// end: at every RK4 step from 1 ms down to 0.2 ms both vehicles of the flagship cases come to
+/// rest within 1 mm and 0.01° of where they do with secondary impacts off. (At 0.25 ms a rounding
+/// sliver of a catch-up step once sent the E250 of `flagship_scene.json` 19.6 m and 459° astray:
+/// its acceleration rate was measured over nearly no time.)
+#[test]
+fn without_a_second_contact_the_joint_runout_is_the_independent_one_at_any_step() {
+    for name in ["flagship.json", "flagship_scene.json", "flagship_no_steering.json"] {
+        for dt in [1e-3, 5e-4, 2.5e-4, 2e-4] {
+            let run = |on: bool| {
+                let mut spec = crate::common::fixture_spec(name);
+                spec.fit = None;
+                spec.simulation.time_step_s = dt;
+                spec.simulation.secondary_impacts = on;
+                crate::common::run(spec)
+            };
+            let (on, off) = (run(true), run(false));
+            assert_eq!(on.impacts.len(), 1, "{name} at {dt} s: a second contact");
+            for (a, b) in on.vehicles.iter().zip(&off.vehicles) {
+                let dp = (Vec2::from(a.rest.position_m) - Vec2::from(b.rest.position_m)).norm();
+                let dpsi = (a.rest.heading_deg - b.rest.heading_deg).abs();
+                assert!(dp < 1e-3 && dpsi < 0.01, "{name} {} at {dt} s: {dp} m, {dpsi}°", a.vehicle);
+            }
+        }
+    }
+}
+
 /// A secondary impact appears in `impacts` as kind `vehicle`, after the primary, with both ids.
 #[test]
 fn secondary_impacts_are_listed_in_time_order() {
