@@ -34,6 +34,9 @@ struct Tally {
     speeds: usize,
     covered_met: usize,
     speeds_met: usize,
+    /// Speeds of the cases whose truth has a secondary impact, and how many were covered.
+    covered_secondary: usize,
+    speeds_secondary: usize,
     widths: Vec<f64>,
     errors: Vec<f64>,
     friction_shifts: Vec<f64>,
@@ -67,6 +70,10 @@ impl Tally {
         out.push_str(&format!(
             "| coverage of the 90 % interval, cases meeting the diagnostics | {} |\n",
             share(self.covered_met, self.speeds_met)
+        ));
+        out.push_str(&format!(
+            "| coverage of the 90 % interval, cases whose truth has a secondary impact | {} |\n",
+            share(self.covered_secondary, self.speeds_secondary)
         ));
         out.push_str(&format!("| median interval width | {:.2} mph |\n", median(self.widths.clone())));
         out.push_str(&format!("| median abs(median − truth) | {:.2} mph |\n", median(self.errors.clone())));
@@ -121,7 +128,10 @@ fn main() {
         }
         // Columns: speed v1, speed v2, restitution, impulse ratio, friction, log posterior.
         let friction_col = report.samples.columns.iter().position(|c| c == "friction").expect("friction sampled");
-        let mut line = format!("case {index} ({:.1} s, µ {:.3}): ", wall, c.true_friction);
+        let mut line = format!(
+            "case {index} ({:.1} s, µ {:.3}, {} secondary impact(s) in the truth): ",
+            wall, c.true_friction, c.true_secondary_impacts
+        );
         for (v, truth) in c.true_speeds_mps.iter().enumerate() {
             let p = &report.params[v];
             let hit = p.low <= *truth && *truth <= p.high;
@@ -130,6 +140,10 @@ fn main() {
             if report.diagnostics.met {
                 tally.speeds_met += 1;
                 tally.covered_met += usize::from(hit);
+            }
+            if c.true_secondary_impacts > 0 {
+                tally.speeds_secondary += 1;
+                tally.covered_secondary += usize::from(hit);
             }
             tally.widths.push(mps_to_mph(p.high - p.low));
             tally.errors.push(mps_to_mph((p.median - truth).abs()));

@@ -242,7 +242,7 @@ pub struct SimulationSpec {
     /// valid [1e-7, 1e-2].
     pub tolerance_m: f64,
     /// Secondary impacts: the two vehicles of a collision are run out together and cannot pass
-    /// through each other (physics.md §14). Default false: they are run out independently.
+    /// through each other (physics.md §14). Default true; false runs them out independently.
     pub secondary_impacts: bool,
 }
 

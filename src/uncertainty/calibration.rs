@@ -10,7 +10,7 @@ use rand::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 use serde_json::json;
 
-use crate::case::{simulate_case, Case, CaseResult, CaseSpec};
+use crate::case::{simulate_case, Case, CaseResult, CaseSpec, ImpactKind};
 use crate::collision::Regime;
 use crate::fit::search::stream_rng;
 use crate::geom::Vec2;
@@ -57,6 +57,8 @@ pub struct CalibrationCase {
     pub true_speeds_mps: [f64; 2],
     /// True road friction.
     pub true_friction: f64,
+    /// Secondary impacts between the two vehicles in the true run-outs.
+    pub true_secondary_impacts: usize,
 }
 
 fn uniform(rng: &mut Xoshiro256PlusPlus, lo: f64, hi: f64) -> f64 {
@@ -195,9 +197,6 @@ fn truth_spec(sides: &[Side; 2], friction: f64, normal_deg: f64, restitution: f6
         "vehicles": [sides[0].vehicle, sides[1].vehicle],
         "collision": { "point_m": [0.0, 0.0], "normal_deg": normal_deg, "restitution": restitution,
                        "impulse_ratio": impulse_ratio },
-        // The suite measures the posterior of the independent run-outs (physics.md §13.5): its
-        // calibration with secondary impacts between the vehicles is not measured yet.
-        "simulation": { "secondary_impacts": false },
         "motion": motion
     }))
     .expect("a generated truth is a well-formed document")
@@ -290,6 +289,7 @@ pub fn calibration_case(seed: u64, index: u64) -> Option<CalibrationCase> {
             submitted,
             true_speeds_mps: [sides[0].speed_mps, sides[1].speed_mps],
             true_friction: friction,
+            true_secondary_impacts: result.impacts.iter().filter(|i| i.kind == ImpactKind::Vehicle).count(),
         });
     }
     None

@@ -271,7 +271,9 @@ fn early_exit_returns_a_lower_bound_and_exact_errors_below_the_threshold() {
         let x = vec![0.5; p.space.dim()];
         assert_eq!(objective.error_percent_above(&x, 0.0), objective.error_percent(&x), "joint: exact");
     }
-    let p = problem(fixture_spec("fit_paper_steering_free.json"));
+    let mut independent = fixture_spec("fit_paper_steering_free.json");
+    independent.simulation.secondary_impacts = false;
+    let p = problem(independent);
     let search = crashfit::fit::search_settings(&p.case);
     let objective = crashfit::fit::Objective { base: &p.case, space: &p.space, evidence: &p.evidence, search };
     let d = p.space.dim();
