@@ -15,6 +15,12 @@ fn default_time_limit() -> f64 {
 fn default_max_evaluations() -> u64 {
     200_000
 }
+fn default_ensembles() -> usize {
+    1
+}
+fn is_one(n: &usize) -> bool {
+    *n == 1
+}
 
 /// The `uncertainty` block of a case.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -41,6 +47,11 @@ pub struct UncertaintySpec {
     /// valid [2·d + 2, 512].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub walkers: Option<usize>,
+    /// Independent ensembles G sampled side by side, each of `walkers` walkers (G·walkers in
+    /// all), merged into one set of chains for the diagnostics and the report; a service runs
+    /// them as tasks any worker may claim. Default 1; valid [1, 16].
+    #[serde(default = "default_ensembles", skip_serializing_if = "is_one")]
+    pub ensembles: usize,
 }
 
 impl Default for UncertaintySpec {
@@ -52,6 +63,7 @@ impl Default for UncertaintySpec {
             time_limit_s: default_time_limit(),
             max_evaluations: default_max_evaluations(),
             walkers: None,
+            ensembles: default_ensembles(),
         }
     }
 }

@@ -25,7 +25,7 @@ use crate::document::case::CASE_FORMAT;
 use crate::evidence::{MAX_COORDINATE_M, MAX_EDR_MPS, MAX_HEADING_DEG, MAX_SIGMA, MAX_SIGMA_HEADING_DEG, MAX_WEIGHT};
 use crate::fit::{MIN_MAX_EVALUATIONS, TIME_LIMIT_S};
 use crate::study::STUDY_FORMAT;
-use crate::uncertainty::{self, CREDIBLE_PERCENT, MAX_WALKERS};
+use crate::uncertainty::{self, CREDIBLE_PERCENT, MAX_ENSEMBLES, MAX_WALKERS};
 use crate::units::{KGM2_PER_LBFFTS2, KG_PER_LB, MPS_PER_MPH, M_PER_FT, N_PER_LBF};
 use crate::validate::Bounds;
 use crate::vehicle::{
@@ -175,6 +175,7 @@ fn rules(limits: &Limits) -> Vec<(Target, Rule)> {
         // At least 2·d + 2 for d ≥ 1 fitted parameters, and even.
         (at("UncertaintySpec", &["walkers"]), Integer { min: 4, max: MAX_WALKERS as u64 }),
         (at("UncertaintySpec", &["walkers"]), MultipleOf(2)),
+        (at("UncertaintySpec", &["ensembles"]), Integer { min: 1, max: MAX_ENSEMBLES as u64 }),
         (at("UncertaintySpec", &["inputs"]), Items { min: 0, max: crate::fit::MAX_VARY }),
         // The fit.
         (at("FitSpec", &["vary"]), Items { min: 1, max: crate::fit::MAX_VARY }),

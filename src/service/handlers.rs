@@ -339,6 +339,7 @@ pub fn prepare(kind: JobKind, document: &[u8], limits: &Limits) -> Result<Work, 
         JobKind::Study => super::studies::prepare_study(document, limits),
         JobKind::Uncertainty => super::uncertainties::prepare_uncertainty(document, limits),
         JobKind::StudyChunk => super::studies::prepare_chunk(document, limits),
+        JobKind::UncertaintyChunk => super::uncertainties::prepare_chunk(document, limits),
     };
     submission.map(|s| s.work).map_err(|e| format!("the submitted document does not pass this worker's checks: {e}"))
 }

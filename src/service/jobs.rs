@@ -315,6 +315,12 @@ fn metrics_of(kind: JobKind) -> JobMetrics {
             finished_total: "crashfit_study_chunks_finished_total",
             progress_total: "crashfit_study_chunk_runs_total",
         },
+        JobKind::UncertaintyChunk => JobMetrics {
+            queued: "crashfit_uncertainty_chunks_queued",
+            running: "crashfit_uncertainty_chunks_running",
+            finished_total: "crashfit_uncertainty_chunks_finished_total",
+            progress_total: "crashfit_uncertainty_chunk_evaluations_total",
+        },
     }
 }
 
@@ -1109,6 +1115,23 @@ pub struct ChunkTask {
     pub size: u64,
 }
 
+/// A set of chunk tasks of a job, stored and followed together ([`ServiceProgress::run_chunks`]):
+/// a sharded study's runs, or one round of an uncertainty run's ensembles.
+pub struct ChunkSet<'t> {
+    /// The tasks' kind.
+    pub kind: JobKind,
+    /// The tasks' `parent_id`, and the prefix of their ids (`{group}.{index}`): the job's id, or
+    /// `{job}.{round}` for each of a job's rounds.
+    pub group: String,
+    /// The tasks, in index order.
+    pub tasks: &'t [ChunkTask],
+    /// What a unit of a task's size is, for messages (`runs`, `evaluations`).
+    pub unit: &'static str,
+    /// The job's progress from the chunks' combined snapshot (the units finished over every
+    /// chunk, the lowest error among them).
+    pub progress: &'t (dyn Fn(&Snapshot) -> JobProgress + Sync),
+}
+
 /// How the chunk tasks of a sharded job ended ([`ServiceProgress::run_chunks`]).
 #[derive(Clone, Debug, PartialEq)]
 pub enum ChunksEnd {
@@ -1231,6 +1254,7 @@ impl ChunkBoard {
 struct InlineChunk<'p, 'a> {
     parent: &'p mut ServiceProgress<'a>,
     board: &'p ChunkBoard,
+    progress_of: &'p (dyn Fn(&Snapshot) -> JobProgress + Sync),
     index: usize,
     flags: &'p ChunkControl,
     deadline: Instant,
@@ -1248,7 +1272,7 @@ impl InlineChunk<'_, '_> {
 impl Progress for InlineChunk<'_, '_> {
     fn report(&mut self, snapshot: &Snapshot) -> ControlFlow<()> {
         let total = self.board.snapshot(Some((self.index, snapshot)));
-        let flow = self.parent.publish(JobProgress::Fit(total));
+        let flow = self.parent.publish((self.progress_of)(&total));
         if flow.is_break() || self.stop() {
             ControlFlow::Break(())
         } else {
@@ -1262,9 +1286,10 @@ impl Progress for InlineChunk<'_, '_> {
 }
 
 impl ServiceProgress<'_> {
-    /// Run this job as chunk tasks any worker may claim (a sharded study): store `tasks` as
-    /// [`JobKind::StudyChunk`] jobs of this one (kept as they are when a later attempt of this
-    /// job finds them), then, until every chunk has ended, claim queued ones and run them here
+    /// Run this job as chunk tasks any worker may claim (a sharded study, a round of an
+    /// uncertainty run): store the set's tasks as jobs of its kind under its group (kept as they
+    /// are when a later attempt of this job finds them), then, until every chunk has ended, claim
+    /// queued ones and run them here
     /// with `run_here`, and otherwise follow those other workers run, every [`CHUNKS_POLL`].
     /// Progress is this job's over all chunks. So a process with one worker finishes a sharded
     /// job alone, and with more workers (here or in other processes) the chunks run side by side.
@@ -1275,19 +1300,22 @@ impl ServiceProgress<'_> {
     /// job with [`ChunksEnd::Failed`].
     pub fn run_chunks(
         &mut self,
-        tasks: &[ChunkTask],
+        set: &ChunkSet<'_>,
         deadline: Instant,
         run_here: &mut RunChunk<'_>,
     ) -> Result<ChunksEnd, JobFailure> {
         let internal =
             |what: &str, e: crate::store::StoreError| JobFailure::Internal(format!("{what}: {}", cause_chain(&e)));
-        let parent = self.live.id.clone();
+        let tasks = set.tasks;
+        let parent = set.group.clone();
         let ids: Vec<String> = (0..tasks.len()).map(|k| format!("{parent}.{k}")).collect();
         let rows: Vec<(String, String)> =
             ids.iter().zip(tasks).map(|(id, t)| (id.clone(), t.input_json.clone())).collect();
         let store = self.store;
         let jobs = store.store.clone();
-        store.block(jobs.insert_chunks(&parent, &rows)).map_err(|e| internal("cannot store the chunks", e))?;
+        store
+            .block(jobs.insert_chunks(set.kind, &parent, &rows))
+            .map_err(|e| internal("cannot store the chunks", e))?;
         let mut board = ChunkBoard {
             ids,
             sizes: tasks.iter().map(|t| t.size).collect(),
@@ -1302,7 +1330,7 @@ impl ServiceProgress<'_> {
             match store.block(jobs.claim_chunk_of(&parent)) {
                 Ok(Some(claim)) => {
                     match index_of(&claim.id) {
-                        Some(k) => self.run_chunk_here(&claim, k, &board, deadline, run_here),
+                        Some(k) => self.run_chunk_here(&claim, k, (&board, set.progress), deadline, run_here),
                         None => tracing::error!(chunk = %claim.id, "a chunk of this job that it did not make"),
                     }
                     // What the others finished meanwhile, for the next chunk's progress.
@@ -1334,10 +1362,11 @@ impl ServiceProgress<'_> {
                     tracing::warn!(error = %cause_chain(&e), "cannot cancel the chunks");
                 }
                 return Ok(ChunksEnd::Failed(format!(
-                    "chunk {} of {} ({} runs) failed after {} attempt(s): {detail}",
+                    "chunk {} of {} ({} {}) failed after {} attempt(s): {detail}",
                     k + 1,
                     tasks.len(),
                     tasks[k].size,
+                    set.unit,
                     failed.attempts
                 )));
             }
@@ -1347,7 +1376,7 @@ impl ServiceProgress<'_> {
             if let Some(ended) = board.rows.iter().find(|r| r.status.is_terminal() && r.status != JobStatus::Done) {
                 // Cancelled with this job (a `DELETE` reaches the chunks and this job's worker at
                 // once): the cancel is this job's. Anything else cannot be completed.
-                match store.block(jobs.renew(&parent, store.attempt)) {
+                match store.block(jobs.renew(&self.live.id, store.attempt)) {
                     Ok(Renewal::Held { cancel_requested: true }) => {
                         self.live.user_cancelled.store(true, Ordering::SeqCst);
                         self.live.cancel.cancel();
@@ -1367,7 +1396,7 @@ impl ServiceProgress<'_> {
                 }
             }
             let snapshot = board.snapshot(None);
-            let _ = self.publish(JobProgress::Fit(snapshot));
+            let _ = self.publish((set.progress)(&snapshot));
             std::thread::sleep(CHUNKS_POLL);
         }
         if let Ok(rows) = store.block(jobs.chunks_of(&parent)) {
@@ -1376,7 +1405,7 @@ impl ServiceProgress<'_> {
         let every_done = board.rows.len() == tasks.len() && board.rows.iter().all(|r| r.status == JobStatus::Done);
         if every_done {
             // The last word of the job's progress: every run of every chunk.
-            let _ = self.publish_now(JobProgress::Fit(board.snapshot(None)));
+            let _ = self.publish_now((set.progress)(&board.snapshot(None)));
         }
         let stopping_for_good = self.live.user_cancelled.load(Ordering::SeqCst)
             || (Instant::now() >= deadline && !self.live.cancel.is_cancelled());
@@ -1407,7 +1436,7 @@ impl ServiceProgress<'_> {
         &mut self,
         claim: &Claim,
         index: usize,
-        board: &ChunkBoard,
+        (board, progress_of): (&ChunkBoard, &(dyn Fn(&Snapshot) -> JobProgress + Sync)),
         deadline: Instant,
         run_here: &mut RunChunk<'_>,
     ) {
@@ -1423,7 +1452,7 @@ impl ServiceProgress<'_> {
         ));
         tracing::info!(chunk = %claim.id, attempt = claim.attempt, "chunk running here");
         let outcome = {
-            let mut adapter = InlineChunk { parent: self, board, index, flags: &flags, deadline };
+            let mut adapter = InlineChunk { parent: self, board, progress_of, index, flags: &flags, deadline };
             run_here(index, &mut adapter)
         };
         stop_control.cancel();

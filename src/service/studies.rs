@@ -31,7 +31,9 @@ use super::handlers::{
     cancel_and_answer, case_caps, create_job, fit_time_cap, get_job, job_events, list_page, load, submitted_document,
     typed_response, Submission,
 };
-use super::jobs::{result_json, ChunkTask, ChunksEnd, JobFailure, JobOutput, ServiceProgress, Work};
+use super::jobs::{
+    result_json, ChunkSet, ChunkTask, ChunksEnd, JobFailure, JobOutput, JobProgress, ServiceProgress, Work,
+};
 use super::model::{CreateParams, JobEvent, ListParams, StudyList, StudyResource};
 use super::{AppState, Limits};
 
@@ -170,7 +172,14 @@ fn sharded_study_work(
         let chunk = study.run_chunk(ranges[k].clone(), p);
         Ok((result_json(&chunk)?, chunk.stopped == StudyStopped::Completed))
     };
-    let results = match progress.run_chunks(&tasks, deadline, &mut run_here)? {
+    let set = ChunkSet {
+        kind: JobKind::StudyChunk,
+        group: parent,
+        tasks: &tasks,
+        unit: "runs",
+        progress: &|s: &Snapshot| JobProgress::Fit(s.clone()),
+    };
+    let results = match progress.run_chunks(&set, deadline, &mut run_here)? {
         ChunksEnd::Failed(detail) => return Err(JobFailure::Input(detail)),
         ChunksEnd::Results(results) => results,
     };

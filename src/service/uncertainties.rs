@@ -6,8 +6,10 @@
 //! The table is `GET /v1/uncertainties/{id}.csv`, answered by `GET /v1/uncertainties/{id}` when the
 //! id ends in `.csv` (as for studies: axum cannot match a parameter and a suffix in one segment).
 
+use std::ops::ControlFlow;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{channel, RecvTimeoutError};
+use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use axum::extract::rejection::QueryRejection;
@@ -16,8 +18,12 @@ use axum::response::Response;
 use axum::Json;
 
 use crate::case::CaseSpec;
+use crate::fit::{Progress, Snapshot, Stage};
 use crate::store::JobKind;
-use crate::uncertainty::{plot, SamplingStopped, UncertaintyProblem, UncertaintySnapshot};
+use crate::uncertainty::{
+    advance_ensemble, plot, EnsembleSegment, EnsembleState, Phase, Posterior, SamplingStopped, Shards,
+    UncertaintyProblem, UncertaintySnapshot, CHECK_EVERY,
+};
 use crate::validate::Problems;
 
 use super::body::{parse_case, JsonBody};
@@ -27,7 +33,9 @@ use super::handlers::{
     cancel_and_answer, case_caps, create_job, get_job, job_events, list_page, submitted_document,
     uncertainty_block_caps, Submission,
 };
-use super::jobs::{result_json, JobFailure, JobOutput, ServiceProgress, Work};
+use super::jobs::{
+    result_json, ChunkSet, ChunkTask, ChunksEnd, JobFailure, JobOutput, JobProgress, ServiceProgress, Work,
+};
 use super::model::{CreateParams, JobEvent, ListParams, UncertaintyList, UncertaintyResource};
 use super::studies::{artifact, CSV, SVG};
 use super::{AppState, Limits};
@@ -47,15 +55,22 @@ fn uncertainty_caps(limits: &Limits, spec: &CaseSpec, problems: &mut Problems) {
 
 /// An uncertainty run's work: fit, sample and report within the server's time cap, with the job's
 /// cancellation mirrored into the run's flag (polled inside every phase's loops, so a `DELETE`
-/// stops the fit, the start and the sampler alike), then render its table and plot.
+/// stops the fit, the start and the sampler alike), then render its table and plot. With several
+/// ensembles each round's ensembles are chunk tasks any worker may claim ([`ChunkShards`]);
+/// `document` is the case as submitted, which every chunk carries.
 fn uncertainty_work(
     problem: &UncertaintyProblem,
+    document: &str,
     time_cap: Duration,
     progress: &mut ServiceProgress<'_>,
 ) -> Result<JobOutput, JobFailure> {
     let cancel = AtomicBool::new(false);
     let token = progress.cancellation();
-    let deadline = Instant::now().checked_add(time_cap);
+    let parent = progress.job_id().to_string();
+    let started = Instant::now();
+    let deadline = started.checked_add(time_cap);
+    let shared = Mutex::new(progress);
+    let last = Mutex::new(None::<UncertaintySnapshot>);
     let report = std::thread::scope(|scope| {
         let (finished, watching) = channel::<()>();
         let flag = &cancel;
@@ -67,8 +82,19 @@ fn uncertainty_work(
                 }
             }
         });
-        let mut forward = |s: &UncertaintySnapshot| progress.report_uncertainty(s);
-        let report = problem.run_until(&mut forward, &cancel, deadline);
+        let mut forward = |s: &UncertaintySnapshot| {
+            *lock(&last) = Some(s.clone());
+            lock(&shared).report_uncertainty(s)
+        };
+        let mut shards = ChunkShards {
+            progress: &shared,
+            last: &last,
+            parent,
+            case: document,
+            started,
+            deadline: deadline.unwrap_or_else(|| started + Duration::from_secs(365 * 86_400)),
+        };
+        let report = problem.run_sharded(&mut forward, &cancel, deadline, &mut shards);
         drop(finished);
         report
     });
@@ -83,6 +109,193 @@ fn uncertainty_work(
         result_svg: svg,
         error_percent: Some(report.best.error_percent),
     })
+}
+
+/// The lock of `m`, also when a thread panicked holding it (the data is a snapshot or the
+/// progress adapter, whole either way).
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// The document of an uncertainty chunk task: one round of one independent ensemble, with the
+/// case it samples (the posterior depends on the case alone).
+#[derive(serde::Serialize, serde::Deserialize)]
+struct ChunkDocument {
+    /// The uncertainty run's id.
+    parent: String,
+    /// The round.
+    round: u64,
+    /// The ensemble's index.
+    ensemble: usize,
+    /// Steps to make.
+    steps: usize,
+    /// The ensemble's state at the start of the round.
+    state: EnsembleState,
+    /// The `crashfit.case/1` document exactly as submitted.
+    case: String,
+}
+
+/// [`Shards`] of a service: every round's ensembles are [`JobKind::UncertaintyChunk`] tasks of
+/// the run (ids `{run}.{round}.{ensemble}`), run by whichever workers claim them, this one
+/// included ([`ServiceProgress::run_chunks`]).
+struct ChunkShards<'p, 'a> {
+    progress: &'p Mutex<&'p mut ServiceProgress<'a>>,
+    last: &'p Mutex<Option<UncertaintySnapshot>>,
+    parent: String,
+    case: &'p str,
+    started: Instant,
+    deadline: Instant,
+}
+
+impl Shards for ChunkShards<'_, '_> {
+    fn advance(
+        &mut self,
+        posterior: &Posterior<'_>,
+        round: u64,
+        states: &[EnsembleState],
+        steps: usize,
+        _cancel: &AtomicBool,
+    ) -> Result<Option<Vec<EnsembleSegment>>, String> {
+        let all: usize = states.iter().map(|s| s.positions.len()).sum();
+        let tasks = states
+            .iter()
+            .enumerate()
+            .map(|(g, state)| {
+                let doc = ChunkDocument {
+                    parent: self.parent.clone(),
+                    round,
+                    ensemble: g,
+                    steps,
+                    state: state.clone(),
+                    case: self.case.to_string(),
+                };
+                Ok(ChunkTask { input_json: result_json(&doc)?, size: (steps * state.positions.len()) as u64 })
+            })
+            .collect::<Result<Vec<_>, JobFailure>>()
+            .map_err(failure)?;
+        let base = lock(self.last).clone();
+        let started = self.started;
+        let progress_of = |s: &Snapshot| {
+            let (evaluations, made, acceptance_rate, max_rhat, smallest_ess) =
+                base.as_ref().map_or((0, 0, 0.0, None, None), |b| {
+                    (b.evaluations, b.steps, b.acceptance_rate, b.max_rhat, b.smallest_ess)
+                });
+            JobProgress::Uncertainty(UncertaintySnapshot {
+                phase: Phase::Sampling,
+                evaluations: evaluations + s.evaluations,
+                steps: made + (s.evaluations as usize).checked_div(all).unwrap_or(0),
+                acceptance_rate,
+                elapsed_s: started.elapsed().as_secs_f64(),
+                fit: None,
+                max_rhat,
+                smallest_ess,
+            })
+        };
+        let set = ChunkSet {
+            kind: JobKind::UncertaintyChunk,
+            group: format!("{}.{round}", self.parent),
+            tasks: &tasks,
+            unit: "evaluations",
+            progress: &progress_of,
+        };
+        let mut run_here = |g: usize, p: &mut dyn Progress| {
+            let segment = run_segment(posterior, &states[g], steps, p);
+            Ok((result_json(&segment)?, segment.steps == steps))
+        };
+        let end = lock(self.progress).run_chunks(&set, self.deadline, &mut run_here).map_err(failure)?;
+        let results = match end {
+            ChunksEnd::Failed(detail) => return Err(format!("round {round} of the ensembles: {detail}")),
+            ChunksEnd::Results(results) => results,
+        };
+        let mut segments = Vec::with_capacity(results.len());
+        for json in results {
+            // A chunk without a result, or cut short: the run was stopped.
+            let Some(json) = json else { return Ok(None) };
+            let segment: EnsembleSegment =
+                serde_json::from_str(&json).map_err(|e| format!("a stored ensemble round cannot be read: {e}"))?;
+            if segment.steps != steps {
+                return Ok(None);
+            }
+            segments.push(segment);
+        }
+        Ok(Some(segments))
+    }
+}
+
+/// A job failure as the detail a sampling round fails with.
+fn failure(e: JobFailure) -> String {
+    match e {
+        JobFailure::Input(m) => m,
+        JobFailure::Internal(m) => {
+            tracing::error!(error = %m, "an ensemble round failed");
+            "internal error while running the ensembles (logged)".into()
+        }
+    }
+}
+
+/// Advance one ensemble's round with a job's progress adapter: a snapshot before every step
+/// (its evaluations: the walkers' proposals so far), stopping once the adapter answers `Break` or
+/// asks to cancel.
+fn run_segment(
+    posterior: &Posterior<'_>,
+    state: &EnsembleState,
+    steps: usize,
+    p: &mut dyn Progress,
+) -> EnsembleSegment {
+    let walkers = state.positions.len() as u64;
+    let started = Instant::now();
+    let log_density = |x: &[f64], threshold: f64| posterior.log_density_above(x, threshold);
+    let mut before_step = |made: usize| {
+        if p.cancel_requested() {
+            return ControlFlow::Break(());
+        }
+        p.report(&Snapshot {
+            stage: Stage::Global,
+            evaluations: made as u64 * walkers,
+            best_error_percent: f64::NAN,
+            best_params: Vec::new(),
+            elapsed_s: started.elapsed().as_secs_f64(),
+        })
+    };
+    advance_ensemble(&log_density, state, steps, &mut before_step)
+}
+
+/// Parse an uncertainty chunk task's document into its work: one round of one ensemble of the
+/// run, its case checked as the run's `POST` checks it; the result is the
+/// [`EnsembleSegment`] as JSON.
+pub(super) fn prepare_chunk(bytes: &[u8], limits: &Limits) -> Result<Submission, ApiError> {
+    let doc: ChunkDocument = serde_json::from_slice(bytes)
+        .map_err(|e| ApiError::BadRequest(format!("not an uncertainty chunk's document: {e}")))?;
+    let (case, _) = parse_case(doc.case.as_bytes(), |spec, problems| uncertainty_caps(limits, spec, problems))?;
+    let problem = UncertaintyProblem::new(case).map_err(ApiError::Invalid)?;
+    let dim = problem.posterior().dim();
+    let walkers = problem.walkers(dim);
+    let state = &doc.state;
+    let fits = doc.ensemble < problem.spec.ensembles
+        && (1..=CHECK_EVERY).contains(&doc.steps)
+        && state.positions.len() == walkers
+        && state.positions.iter().all(|x| x.len() == dim)
+        && state.log_density.len() == walkers
+        && state.noise.len() == dim;
+    if !fits {
+        return Err(ApiError::BadRequest(format!(
+            "ensemble {} of round {} is not a chunk of uncertainty run {} ({} ensembles of {walkers} walkers, {dim} \
+             coordinates)",
+            doc.ensemble, doc.round, doc.parent, problem.spec.ensembles
+        )));
+    }
+    let work: Work = Box::new(move |progress| {
+        let posterior = problem.posterior();
+        let segment = run_segment(&posterior, &doc.state, doc.steps, progress);
+        Ok(JobOutput {
+            stopped_early: segment.steps < doc.steps,
+            result_json: result_json(&segment)?,
+            result_csv: None,
+            result_svg: None,
+            error_percent: None,
+        })
+    });
+    Ok(Submission { work, input_json: String::from_utf8_lossy(bytes).into_owned(), name: None })
 }
 
 /// Start an uncertainty run.
@@ -126,8 +339,9 @@ pub(super) fn prepare_uncertainty(bytes: &[u8], limits: &Limits) -> Result<Submi
     let name = problem.fit.case.spec.name.clone();
     let time_cap = Duration::try_from_secs_f64(limits.max_uncertainty_time_s).unwrap_or(Duration::MAX);
     let max_bytes = limits.max_response_bytes;
+    let document = input_json.clone();
     let work: Work = Box::new(move |progress| {
-        uncertainty_work(&problem, time_cap, progress)?
+        uncertainty_work(&problem, &document, time_cap, progress)?
             .within(max_bytes, "raise simulation.trajectory_interval_s or lower uncertainty.max_evaluations")
     });
     Ok(Submission { work, input_json, name })

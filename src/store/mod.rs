@@ -15,7 +15,8 @@
 //! uncertainty runs (SQLite cannot alter a check, so the table is rebuilt with its rows and `seq`s);
 //! 4 adds `worker`, `attempts` and `cancel_requested`, the columns of a job claimed by a worker
 //! ([`JobStore::claim`]), as on PostgreSQL; 5 adds `parent_id` and the `study_chunk` kind (the
-//! table rebuilt again, rows and `seq`s kept), the chunk tasks of a sharded study.
+//! table rebuilt again, rows and `seq`s kept), the chunk tasks of a sharded study; 6 adds the
+//! `uncertainty_chunk` kind (rebuilt the same way), the ensemble rounds of an uncertainty run.
 //!
 //! One server at a time: [`Store::open`] takes an exclusive advisory lock on
 //! `<data_dir>/crashfit.lock` (holding the owner's pid) for as long as the store is open, so a
@@ -53,7 +54,7 @@ const APPLICATION_ID: i64 = 0x6372_6674;
 const SQLITE_HEADER: &[u8; 16] = b"SQLite format 3\0";
 
 /// Schema version written to `PRAGMA user_version`.
-const SCHEMA_VERSION: i64 = 5;
+const SCHEMA_VERSION: i64 = 6;
 
 /// What a job computes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -67,6 +68,10 @@ pub enum JobKind {
     /// A chunk of a sharded study's runs (a [`crate::study::StudyChunk`] as its result), a task
     /// of the study named by its `parent_id`; never listed or served on its own.
     StudyChunk,
+    /// One round of one independent ensemble of an uncertainty run with several (an
+    /// [`crate::uncertainty::EnsembleSegment`] as its result), a task of the run named by its
+    /// `parent_id` (`{run}.{round}`); never listed or served on its own.
+    UncertaintyChunk,
 }
 
 impl JobKind {
@@ -77,6 +82,7 @@ impl JobKind {
             JobKind::Study => "study",
             JobKind::Uncertainty => "uncertainty",
             JobKind::StudyChunk => "study_chunk",
+            JobKind::UncertaintyChunk => "uncertainty_chunk",
         }
     }
 }
@@ -680,7 +686,7 @@ impl Store {
     /// Record the chunk tasks `(id, input_json)` of `parent` as queued `study_chunk` jobs, in one
     /// transaction; ids already stored are left as they are (a parent's later attempt finds its
     /// chunks). Returns how many were new.
-    pub fn insert_chunks(&self, parent: &str, chunks: &[(String, String)]) -> Result<u64, StoreError> {
+    pub fn insert_chunks(&self, kind: JobKind, parent: &str, chunks: &[(String, String)]) -> Result<u64, StoreError> {
         let mut conn = self.conn();
         let tx = conn.transaction_with_behavior(rusqlite::TransactionBehavior::Immediate)?;
         let mut n = 0;
@@ -688,9 +694,9 @@ impl Store {
             n += tx.execute(
                 &format!(
                     "INSERT OR IGNORE INTO jobs (kind, id, status, input_json, created_at, parent_id)
-                     VALUES ('study_chunk', ?1, 'queued', ?2, {NOW}, ?3)"
+                     VALUES (?4, ?1, 'queued', ?2, {NOW}, ?3)"
                 ),
-                params![id, input_json, parent],
+                params![id, input_json, parent, kind.as_str()],
             )? as u64;
         }
         tx.commit()?;
@@ -1046,7 +1052,7 @@ pub trait JobStore: Send + Sync + std::fmt::Debug {
     /// ([`JobStore::claim`]) with the same lease, renewal, reaping and attempt rules as any job.
     /// Ids already stored are kept as they are (a parent's later attempt finds its chunks as
     /// they stand). Returns how many were new.
-    async fn insert_chunks(&self, parent: &str, chunks: &[(String, String)]) -> Result<u64, StoreError>;
+    async fn insert_chunks(&self, kind: JobKind, parent: &str, chunks: &[(String, String)]) -> Result<u64, StoreError>;
 
     /// Claim the oldest queued chunk task of `parent` (its coordinator running chunks itself).
     async fn claim_chunk_of(&self, parent: &str) -> Result<Option<Claim>, StoreError>;
@@ -1084,16 +1090,21 @@ pub trait JobStore: Send + Sync + std::fmt::Debug {
     }
 }
 
-/// Cancel the queued chunk tasks of `parent` and flag its running ones; returns how many.
+/// Cancel the queued chunk tasks of `parent` and flag its running ones; returns how many. The
+/// chunks of `parent`'s rounds (`parent_id` `{parent}.{round}`, an uncertainty run's) are its too.
 fn cancel_chunks_on(conn: &Connection, parent: &str) -> Result<u64, rusqlite::Error> {
     let queued = conn.execute(
         &format!(
-            "UPDATE jobs SET status = 'cancelled', finished_at = {NOW} WHERE parent_id = ?1 AND status = 'queued'"
+            "UPDATE jobs SET status = 'cancelled', finished_at = {NOW}
+             WHERE (parent_id = ?1 OR substr(parent_id, 1, length(?1) + 1) = ?1 || '.') AND status = 'queued'"
         ),
         params![parent],
     )?;
-    let running = conn
-        .execute("UPDATE jobs SET cancel_requested = 1 WHERE parent_id = ?1 AND status = 'running'", params![parent])?;
+    let running = conn.execute(
+        "UPDATE jobs SET cancel_requested = 1
+         WHERE (parent_id = ?1 OR substr(parent_id, 1, length(?1) + 1) = ?1 || '.') AND status = 'running'",
+        params![parent],
+    )?;
     Ok((queued + running) as u64)
 }
 
@@ -1208,9 +1219,9 @@ impl JobStore for Store {
         blocking(self, |s| s.queue_depth()).await
     }
 
-    async fn insert_chunks(&self, parent: &str, chunks: &[(String, String)]) -> Result<u64, StoreError> {
+    async fn insert_chunks(&self, kind: JobKind, parent: &str, chunks: &[(String, String)]) -> Result<u64, StoreError> {
         let (parent, chunks) = (parent.to_string(), chunks.to_vec());
-        blocking(self, move |s| s.insert_chunks(&parent, &chunks)).await
+        blocking(self, move |s| s.insert_chunks(kind, &parent, &chunks)).await
     }
 
     async fn claim_chunk_of(&self, parent: &str) -> Result<Option<Claim>, StoreError> {
@@ -1357,7 +1368,7 @@ pub fn worker_id() -> String {
 }
 
 fn parse_kind(id: &str, s: &str) -> Result<JobKind, StoreError> {
-    [JobKind::Fit, JobKind::Study, JobKind::Uncertainty, JobKind::StudyChunk]
+    [JobKind::Fit, JobKind::Study, JobKind::Uncertainty, JobKind::StudyChunk, JobKind::UncertaintyChunk]
         .into_iter()
         .find(|k| k.as_str() == s)
         .ok_or_else(|| StoreError::Corrupt { id: id.into(), what: format!("unknown kind {s:?}") })
@@ -1478,6 +1489,46 @@ const MIGRATIONS: [&str; SCHEMA_VERSION as usize] = [
      CREATE INDEX IF NOT EXISTS jobs_parent ON jobs (parent_id) WHERE parent_id IS NOT NULL;
      PRAGMA user_version = 5;
      COMMIT;",
+    // Sharded uncertainty runs: each round of each ensemble is a job of kind `uncertainty_chunk`.
+    // The `kind` check is widened by rebuilding the table, every row and sequence number kept.
+    "BEGIN;
+     CREATE TABLE jobs_v6 (
+         seq              INTEGER PRIMARY KEY AUTOINCREMENT,
+         id               TEXT NOT NULL UNIQUE,
+         status           TEXT NOT NULL CHECK (status IN
+                              ('queued', 'running', 'done', 'cancelled', 'failed', 'interrupted')),
+         name             TEXT,
+         input_json       TEXT NOT NULL,
+         progress_json    TEXT,
+         result_json      TEXT,
+         detail           TEXT,
+         error_percent    REAL,
+         created_at       TEXT NOT NULL,
+         started_at       TEXT,
+         finished_at      TEXT,
+         kind             TEXT NOT NULL DEFAULT 'fit'
+                              CHECK (kind IN ('fit', 'study', 'uncertainty', 'study_chunk',
+                                           'uncertainty_chunk')),
+         result_csv       TEXT,
+         result_svg       TEXT,
+         worker           TEXT,
+         attempts         INTEGER NOT NULL DEFAULT 0,
+         cancel_requested INTEGER NOT NULL DEFAULT 0,
+         parent_id        TEXT
+     );
+     INSERT INTO jobs_v6 (seq, id, status, name, input_json, progress_json, result_json, detail, error_percent,
+                          created_at, started_at, finished_at, kind, result_csv, result_svg, worker, attempts,
+                          cancel_requested, parent_id)
+         SELECT seq, id, status, name, input_json, progress_json, result_json, detail, error_percent,
+                created_at, started_at, finished_at, kind, result_csv, result_svg, worker, attempts,
+                cancel_requested, parent_id FROM jobs;
+     DROP TABLE jobs;
+     ALTER TABLE jobs_v6 RENAME TO jobs;
+     CREATE INDEX IF NOT EXISTS jobs_status ON jobs (status);
+     CREATE INDEX IF NOT EXISTS jobs_kind_seq ON jobs (kind, seq);
+     CREATE INDEX IF NOT EXISTS jobs_parent ON jobs (parent_id) WHERE parent_id IS NOT NULL;
+     PRAGMA user_version = 6;
+     COMMIT;",
 ];
 
 fn migrate(conn: &Connection) -> Result<(), StoreError> {
@@ -1583,7 +1634,7 @@ mod tests {
         let (store, _) = Store::open(&dir).unwrap();
         let s = store.get(JobKind::Study, "s").unwrap().unwrap();
         assert_eq!((s.seq, s.status, s.worker.as_deref(), s.attempts), (1, JobStatus::Done, Some("w"), 2));
-        assert_eq!(store.insert_chunks("s", &[("s.0".into(), "{}".into())]).unwrap(), 1);
+        assert_eq!(store.insert_chunks(JobKind::StudyChunk, "s", &[("s.0".into(), "{}".into())]).unwrap(), 1);
         assert_eq!(store.chunks_of("s").unwrap().len(), 1);
         assert!(store.chunks_of("other").unwrap().is_empty());
         drop(store);

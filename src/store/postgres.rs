@@ -39,6 +39,7 @@ const MIGRATIONS: &[(i32, &str, &str)] = &[
     (1, "jobs", include_str!("../../migrations/postgres/0001_jobs.sql")),
     (2, "claims", include_str!("../../migrations/postgres/0002_claims.sql")),
     (3, "chunks", include_str!("../../migrations/postgres/0003_chunks.sql")),
+    (4, "uncertainty_chunks", include_str!("../../migrations/postgres/0004_uncertainty_chunks.sql")),
 ];
 
 /// The channel a trigger notifies whenever a job becomes queued.
@@ -289,12 +290,16 @@ async fn cancel_chunks_on(client: &tokio_postgres::Client, parent: &str) -> Resu
     let queued = client
         .execute(
             "UPDATE jobs SET status = 'cancelled', finished_at = now(), lease_expires_at = NULL
-             WHERE parent_id = $1 AND status = 'queued'",
+             WHERE (parent_id = $1 OR left(parent_id, length($1) + 1) = $1 || '.') AND status = 'queued'",
             &[&parent],
         )
         .await?;
     let running = client
-        .execute("UPDATE jobs SET cancel_requested = true WHERE parent_id = $1 AND status = 'running'", &[&parent])
+        .execute(
+            "UPDATE jobs SET cancel_requested = true
+             WHERE (parent_id = $1 OR left(parent_id, length($1) + 1) = $1 || '.') AND status = 'running'",
+            &[&parent],
+        )
         .await?;
     Ok(queued + running)
 }
@@ -683,19 +688,19 @@ impl JobStore for PgStore {
         Some(self.queued.clone())
     }
 
-    async fn insert_chunks(&self, parent: &str, chunks: &[(String, String)]) -> Result<u64, StoreError> {
+    async fn insert_chunks(&self, kind: JobKind, parent: &str, chunks: &[(String, String)]) -> Result<u64, StoreError> {
         let mut client = self.pool.get().await.map_err(pool_error)?;
         let tx = client.transaction().await?;
         let stmt = tx
             .prepare_cached(
                 "INSERT INTO jobs (kind, id, status, input_json, created_at, parent_id)
-                 VALUES ('study_chunk', $1, 'queued', $2, now(), $3)
+                 VALUES ($4, $1, 'queued', $2, now(), $3)
                  ON CONFLICT (id) DO NOTHING",
             )
             .await?;
         let mut n = 0;
         for (id, input_json) in chunks {
-            n += tx.execute(&stmt, &[id, input_json, &parent]).await?;
+            n += tx.execute(&stmt, &[id, input_json, &parent, &kind.as_str()]).await?;
         }
         tx.commit().await?;
         Ok(n)

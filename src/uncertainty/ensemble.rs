@@ -17,15 +17,27 @@
 //! proposals are evaluated in parallel and applied in walker order, and the stopping rule reads
 //! only the chains (and the limits), so a run does not depend on the thread count.
 
+use std::ops::ControlFlow;
+
 use rand::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
 
 use crate::fit::search::stream_rng;
 use crate::uncertainty::prior::standard_normal;
 
 /// Random-stream tag of the sampler's draws.
 pub const SAMPLER_STREAM: u64 = 0x5354_5245;
+
+/// Random-stream tag of the seeds of independent ensembles: ensemble g of a run with seed s
+/// samples with seed `stream_rng(s, ENSEMBLE_STREAM, g, 0)`.
+pub const ENSEMBLE_STREAM: u64 = 0x454e_5342;
+
+/// The seed of independent ensemble `g` of a run seeded `seed`.
+pub fn ensemble_seed(seed: u64, g: usize) -> u64 {
+    stream_rng(seed, ENSEMBLE_STREAM, g as u64, 0)
+}
 
 /// Share of proposals that use γ = 1 (a jump between basins).
 pub const MODE_JUMP_SHARE: f64 = 0.1;
@@ -162,6 +174,131 @@ impl Ensemble {
             self.chains.log_density.push(lp);
         }
         walkers as u64
+    }
+}
+
+/// ln densities in JSON: finite values as numbers (serde_json writes the shortest form that reads
+/// back to the same bits), −∞ (a point the posterior excludes) as `null`.
+mod ln_densities {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<S: Serializer>(values: &[f64], s: S) -> Result<S::Ok, S::Error> {
+        let v: Vec<Option<f64>> = values.iter().map(|&x| x.is_finite().then_some(x)).collect();
+        v.serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+        let v: Vec<Option<f64>> = Vec::deserialize(d)?;
+        Ok(v.into_iter().map(|x| x.unwrap_or(f64::NEG_INFINITY)).collect())
+    }
+}
+
+/// An independent ensemble between two rounds of a run with several (`uncertainty.ensembles`):
+/// everything its next steps depend on, losslessly serializable (a chunk task's input).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EnsembleState {
+    /// Current position of each walker.
+    pub positions: Vec<Vec<f64>>,
+    /// ln density of each walker's position (−∞, `null` in JSON, where the posterior excludes it).
+    #[serde(with = "ln_densities")]
+    pub log_density: Vec<f64>,
+    /// The ensemble's own seed ([`ensemble_seed`]).
+    pub seed: u64,
+    /// Half-steps made so far (the stream index of the next one).
+    pub half_steps: u64,
+    /// Standard deviation of the additive noise ε per coordinate.
+    pub noise: Vec<f64>,
+}
+
+/// What [`advance_ensemble`] made of an [`EnsembleState`]: the stored steps and the state after
+/// them, losslessly serializable (a chunk task's result).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EnsembleSegment {
+    /// Steps made.
+    pub steps: usize,
+    /// Positions after each step, step-major: `positions[(t·walkers + k)·dim + i]`.
+    pub positions: Vec<f64>,
+    /// ln density after each step, `log_density[t·walkers + k]` (−∞ as `null`).
+    #[serde(with = "ln_densities")]
+    pub log_density: Vec<f64>,
+    /// Proposals accepted.
+    pub accepted: u64,
+    /// Proposals made.
+    pub proposed: u64,
+    /// The state after the last step.
+    pub end: EnsembleState,
+}
+
+impl Ensemble {
+    /// An ensemble resumed at `state`, with no stored steps yet.
+    pub fn resume(state: &EnsembleState) -> Self {
+        let walkers = state.positions.len();
+        let dim = state.positions.first().map_or(0, Vec::len);
+        Self {
+            positions: state.positions.clone(),
+            log_density: state.log_density.clone(),
+            seed: state.seed,
+            half_steps: state.half_steps,
+            noise: state.noise.clone(),
+            chains: Chains { walkers, dim, ..Chains::default() },
+        }
+    }
+
+    /// The ensemble's current state.
+    pub fn state(&self) -> EnsembleState {
+        EnsembleState {
+            positions: self.positions.clone(),
+            log_density: self.log_density.clone(),
+            seed: self.seed,
+            half_steps: self.half_steps,
+            noise: self.noise.clone(),
+        }
+    }
+}
+
+/// The state of an ensemble at `start` (one point per walker, an even count ≥ 6) with their ln
+/// densities, seeded `seed`, with the noise of `scales` as in [`Ensemble::new`].
+pub fn initial_state(start: Vec<Vec<f64>>, log_density: Vec<f64>, scales: &[f64], seed: u64) -> EnsembleState {
+    let noise = scales.iter().map(|s| NOISE_SHARE * s).collect();
+    EnsembleState { positions: start, log_density, seed, half_steps: 0, noise }
+}
+
+/// Advance an independent ensemble from `state` by `steps` steps of [`Ensemble::step`]; before
+/// each step `before_step(steps made so far)` is called, and once it answers `Break` the segment
+/// ends with the steps made. A pure function of its arguments otherwise: the same state and steps
+/// give the same segment on any thread count, in any process.
+pub fn advance_ensemble(
+    log_density: &(impl Fn(&[f64], f64) -> f64 + Sync),
+    state: &EnsembleState,
+    steps: usize,
+    before_step: &mut dyn FnMut(usize) -> ControlFlow<()>,
+) -> EnsembleSegment {
+    let mut ensemble = Ensemble::resume(state);
+    let mut made = 0;
+    while made < steps && before_step(made).is_continue() {
+        ensemble.step(log_density);
+        made += 1;
+    }
+    let end = ensemble.state();
+    let Chains { positions, log_density, accepted, proposed, .. } = ensemble.chains;
+    EnsembleSegment { steps: made, positions, log_density, accepted, proposed, end }
+}
+
+/// Append one round of `segments` (one per ensemble, each of the same steps) to `chains`, walker
+/// by walker in ensemble order: ensemble g's walker k is walker g·walkers + k of the merged chains.
+pub fn merge_round(chains: &mut Chains, segments: &[EnsembleSegment]) {
+    let Some(first) = segments.first() else { return };
+    let dim = chains.dim;
+    let per = first.end.positions.len();
+    for t in 0..first.steps {
+        for s in segments {
+            chains.positions.extend_from_slice(&s.positions[t * per * dim..(t + 1) * per * dim]);
+            chains.log_density.extend_from_slice(&s.log_density[t * per..(t + 1) * per]);
+        }
+    }
+    for s in segments {
+        chains.accepted += s.accepted;
+        chains.proposed += s.proposed;
     }
 }
 

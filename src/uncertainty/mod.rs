@@ -37,7 +37,7 @@ use crate::study::spec::StudyParam;
 use crate::validate::Problems;
 
 pub use crate::document::{DistributionName, UncertainInputSpec};
-pub use ensemble::{Chains, Ensemble};
+pub use ensemble::{advance_ensemble, Chains, Ensemble, EnsembleSegment, EnsembleState};
 pub use posterior::Posterior;
 pub use prior::Prior;
 pub use report::{Diagnostics, ParamSummary, RestDraw, SampleTable, UncertaintyReport, UNCERTAINTY_FORMAT};
@@ -59,6 +59,8 @@ pub const MIN_MAX_EVALUATIONS: u64 = 1000;
 pub const MAX_MAX_EVALUATIONS: u64 = 10_000_000;
 /// Most walkers accepted.
 pub const MAX_WALKERS: usize = 512;
+/// Most independent ensembles (`uncertainty.ensembles`) accepted.
+pub const MAX_ENSEMBLES: usize = 16;
 /// Largest split R̂ of a converged run.
 pub const RHAT_LIMIT: f64 = 1.05;
 /// Smallest effective sample size per parameter of a converged run.
@@ -167,6 +169,174 @@ pub enum UncertaintyError {
     /// The fit failed.
     #[error(transparent)]
     Fit(#[from] FitError),
+    /// A round of the independent ensembles could not be advanced (a task failed).
+    #[error("sampling failed: {0}")]
+    Shard(String),
+}
+
+/// Advances the independent ensembles of a run with several (`uncertainty.ensembles` > 1), one
+/// round at a time.
+pub trait Shards {
+    /// Every ensemble of round `round` advanced from its state in `states` by `steps` steps of
+    /// [`ensemble::advance_ensemble`] over `posterior`, in ensemble order. `Ok(None)` when the
+    /// run was stopped (a cancel) before every ensemble made them; `Err` names what failed.
+    fn advance(
+        &mut self,
+        posterior: &Posterior<'_>,
+        round: u64,
+        states: &[EnsembleState],
+        steps: usize,
+        cancel: &AtomicBool,
+    ) -> Result<Option<Vec<EnsembleSegment>>, String>;
+}
+
+/// [`Shards`] in this process: the ensembles of a round advanced side by side on rayon's pool.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct InProcess;
+
+impl Shards for InProcess {
+    fn advance(
+        &mut self,
+        posterior: &Posterior<'_>,
+        _round: u64,
+        states: &[EnsembleState],
+        steps: usize,
+        cancel: &AtomicBool,
+    ) -> Result<Option<Vec<EnsembleSegment>>, String> {
+        use rayon::prelude::*;
+        let log_density = |x: &[f64], threshold: f64| posterior.log_density_above(x, threshold);
+        let segments: Vec<EnsembleSegment> = states
+            .par_iter()
+            .map(|state| {
+                let mut poll =
+                    |_| if cancel.load(Ordering::Relaxed) { ControlFlow::Break(()) } else { ControlFlow::Continue(()) };
+                advance_ensemble(&log_density, state, steps, &mut poll)
+            })
+            .collect();
+        Ok(segments.iter().all(|s| s.steps == steps).then_some(segments))
+    }
+}
+
+/// The limits sampling in rounds stops at (as the one-ensemble loop's).
+struct SamplingLimits {
+    started: Instant,
+    time_limit_s: f64,
+    epilogue_s: f64,
+    max_evaluations: u64,
+}
+
+/// Where sampling in rounds starts: every walker's start (ensemble-major) and ln density.
+struct RoundsStart<'a> {
+    start: Vec<Vec<f64>>,
+    start_density: Vec<f64>,
+    scales: &'a [f64],
+    seed: u64,
+    ensembles: usize,
+    evaluations: u64,
+}
+
+/// What sampling in rounds produced.
+struct Sampled {
+    chains: Chains,
+    diagnostics: Option<Diagnostics>,
+    stopped: SamplingStopped,
+    evaluations: u64,
+}
+
+/// Sample G independent ensembles in rounds of [`CHECK_EVERY`] steps (fewer when the evaluation
+/// limit leaves fewer), each round advanced by `shards` and merged walker-wise in ensemble order
+/// into one set of chains, on which the diagnostics and the stopping rules of the one-ensemble
+/// loop apply after every round.
+fn sample_rounds(
+    posterior: &Posterior<'_>,
+    from: RoundsStart<'_>,
+    limits: &SamplingLimits,
+    progress: &mut (dyn FnMut(&UncertaintySnapshot) -> ControlFlow<()> + Send),
+    cancel: &AtomicBool,
+    shards: &mut dyn Shards,
+) -> Result<Sampled, UncertaintyError> {
+    let RoundsStart { start, start_density, scales, seed, ensembles, mut evaluations } = from;
+    let all = start.len();
+    let walkers = all / ensembles;
+    let dim = start.first().map_or(0, Vec::len);
+    let mut chains = Chains { walkers: all, dim, ..Chains::default() };
+    for (x, &lp) in start.iter().zip(&start_density) {
+        chains.positions.extend_from_slice(x);
+        chains.log_density.push(lp);
+    }
+    let mut states: Vec<EnsembleState> = (0..ensembles)
+        .map(|g| {
+            let range = g * walkers..(g + 1) * walkers;
+            ensemble::initial_state(
+                start[range.clone()].to_vec(),
+                start_density[range].to_vec(),
+                scales,
+                ensemble::ensemble_seed(seed, g),
+            )
+        })
+        .collect();
+    let mut diagnostics = None;
+    let mut longest_round_s = 0.0f64;
+    let mut diagnose_s = 0.0f64;
+    let mut round = 0u64;
+    let stopped = loop {
+        if cancel.load(Ordering::Relaxed) {
+            break SamplingStopped::Cancelled;
+        }
+        let elapsed = limits.started.elapsed().as_secs_f64();
+        if elapsed + longest_round_s + 2.0 * diagnose_s + limits.epilogue_s >= limits.time_limit_s {
+            break SamplingStopped::TimeLimit;
+        }
+        let affordable = limits.max_evaluations.saturating_sub(evaluations) / all as u64;
+        let steps = (affordable as usize).min(CHECK_EVERY);
+        if steps == 0 {
+            break SamplingStopped::EvaluationLimit;
+        }
+        let round_started = Instant::now();
+        let Some(segments) =
+            shards.advance(posterior, round, &states, steps, cancel).map_err(UncertaintyError::Shard)?
+        else {
+            break SamplingStopped::Cancelled;
+        };
+        if segments.len() != ensembles || segments.iter().any(|s| s.steps != steps) {
+            return Err(UncertaintyError::Shard(format!("round {round} did not make {steps} steps of every ensemble")));
+        }
+        ensemble::merge_round(&mut chains, &segments);
+        states = segments.into_iter().map(|s| s.end).collect();
+        evaluations += (steps * all) as u64;
+        round += 1;
+        let made = chains.steps() - 1;
+        let checked = (made >= MIN_STEPS && made.is_multiple_of(CHECK_EVERY)).then(|| {
+            let timer = Instant::now();
+            let d = report::diagnose(&chains);
+            diagnose_s = timer.elapsed().as_secs_f64();
+            d
+        });
+        longest_round_s = longest_round_s.max(round_started.elapsed().as_secs_f64());
+        let latest: &Option<Diagnostics> = if checked.is_some() { &checked } else { &diagnostics };
+        let snapshot = UncertaintySnapshot {
+            phase: Phase::Sampling,
+            evaluations,
+            steps: made,
+            acceptance_rate: chains.acceptance_rate(),
+            elapsed_s: limits.started.elapsed().as_secs_f64(),
+            fit: None,
+            max_rhat: latest.as_ref().map(|d| d.max_rhat),
+            smallest_ess: latest.as_ref().map(|d| d.smallest_ess),
+        };
+        if let Some(d) = checked {
+            let met = d.met;
+            diagnostics = Some(d);
+            if met {
+                let _ = progress(&snapshot);
+                break SamplingStopped::Converged;
+            }
+        }
+        if progress(&snapshot).is_break() {
+            break SamplingStopped::Cancelled;
+        }
+    };
+    Ok(Sampled { chains, diagnostics, stopped, evaluations })
 }
 
 /// One resolved uncertain input.
@@ -267,6 +437,12 @@ pub fn validate_uncertainty(
                 ),
             );
         }
+    }
+    if !(1..=MAX_ENSEMBLES).contains(&u.ensembles) {
+        problems.push(
+            format!("{base}/ensembles"),
+            format!("{} ensembles: give an integer in [1, {MAX_ENSEMBLES}]", u.ensembles),
+        );
     }
     (problems.0.len() == before).then_some(inputs)
 }
@@ -369,6 +545,20 @@ impl UncertaintyProblem {
         cancel: &AtomicBool,
         deadline: Option<Instant>,
     ) -> Result<UncertaintyReport, UncertaintyError> {
+        self.run_sharded(progress, cancel, deadline, &mut InProcess)
+    }
+
+    /// [`Self::run_until`] with the rounds of a run with several ensembles
+    /// (`uncertainty.ensembles` > 1) advanced by `shards` (in this process: [`InProcess`]; a
+    /// service: chunk tasks any worker claims). The result does not depend on where the rounds
+    /// run. A run with one ensemble never calls `shards`.
+    pub fn run_sharded(
+        &self,
+        progress: &mut (dyn FnMut(&UncertaintySnapshot) -> ControlFlow<()> + Send),
+        cancel: &AtomicBool,
+        deadline: Option<Instant>,
+        shards: &mut dyn Shards,
+    ) -> Result<UncertaintyReport, UncertaintyError> {
         let started = Instant::now();
         let time_limit_s = deadline.map_or(self.spec.time_limit_s, |d| {
             self.spec.time_limit_s.min(d.saturating_duration_since(started).as_secs_f64())
@@ -405,6 +595,9 @@ impl UncertaintyProblem {
         let posterior = self.posterior();
         let dim = posterior.dim();
         let walkers = self.walkers(dim);
+        let ensembles = self.spec.ensembles.max(1);
+        // Every walker of every ensemble starts as walker k of one population would.
+        let all_walkers = walkers * ensembles;
         let centre: Vec<f64> = self.inputs.iter().map(|i| i.prior.centre()).collect();
         let best_theta: Vec<f64> = best.params.iter().map(|p| p.value).chain(centre.iter().copied()).collect();
         let best_log_density = posterior.log_density(&best_theta);
@@ -460,7 +653,7 @@ impl UncertaintyProblem {
                 .map(|((&a, &o), p)| reflect(a + shrink * o, p.lo, p.hi))
                 .collect()
         };
-        let mut start: Vec<Vec<f64>> = (0..walkers).map(|k| draw(k, 0, 1.0)).collect();
+        let mut start: Vec<Vec<f64>> = (0..all_walkers).map(|k| draw(k, 0, 1.0)).collect();
         // `None`: not evaluated, because the run was cancelled.
         let evaluate = |x: &[f64]| (!cancelled()).then(|| posterior.log_density(x));
         let first: Vec<Option<f64>> = {
@@ -473,7 +666,7 @@ impl UncertaintyProblem {
         // and at last put on the anchor itself.
         for round in 1..=START_REDRAWS {
             let shrink = 0.5f64.powi(round as i32);
-            let redraw: Vec<usize> = (0..walkers).filter(|&k| !start_density[k].is_finite()).collect();
+            let redraw: Vec<usize> = (0..all_walkers).filter(|&k| !start_density[k].is_finite()).collect();
             if redraw.is_empty() || cancelled() {
                 break;
             }
@@ -502,58 +695,73 @@ impl UncertaintyProblem {
             fit_evaluations + anchors.len() as u64 + start_evaluations + scan_evaluations + laplace_evaluations;
 
         // 3. Sample until converged or a limit is reached.
-        let mut ensemble = Ensemble::new(start, start_density, &scales, seed);
-        let log_density = |x: &[f64], threshold: f64| posterior.log_density_above(x, threshold);
-        let mut diagnostics = None;
-        // The longest step so far, and the latest convergence check (whose cost grows with the
-        // chains, and which the report repeats): a step is begun only when one as long, the next
-        // check and the report's still end in time.
-        let mut longest_step_s = 0.0f64;
-        let mut diagnose_s = 0.0f64;
-        let stopped = loop {
-            if cancel.load(Ordering::Relaxed) {
-                break SamplingStopped::Cancelled;
-            }
-            if started.elapsed().as_secs_f64() + longest_step_s + 2.0 * diagnose_s + epilogue_s >= time_limit_s {
-                break SamplingStopped::TimeLimit;
-            }
-            if evaluations + walkers as u64 > self.spec.max_evaluations {
-                break SamplingStopped::EvaluationLimit;
-            }
-            let step_started = Instant::now();
-            evaluations += ensemble.step(&log_density);
-            let steps = ensemble.chains.steps() - 1;
-            let checked = (steps >= MIN_STEPS && steps.is_multiple_of(CHECK_EVERY)).then(|| {
-                let timer = Instant::now();
-                let d = report::diagnose(&ensemble.chains);
-                diagnose_s = timer.elapsed().as_secs_f64();
-                d
-            });
-            longest_step_s = longest_step_s.max(step_started.elapsed().as_secs_f64());
-            let latest: &Option<Diagnostics> = if checked.is_some() { &checked } else { &diagnostics };
-            let snapshot = UncertaintySnapshot {
-                phase: Phase::Sampling,
-                evaluations,
-                steps,
-                acceptance_rate: ensemble.chains.acceptance_rate(),
-                elapsed_s: started.elapsed().as_secs_f64(),
-                fit: None,
-                max_rhat: latest.as_ref().map(|d| d.max_rhat),
-                smallest_ess: latest.as_ref().map(|d| d.smallest_ess),
-            };
-            if let Some(d) = checked {
-                let met = d.met;
-                diagnostics = Some(d);
-                if met {
-                    let _ = progress(&snapshot);
-                    break SamplingStopped::Converged;
+        let (chains, diagnostics, stopped) = if ensembles == 1 {
+            let mut ensemble = Ensemble::new(start, start_density, &scales, seed);
+            let log_density = |x: &[f64], threshold: f64| posterior.log_density_above(x, threshold);
+            let mut diagnostics = None;
+            // The longest step so far, and the latest convergence check (whose cost grows with the
+            // chains, and which the report repeats): a step is begun only when one as long, the next
+            // check and the report's still end in time.
+            let mut longest_step_s = 0.0f64;
+            let mut diagnose_s = 0.0f64;
+            let stopped = loop {
+                if cancel.load(Ordering::Relaxed) {
+                    break SamplingStopped::Cancelled;
                 }
-            }
-            if progress(&snapshot).is_break() {
-                break SamplingStopped::Cancelled;
-            }
+                if started.elapsed().as_secs_f64() + longest_step_s + 2.0 * diagnose_s + epilogue_s >= time_limit_s {
+                    break SamplingStopped::TimeLimit;
+                }
+                if evaluations + walkers as u64 > self.spec.max_evaluations {
+                    break SamplingStopped::EvaluationLimit;
+                }
+                let step_started = Instant::now();
+                evaluations += ensemble.step(&log_density);
+                let steps = ensemble.chains.steps() - 1;
+                let checked = (steps >= MIN_STEPS && steps.is_multiple_of(CHECK_EVERY)).then(|| {
+                    let timer = Instant::now();
+                    let d = report::diagnose(&ensemble.chains);
+                    diagnose_s = timer.elapsed().as_secs_f64();
+                    d
+                });
+                longest_step_s = longest_step_s.max(step_started.elapsed().as_secs_f64());
+                let latest: &Option<Diagnostics> = if checked.is_some() { &checked } else { &diagnostics };
+                let snapshot = UncertaintySnapshot {
+                    phase: Phase::Sampling,
+                    evaluations,
+                    steps,
+                    acceptance_rate: ensemble.chains.acceptance_rate(),
+                    elapsed_s: started.elapsed().as_secs_f64(),
+                    fit: None,
+                    max_rhat: latest.as_ref().map(|d| d.max_rhat),
+                    smallest_ess: latest.as_ref().map(|d| d.smallest_ess),
+                };
+                if let Some(d) = checked {
+                    let met = d.met;
+                    diagnostics = Some(d);
+                    if met {
+                        let _ = progress(&snapshot);
+                        break SamplingStopped::Converged;
+                    }
+                }
+                if progress(&snapshot).is_break() {
+                    break SamplingStopped::Cancelled;
+                }
+            };
+            (ensemble.chains, diagnostics, stopped)
+        } else {
+            let limits =
+                SamplingLimits { started, time_limit_s, epilogue_s, max_evaluations: self.spec.max_evaluations };
+            let sampled = sample_rounds(
+                &posterior,
+                RoundsStart { start, start_density, scales: &scales, seed, ensembles, evaluations },
+                &limits,
+                progress,
+                cancel,
+                shards,
+            )?;
+            evaluations = sampled.evaluations;
+            (sampled.chains, sampled.diagnostics, sampled.stopped)
         };
-        let chains = ensemble.chains;
         let diagnostics = match diagnostics {
             Some(d) if stopped == SamplingStopped::Converged => d,
             _ => report::diagnose(&chains),
@@ -569,7 +777,7 @@ impl UncertaintyProblem {
             unexplained,
             stopped,
             seed,
-            walkers,
+            walkers: all_walkers,
             evaluations,
             fit_evaluations,
             elapsed_s,

@@ -312,7 +312,11 @@ fn wheel_paths_stop_at_their_cap_and_the_result_says_so() {
     let last_t = with.wheel_paths[0].last().unwrap().t_s;
     for path in &with.wheel_paths {
         assert!(path.len() <= MAX_WHEEL_PATH_POINTS && path.len() > MAX_WHEEL_PATH_POINTS - 4, "{}", path.len());
-        assert!((path.last().unwrap().t_s - last_t).abs() < 0.01, "paths end at {} and {last_t}", path.last().unwrap().t_s);
+        assert!(
+            (path.last().unwrap().t_s - last_t).abs() < 0.01,
+            "paths end at {} and {last_t}",
+            path.last().unwrap().t_s
+        );
         // Points are at least a spacing apart (a 1 ms step at 60 m/s is 6 cm, so some are more).
         let travel: f64 = path.windows(2).map(|w| (w[1].position_m - w[0].position_m).norm()).sum();
         assert!(travel >= (path.len() - 1) as f64 * WHEEL_PATH_SPACING_M * 0.999, "{travel} m recorded");

@@ -159,8 +159,12 @@ async fn chunk_tasks_are_claimed_guarded_released_and_cancelled_with_their_paren
     let parent = store.claim().await.unwrap().expect("the study is claimed");
     assert_eq!(parent.id, "p");
     let chunks: Vec<(String, String)> = (0..3).map(|k| (format!("p.{k}"), format!("{{\"k\":{k}}}"))).collect();
-    assert_eq!(store.insert_chunks("p", &chunks).await.unwrap(), 3);
-    assert_eq!(store.insert_chunks("p", &chunks).await.unwrap(), 0, "a later attempt of the parent keeps them");
+    assert_eq!(store.insert_chunks(JobKind::StudyChunk, "p", &chunks).await.unwrap(), 3);
+    assert_eq!(
+        store.insert_chunks(JobKind::StudyChunk, "p", &chunks).await.unwrap(),
+        0,
+        "a later attempt of the parent keeps them"
+    );
     // Chunks are jobs of their own kind: not studies, not listed with them.
     assert!(store.get(JobKind::Study, "p.0").await.unwrap().is_none());
     assert_eq!(store.list(JobKind::Study, 10, None).await.unwrap().len(), 1);
@@ -346,7 +350,7 @@ async fn opening_twice_leaves_the_schema_alone(backend: Backend) {
     drop(store);
     if let Backend::Postgres(url) = &backend {
         let (store, _) = PgStore::open(url, PgOptions::default()).await.unwrap();
-        assert_eq!(store.applied_migrations().await.unwrap(), [1, 2, 3], "each migration is applied once");
+        assert_eq!(store.applied_migrations().await.unwrap(), [1, 2, 3, 4], "each migration is applied once");
     }
 }
 
@@ -378,7 +382,7 @@ async fn postgres_two_stores_opening_one_empty_database_at_once_both_succeed_wit
         );
         let (a, _) = a.unwrap().expect("the first opener succeeds");
         let (b, _) = b.unwrap().expect("the second opener succeeds");
-        assert_eq!(a.applied_migrations().await.unwrap(), [1, 2, 3]);
+        assert_eq!(a.applied_migrations().await.unwrap(), [1, 2, 3, 4]);
         assert_ne!(a.worker(), b.worker(), "each store is its own worker");
         a.insert_queued(JobKind::Fit, "from-a", None, "{}").await.unwrap();
         assert!(b.get(JobKind::Fit, "from-a").await.unwrap().is_some(), "one schema, one table");
