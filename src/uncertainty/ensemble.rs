@@ -360,4 +360,84 @@ mod tests {
         };
         assert_eq!(run(1), run(3));
     }
+
+    /// Awkward finite values (a subnormal, the shortest non-representable sums, extremes, −0)
+    /// and −∞ survive JSON bit for bit.
+    #[test]
+    fn state_and_segment_round_trip_json_bit_for_bit() {
+        let awkward = [0.1 + 0.2, 5e-324, 2.2250738585072014e-308, f64::MAX, -f64::MIN_POSITIVE, -0.0, 1.0 / 3.0];
+        let state = EnsembleState {
+            positions: vec![awkward.to_vec(), awkward.iter().map(|v| -v * 0.7).collect()],
+            log_density: vec![-123.456789012345678, f64::NEG_INFINITY],
+            seed: u64::MAX,
+            half_steps: 17,
+            noise: awkward.to_vec(),
+        };
+        let segment = EnsembleSegment {
+            steps: 1,
+            positions: awkward.iter().chain(&awkward).copied().collect(),
+            log_density: vec![f64::NEG_INFINITY, -1e-300],
+            accepted: 3,
+            proposed: 4,
+            end: state.clone(),
+        };
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let back: EnsembleState = serde_json::from_str(&serde_json::to_string(&state).unwrap()).unwrap();
+        for (a, b) in state.positions.iter().zip(&back.positions) {
+            assert_eq!(bits(a), bits(b));
+        }
+        assert_eq!(bits(&state.log_density), bits(&back.log_density));
+        assert_eq!(bits(&state.noise), bits(&back.noise));
+        assert_eq!((back.seed, back.half_steps), (u64::MAX, 17));
+        let back: EnsembleSegment = serde_json::from_str(&serde_json::to_string(&segment).unwrap()).unwrap();
+        assert_eq!(bits(&segment.positions), bits(&back.positions));
+        assert_eq!(bits(&segment.log_density), bits(&back.log_density));
+        assert_eq!((back.steps, back.accepted, back.proposed), (1, 3, 4));
+    }
+
+    /// Advancing in two segments, each state sent through JSON between them, stores exactly the
+    /// chains of one population stepped in one go from the same start and seed.
+    #[test]
+    fn segments_through_json_continue_one_ensembles_chains() {
+        let log_density = |x: &[f64], _: f64| -0.5 * x.iter().map(|v| v * v).sum::<f64>();
+        let start: Vec<Vec<f64>> = (0..8).map(|k| vec![0.1 * k as f64, -0.05 * k as f64]).collect();
+        let lp: Vec<f64> = start.iter().map(|x| log_density(x, f64::NEG_INFINITY)).collect();
+        let mut whole = Ensemble::new(start.clone(), lp.clone(), &[1.0, 2.0], 41);
+        for _ in 0..30 {
+            whole.step(&log_density);
+        }
+        let mut state = initial_state(start, lp, &[1.0, 2.0], 41);
+        let mut chains = Chains { walkers: 8, dim: 2, ..Chains::default() };
+        chains.positions = state.positions.concat();
+        chains.log_density = state.log_density.clone();
+        for steps in [20, 10] {
+            let sent: EnsembleState = serde_json::from_str(&serde_json::to_string(&state).unwrap()).unwrap();
+            let segment = advance_ensemble(&log_density, &sent, steps, &mut |_| ControlFlow::Continue(()));
+            let segment: EnsembleSegment = serde_json::from_str(&serde_json::to_string(&segment).unwrap()).unwrap();
+            assert_eq!(segment.steps, steps);
+            merge_round(&mut chains, std::slice::from_ref(&segment));
+            state = segment.end;
+        }
+        assert_eq!(chains, whole.chains);
+        assert_eq!(state, whole.state());
+    }
+
+    /// Merged rounds put ensemble g's walker k at g·walkers + k, step by step.
+    #[test]
+    fn rounds_merge_walker_wise_in_ensemble_order() {
+        let segment = |g: f64| EnsembleSegment {
+            steps: 2,
+            // 2 steps × 2 walkers × 1 coordinate: value = 100·g + 10·t + k.
+            positions: vec![100.0 * g, 100.0 * g + 1.0, 100.0 * g + 10.0, 100.0 * g + 11.0],
+            log_density: vec![-g; 4],
+            accepted: 1,
+            proposed: 4,
+            end: initial_state(vec![vec![0.0]; 2], vec![0.0; 2], &[1.0], 0),
+        };
+        let mut chains = Chains { walkers: 4, dim: 1, ..Chains::default() };
+        merge_round(&mut chains, &[segment(0.0), segment(1.0)]);
+        assert_eq!(chains.positions, [0.0, 1.0, 100.0, 101.0, 10.0, 11.0, 110.0, 111.0]);
+        assert_eq!(chains.at(1, 3, 0), 111.0);
+        assert_eq!((chains.accepted, chains.proposed), (2, 8));
+    }
 }

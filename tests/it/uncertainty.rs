@@ -294,3 +294,171 @@ fn the_plot_has_a_histogram_per_parameter_the_speed_scatter_and_marks_the_interv
     let shading = svg.matches("opacity=\"0.12\"").count();
     assert_eq!((shading_before, shading), (0, report.params.len()), "one interval band per histogram");
 }
+
+/// The skid posterior with road friction uncertain, sampled as `ensembles` independent
+/// ensembles of 12 walkers on a 6,000-evaluation budget (stopped by it: deterministic).
+pub(crate) fn ensembles_case(ensembles: usize) -> CaseSpec {
+    let mut spec = skid_posterior_case(0.1, 6000).0;
+    spec.uncertainty = Some(
+        serde_json::from_value(json!({ "seed": 9, "max_evaluations": 6000, "time_limit_s": 600, "walkers": 12,
+            "ensembles": ensembles,
+            "inputs": [{ "param": "friction", "distribution": "truncated_normal", "mean": 0.75, "sd": 0.02,
+                         "min": 0.7, "max": 0.8 }] }))
+        .unwrap(),
+    );
+    spec
+}
+
+/// A report as JSON without its wall-clock fields.
+fn timeless(mut report: UncertaintyReport) -> String {
+    report.elapsed_s = 0.0;
+    report.evaluations_per_second = 0.0;
+    report.best.elapsed_s = 0.0;
+    serde_json::to_string(&report).unwrap()
+}
+
+#[test]
+fn several_ensembles_give_the_same_report_on_one_and_two_threads() {
+    let run_on = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| sample(ensembles_case(3)))
+    };
+    let one = run_on(1);
+    // 3 × 12 walkers, sampled in rounds until the budget: more than one round of 50 steps.
+    assert_eq!(one.walkers, 36);
+    assert_eq!(one.stopped, crashfit::uncertainty::SamplingStopped::EvaluationLimit);
+    assert!(one.steps > 50, "{} steps", one.steps);
+    assert!(one.evaluations <= 6000, "{} evaluations", one.evaluations);
+    assert_eq!(timeless(one), timeless(run_on(2)));
+}
+
+/// A worker's round: each ensemble's state sent as JSON, advanced on a posterior rebuilt from the
+/// case's JSON, and its segment sent back as JSON.
+struct ThroughJson {
+    case_json: String,
+    rounds: u64,
+}
+
+impl crashfit::uncertainty::Shards for ThroughJson {
+    fn advance(
+        &mut self,
+        _posterior: &crashfit::uncertainty::Posterior<'_>,
+        round: u64,
+        states: &[crashfit::uncertainty::EnsembleState],
+        steps: usize,
+        _cancel: &AtomicBool,
+    ) -> Result<Option<Vec<crashfit::uncertainty::EnsembleSegment>>, String> {
+        assert_eq!(round, self.rounds, "rounds are numbered in order");
+        self.rounds += 1;
+        let spec: CaseSpec = serde_json::from_str(&self.case_json).unwrap();
+        let problem = UncertaintyProblem::new(Case::try_from(spec).unwrap()).unwrap();
+        let posterior = problem.posterior();
+        let log_density = |x: &[f64], t: f64| posterior.log_density_above(x, t);
+        let segments = states
+            .iter()
+            .map(|state| {
+                let sent = serde_json::to_string(state).unwrap();
+                let received: crashfit::uncertainty::EnsembleState = serde_json::from_str(&sent).unwrap();
+                let segment = crashfit::uncertainty::advance_ensemble(&log_density, &received, steps, &mut |_| {
+                    ControlFlow::Continue(())
+                });
+                serde_json::from_str(&serde_json::to_string(&segment).unwrap()).unwrap()
+            })
+            .collect();
+        Ok(Some(segments))
+    }
+}
+
+#[test]
+fn ensembles_advanced_through_json_on_a_rebuilt_posterior_give_the_in_process_report() {
+    let spec = ensembles_case(2);
+    let case_json = serde_json::to_string(&spec).unwrap();
+    let problem = UncertaintyProblem::new(Case::try_from(spec.clone()).unwrap()).unwrap();
+    let mut shards = ThroughJson { case_json, rounds: 0 };
+    let through = problem
+        .run_sharded(
+            &mut |_: &UncertaintySnapshot| ControlFlow::Continue(()),
+            &AtomicBool::new(false),
+            None,
+            &mut shards,
+        )
+        .unwrap();
+    assert!(shards.rounds >= 2, "{} rounds", shards.rounds);
+    assert_eq!(timeless(through), timeless(sample(spec)));
+}
+
+#[test]
+fn one_ensemble_ignores_the_shards_and_several_differ_from_one() {
+    // One ensemble samples as it always has: the rounds' advancer is never asked.
+    struct Never;
+    impl crashfit::uncertainty::Shards for Never {
+        fn advance(
+            &mut self,
+            _: &crashfit::uncertainty::Posterior<'_>,
+            _: u64,
+            _: &[crashfit::uncertainty::EnsembleState],
+            _: usize,
+            _: &AtomicBool,
+        ) -> Result<Option<Vec<crashfit::uncertainty::EnsembleSegment>>, String> {
+            panic!("one ensemble needs no rounds")
+        }
+    }
+    let spec = ensembles_case(1);
+    let problem = UncertaintyProblem::new(Case::try_from(spec.clone()).unwrap()).unwrap();
+    let one = problem
+        .run_sharded(
+            &mut |_: &UncertaintySnapshot| ControlFlow::Continue(()),
+            &AtomicBool::new(false),
+            None,
+            &mut Never,
+        )
+        .unwrap();
+    assert_eq!(one.walkers, 12);
+    // `ensembles: 1` is the default, and is not echoed: the document is today's.
+    let mut default = spec.clone();
+    let block = default.uncertainty.as_mut().unwrap();
+    block.ensembles = 1;
+    let text = serde_json::to_string(&default).unwrap();
+    assert!(!text.contains("ensembles"), "{text}");
+    let two = sample(ensembles_case(2));
+    assert_eq!(two.walkers, 24);
+    assert_ne!(one.samples, two.samples);
+}
+
+#[test]
+fn a_failed_round_fails_the_run_with_its_detail() {
+    struct Failing;
+    impl crashfit::uncertainty::Shards for Failing {
+        fn advance(
+            &mut self,
+            _: &crashfit::uncertainty::Posterior<'_>,
+            round: u64,
+            _: &[crashfit::uncertainty::EnsembleState],
+            _: usize,
+            _: &AtomicBool,
+        ) -> Result<Option<Vec<crashfit::uncertainty::EnsembleSegment>>, String> {
+            Err(format!("round {round}: chunk 2 of 2 failed"))
+        }
+    }
+    let problem = UncertaintyProblem::new(Case::try_from(ensembles_case(2)).unwrap()).unwrap();
+    let err = problem
+        .run_sharded(
+            &mut |_: &UncertaintySnapshot| ControlFlow::Continue(()),
+            &AtomicBool::new(false),
+            None,
+            &mut Failing,
+        )
+        .unwrap_err();
+    assert!(err.to_string().contains("round 0: chunk 2 of 2 failed"), "{err}");
+}
+
+#[test]
+fn ensembles_outside_one_to_sixteen_are_named() {
+    for bad in [0, 17] {
+        let mut spec = ensembles_case(2);
+        spec.uncertainty.as_mut().unwrap().ensembles = bad;
+        let problems = problems_of(&spec);
+        let pointers: Vec<&str> = problems.0.iter().map(|p| p.pointer.as_str()).collect();
+        assert_eq!(pointers, ["/uncertainty/ensembles"], "{bad} ensembles");
+    }
+}
