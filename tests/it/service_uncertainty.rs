@@ -221,6 +221,13 @@ async fn bad_runs_and_runs_over_the_caps_are_422_naming_each_pointer() {
         spec.uncertainty = None;
         let got = pointers(send(&app, post("/v1/uncertainties", case_body(&spec))).await);
         assert!(got.contains(&"/uncertainty/time_limit_s".to_string()), "{got:?}");
+        // Independent ensembles: 1 to 16.
+        for bad in [0, 17] {
+            let mut spec = small_run();
+            spec.uncertainty.as_mut().unwrap().ensembles = bad;
+            let got = pointers(send(&app, post("/v1/uncertainties", case_body(&spec))).await);
+            assert!(got.iter().any(|p| p == "/uncertainty/ensembles"), "{bad} ensembles: {got:?}");
+        }
         // Rules across fields: an input also fitted, an odd walker count, no fit block.
         let mut spec = small_run();
         let mut block = serde_json::to_value(spec.uncertainty.as_ref().unwrap()).unwrap();
@@ -384,4 +391,69 @@ fn a_report_cancelled_before_sampling_has_nulls_only_where_its_schema_admits_the
     let nulls = nulls_admitted(&doc, &schema, &json, "");
     // At least the largest R̂ and every parameter's own.
     assert!(nulls > report.params.len(), "{nulls} nulls checked");
+}
+
+/// A report (JSON) without its wall-clock fields.
+pub(crate) fn without_wall_times(mut report: Value) -> Value {
+    for timing in ["elapsed_s", "evaluations_per_second"] {
+        report[timing] = json!(0);
+    }
+    report["best"]["elapsed_s"] = json!(0);
+    report
+}
+
+/// `crashfit uncertainty` of `spec`: its report (JSON).
+pub(crate) fn cli_report(dir: &std::path::Path, spec: &CaseSpec) -> Value {
+    let file = dir.join("ensembles-case.json");
+    std::fs::write(&file, case_body(spec)).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_crashfit")).arg("uncertainty").arg(&file).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_run_of_three_ensembles_on_one_single_worker_sqlite_server_gives_the_clis_report() {
+    tokio::time::timeout(TEST_TIMEOUT, async {
+        let dir = TempDir::new("uncertainty-ensembles");
+        let mut c = config(&dir);
+        c.limits.workers = 1;
+        let st = state(c);
+        let app = crashfit::service::app(st.clone());
+        let spec = crate::uncertainty::ensembles_case(3);
+        let id = accepted_id(&send(&app, post("/v1/uncertainties", case_body(&spec))).await);
+        let run = poll_run(&app, &id, "the end", |r| r["status"] != "queued" && r["status"] != "running").await;
+        assert_eq!(run["status"], "done", "{run}");
+        let report = &run["result"];
+        assert_eq!(report["walkers"], 36);
+        assert_eq!(report["stopped"], "evaluation_limit");
+        assert_eq!(run["progress"]["evaluations"], report["evaluations"]);
+        let cli = tokio::task::spawn_blocking({
+            let (dir, spec) = (dir.0.clone(), spec.clone());
+            move || cli_report(&dir, &spec)
+        })
+        .await
+        .unwrap();
+        assert!(
+            without_wall_times(report.clone()) == without_wall_times(cli),
+            "the service's report differs from the CLI's"
+        );
+        // Every round's three ensembles were chunk tasks in the store, done once by this process.
+        let steps = report["steps"].as_u64().unwrap();
+        let rounds = steps.div_ceil(50);
+        assert!(rounds >= 2, "{steps} steps");
+        for round in 0..rounds {
+            let chunks = st.store().chunks_of(&format!("{id}.{round}")).await.unwrap();
+            assert_eq!(chunks.len(), 3, "round {round}");
+            for chunk in &chunks {
+                assert_eq!((chunk.status, chunk.attempts), (crashfit::store::JobStatus::Done, 1), "{chunk:?}");
+                assert_eq!(chunk.worker.as_deref(), Some(st.store().worker()));
+            }
+        }
+        assert!(st.store().chunks_of(&format!("{id}.{rounds}")).await.unwrap().is_empty());
+        // The chunks are no uncertainty runs of their own.
+        let list = send(&app, get("/v1/uncertainties")).await.json();
+        assert_eq!(list["items"].as_array().unwrap().len(), 1, "{list}");
+    })
+    .await
+    .unwrap();
 }

@@ -300,7 +300,7 @@ fn the_plot_has_a_histogram_per_parameter_the_speed_scatter_and_marks_the_interv
 pub(crate) fn ensembles_case(ensembles: usize) -> CaseSpec {
     let mut spec = skid_posterior_case(0.1, 6000).0;
     spec.uncertainty = Some(
-        serde_json::from_value(json!({ "seed": 9, "max_evaluations": 6000, "time_limit_s": 600, "walkers": 12,
+        serde_json::from_value(json!({ "seed": 9, "max_evaluations": 6000, "time_limit_s": 100, "walkers": 12,
             "ensembles": ensembles,
             "inputs": [{ "param": "friction", "distribution": "truncated_normal", "mean": 0.75, "sd": 0.02,
                          "min": 0.7, "max": 0.8 }] }))
