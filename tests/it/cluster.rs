@@ -17,6 +17,7 @@ use std::time::{Duration, Instant};
 use crashfit::store::DatabaseUrl;
 use serde_json::Value;
 
+use crate::common::fixture_spec;
 use crate::service::{case_body, long_fit, skid_fit};
 use crate::service_studies::monte_carlo;
 use crate::store::{connect, fresh_database};
@@ -434,6 +435,106 @@ async fn postgres_a_ten_thousand_run_study_is_sharded_across_processes_and_a_can
             .unwrap()
             .get(0);
         assert!(cancelled > 0, "the cancel reached the chunks");
+    })
+    .await
+    .expect("within the test timeout");
+}
+
+async fn submit_uncertainty(client: &reqwest::Client, to: &Proc, spec: &crashfit::case::CaseSpec) -> String {
+    let res = client
+        .post(to.url("/v1/uncertainties"))
+        .header("content-type", "application/json")
+        .body(case_body(spec))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(res.status(), 202);
+    let body: Value = res.json().await.unwrap();
+    body["id"].as_str().unwrap().to_string()
+}
+
+/// `(worker, status, attempts)` of every ensemble round of uncertainty run `id`, in `seq` order.
+async fn round_chunks(db: &tokio_postgres::Client, id: &str) -> Vec<(String, String, i32)> {
+    db.query(
+        "SELECT worker, status, attempts FROM jobs WHERE kind = 'uncertainty_chunk' AND parent_id LIKE $1 || '.%'
+         ORDER BY seq",
+        &[&id],
+    )
+    .await
+    .unwrap()
+    .iter()
+    .map(|r| (r.get::<_, Option<String>>(0).unwrap_or_default(), r.get(1), r.get(2)))
+    .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn postgres_an_uncertainty_run_of_three_ensembles_is_sharded_across_processes_and_a_cancel_reaches_its_chunks() {
+    let Some(url) = database().await else { return };
+    tokio::time::timeout(Duration::from_secs(400), async {
+        let one = ["--workers", "1", "--job-threads", "1"];
+        let a = Proc::serve(&url, &one);
+        let b = Proc::serve(&url, &one);
+        let c = Proc::worker(&url, &one);
+        let names = HashMap::from([(a.worker.clone(), "a"), (b.worker.clone(), "b"), (c.worker.clone(), "c")]);
+        let client = reqwest::Client::new();
+        let spec = crate::uncertainty::ensembles_case(3);
+        let started = Instant::now();
+        let id = submit_uncertainty(&client, &a, &spec).await;
+        // Followed through the other API instance.
+        let run = wait_for(&client, &b, &format!("/v1/uncertainties/{id}"), LIMIT, is_terminal).await;
+        let took = started.elapsed();
+        assert_eq!(run["status"], "done", "{run}");
+        let report = run["result"].clone();
+        assert_eq!(report["walkers"], 36);
+        let db = connect(url.expose()).await;
+        let rows = round_chunks(&db, &id).await;
+        let rounds = report["steps"].as_u64().unwrap().div_ceil(50) as usize;
+        assert_eq!(rows.len(), 3 * rounds, "three ensembles a round: {rows:?}");
+        let mut by: HashMap<&str, usize> = HashMap::new();
+        for (worker, status, attempts) in &rows {
+            assert_eq!((status.as_str(), *attempts), ("done", 1));
+            *by.entry(names.get(worker).copied().expect("one of the three processes")).or_default() += 1;
+        }
+        assert!(by.len() >= 2, "the chunks ran in more than one process: {by:?}");
+        eprintln!(
+            "three-ensemble uncertainty run on three single-thread processes: {took:?}, chunks by process {by:?}"
+        );
+        let dir = crate::service::TempDir::new("cluster-uncertainty");
+        let cli = crate::service_uncertainty::cli_report(&dir.0, &spec);
+        assert!(
+            crate::service_uncertainty::without_wall_times(report)
+                == crate::service_uncertainty::without_wall_times(cli),
+            "the sharded run's report differs from `crashfit uncertainty`'s"
+        );
+
+        // A long run of two ensembles (the paper's fit (c)) cancelled through the other instance
+        // while it samples: every chunk of every round ends, and the run ends cancelled.
+        let mut long = fixture_spec("uncertainty_paper_steering_free.json");
+        let u = long.uncertainty.as_mut().expect("an uncertainty block");
+        (u.time_limit_s, u.ensembles) = (250.0, 2);
+        long.fit.as_mut().expect("a fit block").time_limit_s = 100.0;
+        let long_id = submit_uncertainty(&client, &a, &long).await;
+        let deadline = Instant::now() + LIMIT;
+        while round_chunks(&db, &long_id).await.iter().all(|(_, status, _)| status != "running") {
+            assert!(Instant::now() < deadline, "no round of the long run started");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        let res = client.delete(b.url(&format!("/v1/uncertainties/{long_id}"))).send().await.unwrap();
+        assert!(res.status() == 200 || res.status() == 202, "{}", res.status());
+        let run =
+            wait_for(&client, &b, &format!("/v1/uncertainties/{long_id}"), Duration::from_secs(60), is_terminal).await;
+        assert_eq!(run["status"], "cancelled", "{run}");
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            let rows = round_chunks(&db, &long_id).await;
+            let open = rows.iter().filter(|(_, s, _)| s == "queued" || s == "running").count();
+            if open == 0 {
+                assert!(rows.iter().any(|(_, s, _)| s == "cancelled"), "the cancel reached the chunks: {rows:?}");
+                break;
+            }
+            assert!(Instant::now() < deadline, "{open} chunks still queued or running after the cancel");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
     })
     .await
     .expect("within the test timeout");
