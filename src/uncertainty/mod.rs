@@ -525,9 +525,9 @@ impl UncertaintyProblem {
         })
     }
 
-    /// Fit, sample and report. `progress` receives a snapshot after every ensemble step (and the
-    /// fit's snapshots); setting `cancel` (or `progress` returning `Break`) stops the run, which
-    /// then reports what it has.
+    /// Fit, sample and report. `progress` receives a snapshot after every ensemble step (after
+    /// every round with several ensembles, [`Shards`]) and the fit's snapshots; setting `cancel`
+    /// (or `progress` returning `Break`) stops the run, which then reports what it has.
     pub fn run(
         &self,
         progress: &mut (dyn FnMut(&UncertaintySnapshot) -> ControlFlow<()> + Send),

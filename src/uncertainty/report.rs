@@ -174,7 +174,7 @@ pub struct UncertaintyReport {
     /// table: the posterior's spread of where the vehicles come to rest (empty for a cancelled
     /// run).
     pub rest_draws: Vec<RestDraw>,
-    /// Walkers of the ensemble.
+    /// Walkers in all (`uncertainty.ensembles` × the walkers of each ensemble).
     pub walkers: usize,
     /// Ensemble steps taken.
     pub steps: usize,
