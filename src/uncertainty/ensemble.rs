@@ -368,7 +368,7 @@ mod tests {
         let awkward = [0.1 + 0.2, 5e-324, 2.2250738585072014e-308, f64::MAX, -f64::MIN_POSITIVE, -0.0, 1.0 / 3.0];
         let state = EnsembleState {
             positions: vec![awkward.to_vec(), awkward.iter().map(|v| -v * 0.7).collect()],
-            log_density: vec![-123.456789012345678, f64::NEG_INFINITY],
+            log_density: vec![-123.456_789_012_345_67, f64::NEG_INFINITY],
             seed: u64::MAX,
             half_steps: 17,
             noise: awkward.to_vec(),
