@@ -243,6 +243,69 @@ struct Sampled {
     evaluations: u64,
 }
 
+/// What the sampling loops keep between steps (or rounds): the latest convergence check, the
+/// longest step so far and the cost of the latest check (which grows with the chains, and which the
+/// report repeats): a step is begun only when one as long, the next check and the report's still
+/// end in time.
+struct Watch {
+    started: Instant,
+    diagnostics: Option<Diagnostics>,
+    longest_s: f64,
+    diagnose_s: f64,
+}
+
+impl Watch {
+    fn new(started: Instant) -> Self {
+        Self { started, diagnostics: None, longest_s: 0.0, diagnose_s: 0.0 }
+    }
+
+    /// Whether a step as long as the longest so far, the next check and the closing work would
+    /// end past `time_limit_s`.
+    fn out_of_time(&self, epilogue_s: f64, time_limit_s: f64) -> bool {
+        self.started.elapsed().as_secs_f64() + self.longest_s + 2.0 * self.diagnose_s + epilogue_s >= time_limit_s
+    }
+
+    /// After a step (or a round) begun at `step_started`: the convergence check when one is due
+    /// (every [`CHECK_EVERY`] steps from [`MIN_STEPS`]), the snapshot to `progress`, and why
+    /// sampling stops, if it does.
+    fn after(
+        &mut self,
+        chains: &Chains,
+        evaluations: u64,
+        step_started: Instant,
+        progress: &mut (dyn FnMut(&UncertaintySnapshot) -> ControlFlow<()> + Send),
+    ) -> Option<SamplingStopped> {
+        let steps = chains.steps() - 1;
+        let checked = (steps >= MIN_STEPS && steps.is_multiple_of(CHECK_EVERY)).then(|| {
+            let timer = Instant::now();
+            let d = report::diagnose(chains);
+            self.diagnose_s = timer.elapsed().as_secs_f64();
+            d
+        });
+        self.longest_s = self.longest_s.max(step_started.elapsed().as_secs_f64());
+        let latest = checked.as_ref().or(self.diagnostics.as_ref());
+        let snapshot = UncertaintySnapshot {
+            phase: Phase::Sampling,
+            evaluations,
+            steps,
+            acceptance_rate: chains.acceptance_rate(),
+            elapsed_s: self.started.elapsed().as_secs_f64(),
+            fit: None,
+            max_rhat: latest.map(|d| d.max_rhat),
+            smallest_ess: latest.map(|d| d.smallest_ess),
+        };
+        if let Some(d) = checked {
+            let met = d.met;
+            self.diagnostics = Some(d);
+            if met {
+                let _ = progress(&snapshot);
+                return Some(SamplingStopped::Converged);
+            }
+        }
+        progress(&snapshot).is_break().then_some(SamplingStopped::Cancelled)
+    }
+}
+
 /// Sample G independent ensembles in rounds of [`CHECK_EVERY`] steps (fewer when the evaluation
 /// limit leaves fewer), each round advanced by `shards` and merged walker-wise in ensemble order
 /// into one set of chains, on which the diagnostics and the stopping rules of the one-ensemble
@@ -275,16 +338,13 @@ fn sample_rounds(
             )
         })
         .collect();
-    let mut diagnostics = None;
-    let mut longest_round_s = 0.0f64;
-    let mut diagnose_s = 0.0f64;
+    let mut watch = Watch::new(limits.started);
     let mut round = 0u64;
     let stopped = loop {
         if cancel.load(Ordering::Relaxed) {
             break SamplingStopped::Cancelled;
         }
-        let elapsed = limits.started.elapsed().as_secs_f64();
-        if elapsed + longest_round_s + 2.0 * diagnose_s + limits.epilogue_s >= limits.time_limit_s {
+        if watch.out_of_time(limits.epilogue_s, limits.time_limit_s) {
             break SamplingStopped::TimeLimit;
         }
         let affordable = limits.max_evaluations.saturating_sub(evaluations) / all as u64;
@@ -305,37 +365,11 @@ fn sample_rounds(
         states = segments.into_iter().map(|s| s.end).collect();
         evaluations += (steps * all) as u64;
         round += 1;
-        let made = chains.steps() - 1;
-        let checked = (made >= MIN_STEPS && made.is_multiple_of(CHECK_EVERY)).then(|| {
-            let timer = Instant::now();
-            let d = report::diagnose(&chains);
-            diagnose_s = timer.elapsed().as_secs_f64();
-            d
-        });
-        longest_round_s = longest_round_s.max(round_started.elapsed().as_secs_f64());
-        let latest: &Option<Diagnostics> = if checked.is_some() { &checked } else { &diagnostics };
-        let snapshot = UncertaintySnapshot {
-            phase: Phase::Sampling,
-            evaluations,
-            steps: made,
-            acceptance_rate: chains.acceptance_rate(),
-            elapsed_s: limits.started.elapsed().as_secs_f64(),
-            fit: None,
-            max_rhat: latest.as_ref().map(|d| d.max_rhat),
-            smallest_ess: latest.as_ref().map(|d| d.smallest_ess),
-        };
-        if let Some(d) = checked {
-            let met = d.met;
-            diagnostics = Some(d);
-            if met {
-                let _ = progress(&snapshot);
-                break SamplingStopped::Converged;
-            }
-        }
-        if progress(&snapshot).is_break() {
-            break SamplingStopped::Cancelled;
+        if let Some(stop) = watch.after(&chains, evaluations, round_started, progress) {
+            break stop;
         }
     };
+    let diagnostics = watch.diagnostics;
     Ok(Sampled { chains, diagnostics, stopped, evaluations })
 }
 
@@ -698,17 +732,12 @@ impl UncertaintyProblem {
         let (chains, diagnostics, stopped) = if ensembles == 1 {
             let mut ensemble = Ensemble::new(start, start_density, &scales, seed);
             let log_density = |x: &[f64], threshold: f64| posterior.log_density_above(x, threshold);
-            let mut diagnostics = None;
-            // The longest step so far, and the latest convergence check (whose cost grows with the
-            // chains, and which the report repeats): a step is begun only when one as long, the next
-            // check and the report's still end in time.
-            let mut longest_step_s = 0.0f64;
-            let mut diagnose_s = 0.0f64;
+            let mut watch = Watch::new(started);
             let stopped = loop {
                 if cancel.load(Ordering::Relaxed) {
                     break SamplingStopped::Cancelled;
                 }
-                if started.elapsed().as_secs_f64() + longest_step_s + 2.0 * diagnose_s + epilogue_s >= time_limit_s {
+                if watch.out_of_time(epilogue_s, time_limit_s) {
                     break SamplingStopped::TimeLimit;
                 }
                 if evaluations + walkers as u64 > self.spec.max_evaluations {
@@ -716,37 +745,11 @@ impl UncertaintyProblem {
                 }
                 let step_started = Instant::now();
                 evaluations += ensemble.step(&log_density);
-                let steps = ensemble.chains.steps() - 1;
-                let checked = (steps >= MIN_STEPS && steps.is_multiple_of(CHECK_EVERY)).then(|| {
-                    let timer = Instant::now();
-                    let d = report::diagnose(&ensemble.chains);
-                    diagnose_s = timer.elapsed().as_secs_f64();
-                    d
-                });
-                longest_step_s = longest_step_s.max(step_started.elapsed().as_secs_f64());
-                let latest: &Option<Diagnostics> = if checked.is_some() { &checked } else { &diagnostics };
-                let snapshot = UncertaintySnapshot {
-                    phase: Phase::Sampling,
-                    evaluations,
-                    steps,
-                    acceptance_rate: ensemble.chains.acceptance_rate(),
-                    elapsed_s: started.elapsed().as_secs_f64(),
-                    fit: None,
-                    max_rhat: latest.as_ref().map(|d| d.max_rhat),
-                    smallest_ess: latest.as_ref().map(|d| d.smallest_ess),
-                };
-                if let Some(d) = checked {
-                    let met = d.met;
-                    diagnostics = Some(d);
-                    if met {
-                        let _ = progress(&snapshot);
-                        break SamplingStopped::Converged;
-                    }
-                }
-                if progress(&snapshot).is_break() {
-                    break SamplingStopped::Cancelled;
+                if let Some(stop) = watch.after(&ensemble.chains, evaluations, step_started, progress) {
+                    break stop;
                 }
             };
+            let diagnostics = watch.diagnostics;
             (ensemble.chains, diagnostics, stopped)
         } else {
             let limits =
