@@ -120,8 +120,13 @@ async fn database() -> Option<DatabaseUrl> {
 }
 
 async fn submit_fit(client: &reqwest::Client, to: &Proc, spec: &crashfit::case::CaseSpec) -> String {
+    submit_case(client, to, "/v1/fits", spec).await
+}
+
+/// `POST {path}` of a case to `to`: the accepted job's id.
+async fn submit_case(client: &reqwest::Client, to: &Proc, path: &str, spec: &crashfit::case::CaseSpec) -> String {
     let res = client
-        .post(to.url("/v1/fits"))
+        .post(to.url(path))
         .header("content-type", "application/json")
         .body(case_body(spec))
         .send()
@@ -440,19 +445,6 @@ async fn postgres_a_ten_thousand_run_study_is_sharded_across_processes_and_a_can
     .expect("within the test timeout");
 }
 
-async fn submit_uncertainty(client: &reqwest::Client, to: &Proc, spec: &crashfit::case::CaseSpec) -> String {
-    let res = client
-        .post(to.url("/v1/uncertainties"))
-        .header("content-type", "application/json")
-        .body(case_body(spec))
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(res.status(), 202);
-    let body: Value = res.json().await.unwrap();
-    body["id"].as_str().unwrap().to_string()
-}
-
 /// `(worker, status, attempts)` of every ensemble round of uncertainty run `id`, in `seq` order.
 async fn round_chunks(db: &tokio_postgres::Client, id: &str) -> Vec<(String, String, i32)> {
     db.query(
@@ -479,7 +471,7 @@ async fn postgres_an_uncertainty_run_of_three_ensembles_is_sharded_across_proces
         let client = reqwest::Client::new();
         let spec = crate::uncertainty::ensembles_case(3);
         let started = Instant::now();
-        let id = submit_uncertainty(&client, &a, &spec).await;
+        let id = submit_case(&client, &a, "/v1/uncertainties", &spec).await;
         // Followed through the other API instance.
         let run = wait_for(&client, &b, &format!("/v1/uncertainties/{id}"), LIMIT, is_terminal).await;
         let took = started.elapsed();
@@ -513,7 +505,7 @@ async fn postgres_an_uncertainty_run_of_three_ensembles_is_sharded_across_proces
         let u = long.uncertainty.as_mut().expect("an uncertainty block");
         (u.time_limit_s, u.ensembles) = (250.0, 2);
         long.fit.as_mut().expect("a fit block").time_limit_s = 100.0;
-        let long_id = submit_uncertainty(&client, &a, &long).await;
+        let long_id = submit_case(&client, &a, "/v1/uncertainties", &long).await;
         let deadline = Instant::now() + LIMIT;
         while round_chunks(&db, &long_id).await.iter().all(|(_, status, _)| status != "running") {
             assert!(Instant::now() < deadline, "no round of the long run started");
