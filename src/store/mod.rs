@@ -1616,6 +1616,39 @@ mod tests {
     }
 
     #[test]
+    fn a_version_5_data_dir_keeps_its_chunks_and_takes_uncertainty_rounds() {
+        let dir = empty_data_dir("v5");
+        {
+            // What crashfit wrote before uncertainty runs were sharded: schema 5, a study's chunk.
+            let conn = Connection::open(dir.join(DATABASE_FILE)).unwrap();
+            for step in &MIGRATIONS[..5] {
+                conn.execute_batch(step).unwrap();
+            }
+            conn.execute(
+                "INSERT INTO jobs (kind, id, status, input_json, created_at, parent_id)
+                 VALUES ('study_chunk', 's.0', 'done', '{}', 't0', 's')",
+                [],
+            )
+            .unwrap();
+        }
+        let (store, _) = Store::open(&dir).unwrap();
+        assert_eq!(store.chunks_of("s").unwrap().len(), 1, "the study's chunk keeps its parent");
+        store.insert_queued(JobKind::Uncertainty, "u", None, "{}").unwrap();
+        let rounds = [("u.0.0".to_string(), "{}".to_string()), ("u.0.1".to_string(), "{}".to_string())];
+        assert_eq!(store.insert_chunks(JobKind::UncertaintyChunk, "u.0", &rounds).unwrap(), 2);
+        assert_eq!(store.insert_chunks(JobKind::UncertaintyChunk, "u.1", &rounds[..1]).unwrap(), 0, "ids are unique");
+        assert_eq!(store.chunks_of("u.0").unwrap().len(), 2);
+        // A cancel of the run reaches the chunks of its rounds, and no one else's.
+        store.insert_queued(JobKind::Uncertainty, "u2", None, "{}").unwrap();
+        store.insert_chunks(JobKind::UncertaintyChunk, "u2.0", &[("u2.0.0".into(), "{}".into())]).unwrap();
+        assert_eq!(store.request_cancel(JobKind::Uncertainty, "u").unwrap(), CancelRequest::Cancelled);
+        assert!(store.chunks_of("u.0").unwrap().iter().all(|c| c.status == JobStatus::Cancelled));
+        assert_eq!(store.chunks_of("u2.0").unwrap()[0].status, JobStatus::Queued);
+        drop(store);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
     fn a_version_4_data_dir_keeps_its_jobs_and_takes_chunk_tasks() {
         let dir = empty_data_dir("v4");
         {

@@ -331,7 +331,7 @@ async fn postgres_two_instances_starting_on_an_empty_database_at_once_both_come_
             .iter()
             .map(|r| r.get(0))
             .collect();
-        assert_eq!(versions, [1, 2, 3], "each migration applied once");
+        assert_eq!(versions, [1, 2, 3, 4], "each migration applied once");
         let id = submit_fit(&client, &b, &skid_fit(40)).await;
         let fit = wait_for(&client, &a, &format!("/v1/fits/{id}"), LIMIT, is_terminal).await;
         assert_eq!(fit["status"], "done", "{fit}");

@@ -614,7 +614,7 @@ async fn postgres_a_database_of_a_newer_crashfit_is_refused() {
         .await
         .unwrap();
     match PgStore::open(&url, PgOptions::default()).await {
-        Err(StoreError::NewerPgSchema { found: 9999, known: 3 }) => {}
+        Err(StoreError::NewerPgSchema { found: 9999, known: 4 }) => {}
         other => panic!("expected NewerPgSchema, got {:?}", other.map(|_| ())),
     }
 }
