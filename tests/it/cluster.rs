@@ -347,14 +347,17 @@ async fn submit_study(client: &reqwest::Client, to: &Proc, doc: &Value) -> Strin
     body["id"].as_str().unwrap().to_string()
 }
 
+/// Two `serve` instances and a `worker` on `url`, each with one worker of one thread.
+fn three_single_thread_processes(url: &DatabaseUrl) -> (Proc, Proc, Proc) {
+    let one = ["--workers", "1", "--job-threads", "1"];
+    (Proc::serve(url, &one), Proc::serve(url, &one), Proc::worker(url, &one))
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn postgres_a_ten_thousand_run_study_is_sharded_across_processes_and_a_cancel_reaches_every_chunk() {
     let Some(url) = database().await else { return };
     tokio::time::timeout(Duration::from_secs(400), async {
-        let one = ["--workers", "1", "--job-threads", "1"];
-        let a = Proc::serve(&url, &one);
-        let b = Proc::serve(&url, &one);
-        let c = Proc::worker(&url, &one);
+        let (a, b, c) = three_single_thread_processes(&url);
         let names = HashMap::from([(a.worker.clone(), "a"), (b.worker.clone(), "b"), (c.worker.clone(), "c")]);
         let client = reqwest::Client::new();
         let doc = monte_carlo(10_000);
@@ -463,10 +466,7 @@ async fn round_chunks(db: &tokio_postgres::Client, id: &str) -> Vec<(String, Str
 async fn postgres_an_uncertainty_run_of_three_ensembles_is_sharded_across_processes_and_a_cancel_reaches_its_chunks() {
     let Some(url) = database().await else { return };
     tokio::time::timeout(Duration::from_secs(400), async {
-        let one = ["--workers", "1", "--job-threads", "1"];
-        let a = Proc::serve(&url, &one);
-        let b = Proc::serve(&url, &one);
-        let c = Proc::worker(&url, &one);
+        let (a, b, c) = three_single_thread_processes(&url);
         let names = HashMap::from([(a.worker.clone(), "a"), (b.worker.clone(), "b"), (c.worker.clone(), "c")]);
         let client = reqwest::Client::new();
         let spec = crate::uncertainty::ensembles_case(3);
