@@ -17,15 +17,27 @@
 //! proposals are evaluated in parallel and applied in walker order, and the stopping rule reads
 //! only the chains (and the limits), so a run does not depend on the thread count.
 
+use std::ops::ControlFlow;
+
 use rand::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro256PlusPlus;
 use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
 
 use crate::fit::search::stream_rng;
 use crate::uncertainty::prior::standard_normal;
 
 /// Random-stream tag of the sampler's draws.
 pub const SAMPLER_STREAM: u64 = 0x5354_5245;
+
+/// Random-stream tag of the seeds of independent ensembles: ensemble g of a run with seed s
+/// samples with seed `stream_rng(s, ENSEMBLE_STREAM, g, 0)`.
+pub const ENSEMBLE_STREAM: u64 = 0x454e_5342;
+
+/// The seed of independent ensemble `g` of a run seeded `seed`.
+pub fn ensemble_seed(seed: u64, g: usize) -> u64 {
+    stream_rng(seed, ENSEMBLE_STREAM, g as u64, 0)
+}
 
 /// Share of proposals that use γ = 1 (a jump between basins).
 pub const MODE_JUMP_SHARE: f64 = 0.1;
@@ -165,6 +177,131 @@ impl Ensemble {
     }
 }
 
+/// ln densities in JSON: finite values as numbers (serde_json writes the shortest form that reads
+/// back to the same bits), −∞ (a point the posterior excludes) as `null`.
+mod ln_densities {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<S: Serializer>(values: &[f64], s: S) -> Result<S::Ok, S::Error> {
+        let v: Vec<Option<f64>> = values.iter().map(|&x| x.is_finite().then_some(x)).collect();
+        v.serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+        let v: Vec<Option<f64>> = Vec::deserialize(d)?;
+        Ok(v.into_iter().map(|x| x.unwrap_or(f64::NEG_INFINITY)).collect())
+    }
+}
+
+/// An independent ensemble between two rounds of a run with several (`uncertainty.ensembles`):
+/// everything its next steps depend on, losslessly serializable (a chunk task's input).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EnsembleState {
+    /// Current position of each walker.
+    pub positions: Vec<Vec<f64>>,
+    /// ln density of each walker's position (−∞, `null` in JSON, where the posterior excludes it).
+    #[serde(with = "ln_densities")]
+    pub log_density: Vec<f64>,
+    /// The ensemble's own seed ([`ensemble_seed`]).
+    pub seed: u64,
+    /// Half-steps made so far (the stream index of the next one).
+    pub half_steps: u64,
+    /// Standard deviation of the additive noise ε per coordinate.
+    pub noise: Vec<f64>,
+}
+
+/// What [`advance_ensemble`] made of an [`EnsembleState`]: the stored steps and the state after
+/// them, losslessly serializable (a chunk task's result).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EnsembleSegment {
+    /// Steps made.
+    pub steps: usize,
+    /// Positions after each step, step-major: `positions[(t·walkers + k)·dim + i]`.
+    pub positions: Vec<f64>,
+    /// ln density after each step, `log_density[t·walkers + k]` (−∞ as `null`).
+    #[serde(with = "ln_densities")]
+    pub log_density: Vec<f64>,
+    /// Proposals accepted.
+    pub accepted: u64,
+    /// Proposals made.
+    pub proposed: u64,
+    /// The state after the last step.
+    pub end: EnsembleState,
+}
+
+impl Ensemble {
+    /// An ensemble resumed at `state`, with no stored steps yet.
+    pub fn resume(state: &EnsembleState) -> Self {
+        let walkers = state.positions.len();
+        let dim = state.positions.first().map_or(0, Vec::len);
+        Self {
+            positions: state.positions.clone(),
+            log_density: state.log_density.clone(),
+            seed: state.seed,
+            half_steps: state.half_steps,
+            noise: state.noise.clone(),
+            chains: Chains { walkers, dim, ..Chains::default() },
+        }
+    }
+
+    /// The ensemble's current state.
+    pub fn state(&self) -> EnsembleState {
+        EnsembleState {
+            positions: self.positions.clone(),
+            log_density: self.log_density.clone(),
+            seed: self.seed,
+            half_steps: self.half_steps,
+            noise: self.noise.clone(),
+        }
+    }
+}
+
+/// The state of an ensemble at `start` (one point per walker, an even count ≥ 6) with their ln
+/// densities, seeded `seed`, with the noise of `scales` as in [`Ensemble::new`].
+pub fn initial_state(start: Vec<Vec<f64>>, log_density: Vec<f64>, scales: &[f64], seed: u64) -> EnsembleState {
+    let noise = scales.iter().map(|s| NOISE_SHARE * s).collect();
+    EnsembleState { positions: start, log_density, seed, half_steps: 0, noise }
+}
+
+/// Advance an independent ensemble from `state` by `steps` steps of [`Ensemble::step`]; before
+/// each step `before_step(steps made so far)` is called, and once it answers `Break` the segment
+/// ends with the steps made. A pure function of its arguments otherwise: the same state and steps
+/// give the same segment on any thread count, in any process.
+pub fn advance_ensemble(
+    log_density: &(impl Fn(&[f64], f64) -> f64 + Sync),
+    state: &EnsembleState,
+    steps: usize,
+    before_step: &mut dyn FnMut(usize) -> ControlFlow<()>,
+) -> EnsembleSegment {
+    let mut ensemble = Ensemble::resume(state);
+    let mut made = 0;
+    while made < steps && before_step(made).is_continue() {
+        ensemble.step(log_density);
+        made += 1;
+    }
+    let end = ensemble.state();
+    let Chains { positions, log_density, accepted, proposed, .. } = ensemble.chains;
+    EnsembleSegment { steps: made, positions, log_density, accepted, proposed, end }
+}
+
+/// Append one round of `segments` (one per ensemble, each of the same steps) to `chains`, walker
+/// by walker in ensemble order: ensemble g's walker k is walker g·walkers + k of the merged chains.
+pub fn merge_round(chains: &mut Chains, segments: &[EnsembleSegment]) {
+    let Some(first) = segments.first() else { return };
+    let dim = chains.dim;
+    let per = first.end.positions.len();
+    for t in 0..first.steps {
+        for s in segments {
+            chains.positions.extend_from_slice(&s.positions[t * per * dim..(t + 1) * per * dim]);
+            chains.log_density.extend_from_slice(&s.log_density[t * per..(t + 1) * per]);
+        }
+    }
+    for s in segments {
+        chains.accepted += s.accepted;
+        chains.proposed += s.proposed;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -222,5 +359,85 @@ mod tests {
             })
         };
         assert_eq!(run(1), run(3));
+    }
+
+    /// Awkward finite values (a subnormal, the shortest non-representable sums, extremes, −0)
+    /// and −∞ survive JSON bit for bit.
+    #[test]
+    fn state_and_segment_round_trip_json_bit_for_bit() {
+        let awkward = [0.1 + 0.2, 5e-324, 2.2250738585072014e-308, f64::MAX, -f64::MIN_POSITIVE, -0.0, 1.0 / 3.0];
+        let state = EnsembleState {
+            positions: vec![awkward.to_vec(), awkward.iter().map(|v| -v * 0.7).collect()],
+            log_density: vec![-123.456_789_012_345_67, f64::NEG_INFINITY],
+            seed: u64::MAX,
+            half_steps: 17,
+            noise: awkward.to_vec(),
+        };
+        let segment = EnsembleSegment {
+            steps: 1,
+            positions: awkward.iter().chain(&awkward).copied().collect(),
+            log_density: vec![f64::NEG_INFINITY, -1e-300],
+            accepted: 3,
+            proposed: 4,
+            end: state.clone(),
+        };
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let back: EnsembleState = serde_json::from_str(&serde_json::to_string(&state).unwrap()).unwrap();
+        for (a, b) in state.positions.iter().zip(&back.positions) {
+            assert_eq!(bits(a), bits(b));
+        }
+        assert_eq!(bits(&state.log_density), bits(&back.log_density));
+        assert_eq!(bits(&state.noise), bits(&back.noise));
+        assert_eq!((back.seed, back.half_steps), (u64::MAX, 17));
+        let back: EnsembleSegment = serde_json::from_str(&serde_json::to_string(&segment).unwrap()).unwrap();
+        assert_eq!(bits(&segment.positions), bits(&back.positions));
+        assert_eq!(bits(&segment.log_density), bits(&back.log_density));
+        assert_eq!((back.steps, back.accepted, back.proposed), (1, 3, 4));
+    }
+
+    /// Advancing in two segments, each state sent through JSON between them, stores exactly the
+    /// chains of one population stepped in one go from the same start and seed.
+    #[test]
+    fn segments_through_json_continue_one_ensembles_chains() {
+        let log_density = |x: &[f64], _: f64| -0.5 * x.iter().map(|v| v * v).sum::<f64>();
+        let start: Vec<Vec<f64>> = (0..8).map(|k| vec![0.1 * k as f64, -0.05 * k as f64]).collect();
+        let lp: Vec<f64> = start.iter().map(|x| log_density(x, f64::NEG_INFINITY)).collect();
+        let mut whole = Ensemble::new(start.clone(), lp.clone(), &[1.0, 2.0], 41);
+        for _ in 0..30 {
+            whole.step(&log_density);
+        }
+        let mut state = initial_state(start, lp, &[1.0, 2.0], 41);
+        let mut chains = Chains { walkers: 8, dim: 2, ..Chains::default() };
+        chains.positions = state.positions.concat();
+        chains.log_density = state.log_density.clone();
+        for steps in [20, 10] {
+            let sent: EnsembleState = serde_json::from_str(&serde_json::to_string(&state).unwrap()).unwrap();
+            let segment = advance_ensemble(&log_density, &sent, steps, &mut |_| ControlFlow::Continue(()));
+            let segment: EnsembleSegment = serde_json::from_str(&serde_json::to_string(&segment).unwrap()).unwrap();
+            assert_eq!(segment.steps, steps);
+            merge_round(&mut chains, std::slice::from_ref(&segment));
+            state = segment.end;
+        }
+        assert_eq!(chains, whole.chains);
+        assert_eq!(state, whole.state());
+    }
+
+    /// Merged rounds put ensemble g's walker k at g·walkers + k, step by step.
+    #[test]
+    fn rounds_merge_walker_wise_in_ensemble_order() {
+        let segment = |g: f64| EnsembleSegment {
+            steps: 2,
+            // 2 steps × 2 walkers × 1 coordinate: value = 100·g + 10·t + k.
+            positions: vec![100.0 * g, 100.0 * g + 1.0, 100.0 * g + 10.0, 100.0 * g + 11.0],
+            log_density: vec![-g; 4],
+            accepted: 1,
+            proposed: 4,
+            end: initial_state(vec![vec![0.0]; 2], vec![0.0; 2], &[1.0], 0),
+        };
+        let mut chains = Chains { walkers: 4, dim: 1, ..Chains::default() };
+        merge_round(&mut chains, &[segment(0.0), segment(1.0)]);
+        assert_eq!(chains.positions, [0.0, 1.0, 100.0, 101.0, 10.0, 11.0, 110.0, 111.0]);
+        assert_eq!(chains.at(1, 3, 0), 111.0);
+        assert_eq!((chains.accepted, chains.proposed), (2, 8));
     }
 }
