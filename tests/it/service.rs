@@ -52,6 +52,38 @@ pub(crate) fn state(config: Config) -> AppState {
     AppState::open(config).expect("state opens")
 }
 
+/// The data directory of a server that has just shut down in this process, opened again by
+/// `open`: its background tasks may hold the directory's lock for a moment after `shutdown()`
+/// returns, while a process that exits drops it at once. Retries while `open` reports the lock,
+/// for at most 10 s.
+pub(crate) async fn once_unlocked<T, E: std::fmt::Debug>(
+    mut open: impl FnMut() -> Result<T, E>,
+    locked: impl Fn(&E) -> bool,
+) -> T {
+    let until = Instant::now() + Duration::from_secs(10);
+    loop {
+        match open() {
+            Ok(opened) => return opened,
+            Err(e) if locked(&e) && Instant::now() < until => tokio::time::sleep(Duration::from_millis(50)).await,
+            Err(e) => panic!("the data directory does not open: {e:?}"),
+        }
+    }
+}
+
+/// [`state`] on the data directory of a server that has just shut down in this process.
+pub(crate) async fn reopened_state(config: Config) -> AppState {
+    let locked = |e: &service::ServiceError| {
+        matches!(e, service::ServiceError::Store(crashfit::store::StoreError::Locked { .. }))
+    };
+    once_unlocked(|| AppState::open(config.clone()), locked).await
+}
+
+/// [`Store::open`] on the data directory of a server that has just shut down in this process.
+pub(crate) async fn reopened_store(dir: &TempDir) -> Store {
+    let locked = |e: &crashfit::store::StoreError| matches!(e, crashfit::store::StoreError::Locked { .. });
+    once_unlocked(|| Store::open(&dir.0), locked).await.0
+}
+
 /// The rest-pose skid fit of `tests/it/fit.rs` (truth 15 m/s, 60 °/s), made cheap: the largest
 /// valid time step, and `max_evaluations` as given. Limited by evaluations, so deterministic.
 pub(crate) fn skid_fit(max_evaluations: u64) -> CaseSpec {
@@ -714,7 +746,7 @@ async fn finished_fits_survive_a_restart_unchanged() {
         first.shutdown().await;
         drop((app1, first));
 
-        let app2 = app(state(config(&dir)));
+        let app2 = app(reopened_state(config(&dir)).await);
         let after = send(&app2, get(&format!("/v1/fits/{id}"))).await;
         assert_eq!(after.status, StatusCode::OK);
         assert_eq!(String::from_utf8(after.body).unwrap(), String::from_utf8(before).unwrap());

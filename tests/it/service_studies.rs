@@ -6,14 +6,14 @@ use std::time::Duration;
 
 use axum::http::StatusCode;
 use axum::Router;
-use crashfit::store::{JobKind, Store};
+use crashfit::store::JobKind;
 use crashfit::study::{run_study_json, StudyLimits};
 use serde_json::{json, Value};
 
 use crate::common::fixture_text;
 use crate::service::{
-    config, delete, evaluations, get, long_fit, poll_path, post, send, state, Answer, Server, SseReader, TempDir,
-    TEST_TIMEOUT,
+    config, delete, evaluations, get, long_fit, poll_path, post, reopened_store, send, state, Answer, Server,
+    SseReader, TempDir, TEST_TIMEOUT,
 };
 
 /// A study document around a fixture case.
@@ -412,7 +412,7 @@ async fn studies_survive_a_restart_and_a_running_one_comes_back_interrupted() {
         // server cannot be left running here: it holds the lock, see tests/it/reliability.rs.)
         let running = "study-of-a-crashed-process";
         {
-            let (crashed, _) = Store::open(&dir.0).unwrap();
+            let crashed = reopened_store(&dir).await;
             crashed.insert_queued(JobKind::Study, running, None, &long_study().to_string()).unwrap();
             assert!(crashed.mark_running(running).unwrap());
         }

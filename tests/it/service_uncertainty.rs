@@ -10,14 +10,14 @@ use std::time::Duration;
 use axum::http::StatusCode;
 use axum::Router;
 use crashfit::case::{Case, CaseSpec};
-use crashfit::store::{JobKind, Store};
+use crashfit::store::JobKind;
 use crashfit::uncertainty::{UncertaintyProblem, UncertaintySnapshot};
 use serde_json::{json, Value};
 
 use crate::common::fixture_spec;
 use crate::service::{
-    case_body, config, delete, evaluations, get, poll_path, post, send, state, Answer, Server, SseReader, TempDir,
-    TEST_TIMEOUT,
+    case_body, config, delete, evaluations, get, poll_path, post, reopened_store, send, state, Answer, Server,
+    SseReader, TempDir, TEST_TIMEOUT,
 };
 use crate::uncertainty::skid_posterior_case;
 
@@ -299,7 +299,7 @@ async fn finished_runs_survive_a_restart_and_a_running_one_comes_back_interrupte
         // What kill -9 leaves of a running run: its row `running` with its last progress.
         let crashed_id = "uncertainty-of-a-crashed-process";
         {
-            let (crashed, _) = Store::open(&dir.0).unwrap();
+            let crashed = reopened_store(&dir).await;
             let case = serde_json::to_string(&long_run()).unwrap();
             crashed.insert_queued(JobKind::Uncertainty, crashed_id, None, &case).unwrap();
             assert!(crashed.mark_running(crashed_id).unwrap());
