@@ -45,8 +45,10 @@ pub use report::{Diagnostics, ParamSummary, RestDraw, SampleTable, UncertaintyRe
 /// Factor on the measured cost of the run's closing rest draws reserved out of the time limit:
 /// the draws' run-outs vary in length around the best point's, which is the one timed.
 pub const EPILOGUE_MARGIN: f64 = 2.0;
-/// Time reserved out of the limit for building and writing the report, s.
-pub const REPORT_ALLOWANCE_S: f64 = 0.1;
+/// Time reserved out of the limit for building and writing the report, s: the CLI's whole
+/// process, a 1 MB JSON report included, ended 0.4 s after the run's own clock on a loaded
+/// machine (0.1 s had been reserved, and the minute was overrun by 0.08 s).
+pub const REPORT_ALLOWANCE_S: f64 = 0.5;
 /// Seed used when neither `uncertainty.seed` nor `fit.seed` is given.
 pub const DEFAULT_SEED: u64 = 1;
 /// Share of the run's time and evaluation limits the fit may use.
