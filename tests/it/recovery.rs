@@ -390,8 +390,8 @@ fn truth_problems(t: &Truth, result: &CaseResult) -> Vec<String> {
             problems.push(format!("{id}: travel {:.1} m outside 3–100 m", v.travel_m));
         }
         // Three turns: with secondary impacts (the default) the swerving striker's second hit
-        // spins the struck car of "rear quarter, striker swerving" 844°, which real rear-quarter
-        // impacts at 66 mph do; beyond three is a sign of a broken truth.
+        // spins the struck car of "rear quarter, striker swerving" 844°, a plausible spin after
+        // a rear-quarter hit at 66 mph; beyond three is a sign of a broken truth.
         if v.rotation_deg.abs() > 1080.0 {
             problems.push(format!("{id}: rotation {:.0}° beyond three turns", v.rotation_deg));
         }
