@@ -71,6 +71,17 @@ pub struct Chains {
 }
 
 impl Chains {
+    /// Chains whose only stored step is `start` (one point per walker) with its ln densities.
+    pub fn starting_at(start: &[Vec<f64>], log_density: &[f64]) -> Self {
+        let dim = start.first().map_or(0, Vec::len);
+        let mut chains = Chains { walkers: start.len(), dim, ..Chains::default() };
+        for (x, &lp) in start.iter().zip(log_density) {
+            chains.positions.extend_from_slice(x);
+            chains.log_density.push(lp);
+        }
+        chains
+    }
+
     /// Stored steps.
     pub fn steps(&self) -> usize {
         self.log_density.len().checked_div(self.walkers).unwrap_or(0)
@@ -111,15 +122,8 @@ impl Ensemble {
     /// An ensemble at `start` (one point per walker, an even count ≥ 6) with their ln densities;
     /// `scales` holds a standard deviation per coordinate (the noise ε is [`NOISE_SHARE`] of it).
     pub fn new(start: Vec<Vec<f64>>, log_density: Vec<f64>, scales: &[f64], seed: u64) -> Self {
-        let walkers = start.len();
-        let dim = start.first().map_or(0, Vec::len);
-        let mut chains = Chains { walkers, dim, ..Chains::default() };
-        for (x, &lp) in start.iter().zip(&log_density) {
-            chains.positions.extend_from_slice(x);
-            chains.log_density.push(lp);
-        }
-        let noise = scales.iter().map(|s| NOISE_SHARE * s).collect();
-        Self { positions: start, log_density, seed, half_steps: 0, noise, chains }
+        let chains = Chains::starting_at(&start, &log_density);
+        Self { positions: start, log_density, seed, half_steps: 0, noise: noise_of(scales), chains }
     }
 
     /// One full step (both halves), storing the new positions; `log_density(y, threshold)` is
@@ -259,8 +263,12 @@ impl Ensemble {
 /// The state of an ensemble at `start` (one point per walker, an even count ≥ 6) with their ln
 /// densities, seeded `seed`, with the noise of `scales` as in [`Ensemble::new`].
 pub fn initial_state(start: Vec<Vec<f64>>, log_density: Vec<f64>, scales: &[f64], seed: u64) -> EnsembleState {
-    let noise = scales.iter().map(|s| NOISE_SHARE * s).collect();
-    EnsembleState { positions: start, log_density, seed, half_steps: 0, noise }
+    EnsembleState { positions: start, log_density, seed, half_steps: 0, noise: noise_of(scales) }
+}
+
+/// The standard deviation of the additive noise ε per coordinate: [`NOISE_SHARE`] of each scale.
+fn noise_of(scales: &[f64]) -> Vec<f64> {
+    scales.iter().map(|s| NOISE_SHARE * s).collect()
 }
 
 /// Advance an independent ensemble from `state` by `steps` steps of [`Ensemble::step`]; before

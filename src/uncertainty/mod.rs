@@ -323,12 +323,7 @@ fn sample_rounds(
     let RoundsStart { start, start_density, scales, seed, ensembles, mut evaluations } = from;
     let all = start.len();
     let walkers = all / ensembles;
-    let dim = start.first().map_or(0, Vec::len);
-    let mut chains = Chains { walkers: all, dim, ..Chains::default() };
-    for (x, &lp) in start.iter().zip(&start_density) {
-        chains.positions.extend_from_slice(x);
-        chains.log_density.push(lp);
-    }
+    let mut chains = Chains::starting_at(&start, &start_density);
     let mut states: Vec<EnsembleState> = (0..ensembles)
         .map(|g| {
             let range = g * walkers..(g + 1) * walkers;
