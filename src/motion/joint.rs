@@ -251,6 +251,21 @@ fn relative_horizon_s(gap_m: f64, speed_mps: f64, acceleration_mps2: f64) -> f64
     }
 }
 
+/// A bound on how fast any point of one outline moves relative to the other: the CG relative
+/// speed plus each vehicle's |ω|·r (a vehicle not moving counts as still), m/s.
+fn relative_outline_speed_mps(s: &[RunoutStepper<'_>; 2], moving: [bool; 2], outlines: &[Outline; 2]) -> f64 {
+    let state = |m: usize| {
+        let b = s[m].body_state();
+        if moving[m] {
+            (b.velocity_mps, b.yaw_rate_rps)
+        } else {
+            (Vec2::zeros(), 0.0)
+        }
+    };
+    let ((v0, w0), (v1, w1)) = (state(0), state(1));
+    (v0 - v1).norm() + w0.abs() * outlines[0].radius_m() + w1.abs() * outlines[1].radius_m()
+}
+
 fn body(model: &VehicleModel, s: &InitialState) -> Body {
     Body {
         mass_kg: model.mass_kg,
@@ -336,20 +351,8 @@ pub fn simulate_joint_runout(
             if obstacles.is_empty() {
                 // Without obstacles only tyre forces act between contacts: the relative speed of
                 // the outlines grows by at most `relative_acceleration` (physics.md §14.1).
-                let state = |m: usize| {
-                    let b = s[m].body_state();
-                    if moving[m] {
-                        (b.velocity_mps, b.yaw_rate_rps)
-                    } else {
-                        (Vec2::zeros(), 0.0)
-                    }
-                };
-                let ((vk, wk), (vj, wj)) = (state(k), state(j));
                 let accel = |m: usize| if moving[m] { point_accel[m] } else { 0.0 };
-                let speed = (vk - vj).norm()
-                    + wk.abs() * outlines[k].radius_m()
-                    + wj.abs() * outlines[j].radius_m()
-                    + accel(j) * ahead;
+                let speed = relative_outline_speed_mps(&s, moving, &outlines) + accel(j) * ahead;
                 horizon = horizon.max(relative_horizon_s(gap, speed, accel(0) + accel(1)));
             }
             t_safe = t_safe.max(t + horizon.min(FREE_HORIZON_MAX_S));
@@ -379,10 +382,23 @@ pub fn simulate_joint_runout(
         let horizon = free;
 
         // One common step.
-        let near_h = if separated && closing > 0.0 {
-            (MAX_NEAR_TRAVEL_M / closing).max(horizon).max(MIN_LANDING_STEP_S)
+        let near_h = if separated {
+            if closing > 0.0 {
+                (MAX_NEAR_TRAVEL_M / closing).max(horizon).max(MIN_LANDING_STEP_S)
+            } else {
+                f64::INFINITY
+            }
         } else {
-            f64::INFINITY
+            // Still in the crush zone, the outlines slide along each other: a step in which they
+            // move past each other by more than the near travel could step over a re-contact
+            // (or find it late, deeper), so the common step is cut to that relative travel
+            // whatever the integrator's step. Vehicles moving together keep their long steps.
+            let relative = relative_outline_speed_mps(&s, moving, &outlines);
+            if relative > 0.0 {
+                (MAX_NEAR_TRAVEL_M / relative).max(MIN_LANDING_STEP_S)
+            } else {
+                f64::INFINITY
+            }
         };
         let mut t_end = t + near_h;
         let mut props: [Option<ProposedStep>; 2] = [None, None];

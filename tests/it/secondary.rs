@@ -473,3 +473,36 @@ fn both_integrators_find_the_second_contact() {
         .collect();
     assert!((times[0] - times[1]).abs() < 5e-3, "{times:?}");
 }
+
+/// A re-contact while the outlines still slide through the primary impact's crush zone
+/// (`crush_zone_recontact.json`: the SUV's front slides along the car's flank at about 21 m/s
+/// and strikes it again some 37 ms after the primary impact) is found at the same moment whatever
+/// the integrator's step: adaptive at 10⁻³ to 10⁻⁶ m and RK4 at 1 and 0.5 ms land it within 1 ms
+/// of RK4 at 0.25 ms, and bring both vehicles to rest within 5 cm of it (RK4 itself moves them by
+/// 4 cm between 1 and 0.25 ms). Adaptive steps had crossed the sliding contact whole: at 10⁻⁴ m the
+/// re-contact came 9 ms late and a vehicle came to rest 0.85 m away.
+#[test]
+fn a_recontact_in_the_crush_zone_does_not_depend_on_the_step() {
+    let run = |integrator: IntegratorName, dt: f64, tolerance_m: f64| {
+        let mut spec = crate::common::fixture_spec("crush_zone_recontact.json");
+        spec.simulation.integrator = integrator;
+        spec.simulation.time_step_s = dt;
+        spec.simulation.tolerance_m = tolerance_m;
+        let result = crate::common::run(spec);
+        let first = result.impacts.iter().find(|i| i.kind == ImpactKind::Vehicle).map(|i| i.t_s);
+        (first.expect("a re-contact"), result)
+    };
+    let (t_ref, reference) = run(IntegratorName::Rk4, 2.5e-4, 1e-5);
+    assert!(t_ref < 0.1, "the re-contact comes during the sliding, at {t_ref} s");
+    let mut variants = vec![(IntegratorName::Rk4, 1e-3, 1e-5), (IntegratorName::Rk4, 5e-4, 1e-5)];
+    variants.extend([1e-3, 1e-4, 1e-5, 1e-6].map(|tol| (IntegratorName::Adaptive, 1e-3, tol)));
+    for (integrator, dt, tol) in variants {
+        let (t, result) = run(integrator, dt, tol);
+        let label = format!("{integrator:?} at {dt} s / {tol} m");
+        assert!((t - t_ref).abs() < 1e-3, "{label}: re-contact at {t} s, reference {t_ref} s");
+        for (a, b) in result.vehicles.iter().zip(&reference.vehicles) {
+            let d = (Vec2::from(a.rest.position_m) - Vec2::from(b.rest.position_m)).norm();
+            assert!(d < 0.05, "{label}: {} rests {d} m from the reference", a.vehicle);
+        }
+    }
+}
