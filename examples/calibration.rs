@@ -15,7 +15,7 @@ use std::time::Instant;
 use crashfit::case::Case;
 use crashfit::uncertainty::calibration::{calibration_case, wilson_interval, FRICTION_HALF_WIDTH, NOMINAL_FRICTION};
 use crashfit::uncertainty::diagnostics::quantile;
-use crashfit::uncertainty::{UncertaintyProblem, UncertaintySnapshot};
+use crashfit::uncertainty::{RunoutCheck, UncertaintyProblem, UncertaintySnapshot};
 use crashfit::units::mps_to_mph;
 
 fn env_or<T: std::str::FromStr>(key: &str, default: T) -> T {
@@ -43,6 +43,9 @@ struct Tally {
     noise_sds: Vec<f64>,
     walls: Vec<f64>,
     evals_per_s: Vec<f64>,
+    /// Per case, the largest rest-pose distance at the truth between the sampler's run-outs and
+    /// the case's own, m.
+    runout_gaps: Vec<f64>,
     failing: Vec<String>,
 }
 
@@ -94,6 +97,11 @@ impl Tally {
             "| sampler evaluations per second, median | {:.0} |\n",
             median(self.evals_per_s.clone())
         ));
+        out.push_str(&format!(
+            "| rest poses at the truth, sampler's run-outs against the case's, median (max) | {:.3} m ({:.3} m) |\n",
+            median(self.runout_gaps.clone()),
+            self.runout_gaps.iter().copied().fold(0.0, f64::max)
+        ));
         out.push_str(&format!("| cases failing the diagnostics | {} |\n", self.failing.len()));
         out.push_str(&format!("| total wall time | {total_s:.0} s (load average: {}) |\n", load.trim()));
         for f in &self.failing {
@@ -116,6 +124,14 @@ fn main() {
         };
         let case = Case::try_from(c.submitted.clone()).expect("generated case is valid");
         let problem = UncertaintyProblem::new(case).expect("generated case is ready to sample");
+        let posterior = problem.posterior();
+        let at_truth = |settings| posterior.rest_poses(&c.true_theta, settings);
+        let gap = RunoutCheck::compare(
+            0.0,
+            at_truth(&posterior.settings).as_deref(),
+            at_truth(&problem.fit.case.settings).as_deref(),
+        );
+        tally.runout_gaps.push(gap.rest_distance_m);
         let t0 = Instant::now();
         let report = problem
             .run(&mut |_: &UncertaintySnapshot| ControlFlow::Continue(()), &AtomicBool::new(false))
@@ -169,12 +185,13 @@ fn main() {
             ));
         }
         line.push_str(&format!(
-            "R-hat {:.3}, ESS {:.0}, acc {:.2}, {} evals, {:?} — {}",
+            "R-hat {:.3}, ESS {:.0}, acc {:.2}, {} evals, {:?}, run-outs at the truth {:.3} m apart — {}",
             report.diagnostics.max_rhat,
             report.diagnostics.smallest_ess,
             report.diagnostics.acceptance_rate,
             report.evaluations,
             report.stopped,
+            gap.rest_distance_m,
             c.name
         ));
         eprintln!("{line}");

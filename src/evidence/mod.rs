@@ -383,11 +383,6 @@ impl Evidence {
         self.heading_scale_rad[v]
     }
 
-    /// The smallest position σ of any pose, m; `None` without poses.
-    pub fn smallest_position_sigma_m(&self) -> Option<f64> {
-        self.rest.iter().chain(&self.intermediate).map(|t| t.sigma_position_m).reduce(f64::min)
-    }
-
     /// True when vehicle `v` has a rest pose.
     pub fn has_rest(&self, v: usize) -> bool {
         self.rest.iter().any(|r| r.vehicle == v)

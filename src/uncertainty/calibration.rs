@@ -1,7 +1,7 @@
 //! Synthetic collisions for calibrating the posterior (physics.md §13.5): a truth case of random
 //! geometry, vehicles, brake and steering pattern and road friction, its surveyed evidence with
 //! Gaussian measurement noise of the stated σ, and the case a user would submit (nominal
-//! friction, friction uncertain, speeds unknown), each with secondary impacts off. Used by
+//! friction, friction uncertain, speeds unknown), secondary impacts on (the default). Used by
 //! `cargo run --release --example calibration` and the integration tests.
 //!
 //! Everything derives from the seed and the case index, so a suite is reproducible.
@@ -57,6 +57,9 @@ pub struct CalibrationCase {
     pub true_speeds_mps: [f64; 2],
     /// True road friction.
     pub true_friction: f64,
+    /// The true point in the submitted case's sampled coordinates: both speeds (m/s), restitution,
+    /// impulse ratio, then friction.
+    pub true_theta: Vec<f64>,
     /// Secondary impacts between the two vehicles in the true run-outs.
     pub true_secondary_impacts: usize,
 }
@@ -289,6 +292,7 @@ pub fn calibration_case(seed: u64, index: u64) -> Option<CalibrationCase> {
             submitted,
             true_speeds_mps: [sides[0].speed_mps, sides[1].speed_mps],
             true_friction: friction,
+            true_theta: vec![sides[0].speed_mps, sides[1].speed_mps, restitution, impulse_ratio, friction],
             true_secondary_impacts: result.impacts.iter().filter(|i| i.kind == ImpactKind::Vehicle).count(),
         });
     }

@@ -40,7 +40,9 @@ pub use crate::document::{DistributionName, UncertainInputSpec};
 pub use ensemble::{advance_ensemble, Chains, Ensemble, EnsembleSegment, EnsembleState};
 pub use posterior::Posterior;
 pub use prior::Prior;
-pub use report::{Diagnostics, ParamSummary, RestDraw, SampleTable, UncertaintyReport, UNCERTAINTY_FORMAT};
+pub use report::{
+    Diagnostics, ParamSummary, RestDraw, RunoutCheck, SampleTable, UncertaintyReport, UNCERTAINTY_FORMAT,
+};
 
 /// Factor on the measured cost of the run's closing rest draws reserved out of the time limit:
 /// the draws' run-outs vary in length around the best point's, which is the one timed.
@@ -73,9 +75,6 @@ pub const MIN_ACCEPTANCE: f64 = 0.05;
 pub const MIN_STEPS: usize = 200;
 /// Steps between convergence checks.
 pub const CHECK_EVERY: usize = 50;
-/// Local position error bound of the sampler's adaptive run-outs as a share of the smallest
-/// position σ of the evidence (a hundredth: far below what the likelihood resolves).
-pub const TOLERANCE_SHARE_OF_SIGMA: f64 = 0.01;
 /// First step of the scan along each coordinate: a fraction of each `fit.vary` range, and
 /// of each input prior's spread.
 pub const START_BALL: f64 = 1e-3;
@@ -525,8 +524,10 @@ impl UncertaintyProblem {
             .collect()
     }
 
-    /// The posterior: uniform priors on the `fit.vary` bounds, the inputs' priors, and adaptive
-    /// run-outs at a hundredth of the smallest position σ (never tighter than the fit's).
+    /// The posterior: uniform priors on the `fit.vary` bounds, the inputs' priors, and the fit's
+    /// adaptive run-outs (10⁻⁴ m, or the case's own tolerance when that is looser). A tolerance
+    /// tied to the evidence σ (1.5 mm at σ 0.15 m) moved rest poses by up to metres from the
+    /// case's own run-outs where the step sequence decides a re-contact (physics.md §13.2).
     pub fn posterior(&self) -> Posterior<'_> {
         let params = self.parameters();
         let pointers: Vec<String> = (0..params.len()).map(|i| format!("/{i}")).collect();
@@ -539,12 +540,7 @@ impl UncertaintyProblem {
             .map(|p| Prior::uniform(p.min, p.max))
             .chain(self.inputs.iter().map(|i| i.prior))
             .collect();
-        let mut settings = crate::fit::search_settings(&self.fit.case);
-        if let Integrator::Adaptive { tolerance_m } = settings.integrator {
-            let sigma = self.fit.evidence.smallest_position_sigma_m().unwrap_or(f64::INFINITY);
-            let loose = (TOLERANCE_SHARE_OF_SIGMA * sigma).min(1e-2);
-            settings.integrator = Integrator::Adaptive { tolerance_m: tolerance_m.max(loose) };
-        }
+        let settings = crate::fit::search_settings(&self.fit.case);
         Posterior { base: &self.fit.case, applier, priors, evidence: &self.fit.evidence, settings }
     }
 
@@ -637,12 +633,18 @@ impl UncertaintyProblem {
         // draws (simulated as the sampler does), timed here on the best point: sampling stops
         // early enough that those draws and the report fit in the time limit.
         let best_residuals = posterior.standard_residuals(&best_theta, &self.fit.case.settings);
-        let draw_s = if cancelled() {
-            0.0
+        let tolerance_m = match posterior.settings.integrator {
+            Integrator::Adaptive { tolerance_m } => tolerance_m,
+            Integrator::Rk4 => 0.0,
+        };
+        let (draw_s, runout_check) = if cancelled() {
+            (0.0, RunoutCheck::compare(tolerance_m, None, None))
         } else {
             let timer = Instant::now();
-            let _ = posterior.rest_poses(&best_theta, &posterior.settings);
-            timer.elapsed().as_secs_f64()
+            let sampled = posterior.rest_poses(&best_theta, &posterior.settings);
+            let draw_s = timer.elapsed().as_secs_f64();
+            let own = posterior.rest_poses(&best_theta, &self.fit.case.settings);
+            (draw_s, RunoutCheck::compare(tolerance_m, sampled.as_deref(), own.as_deref()))
         };
         let rounds = report::MAX_REST_DRAWS.div_ceil(rayon::current_num_threads().max(1));
         let epilogue_s = EPILOGUE_MARGIN * rounds as f64 * draw_s + REPORT_ALLOWANCE_S;
@@ -781,6 +783,7 @@ impl UncertaintyProblem {
             evaluations,
             fit_evaluations,
             elapsed_s,
+            runout_check,
         });
         if !cancelled() {
             report.rest_draws = report::rest_draws(&posterior, &report.samples, &posterior.settings);

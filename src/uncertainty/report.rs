@@ -190,6 +190,42 @@ pub struct UncertaintyReport {
     pub seed: u64,
     /// Why sampling stopped.
     pub stopped: SamplingStopped,
+    /// The sampler's run-outs against the case's own at the best point.
+    pub runout_check: RunoutCheck,
+}
+
+/// How closely the sampler's run-outs (adaptive, for speed) reproduce the case's own (its
+/// `simulation` block) at the best point. The posterior is of the sampler's run-outs: where these
+/// distances approach the evidence's σ, it is not the posterior of the case as submitted.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct RunoutCheck {
+    /// The local position error bound of the sampler's adaptive run-outs, m.
+    pub tolerance_m: f64,
+    /// The largest distance between a vehicle's rest position simulated as the sampler does and
+    /// as the case asks, m; `null` when either could not be simulated.
+    #[cfg_attr(feature = "openapi", schema(value_type = Option<f64>))]
+    pub rest_distance_m: f64,
+    /// The largest difference of a vehicle's rest heading between the two, degrees; `null` when
+    /// either could not be simulated.
+    #[cfg_attr(feature = "openapi", schema(value_type = Option<f64>))]
+    pub rest_heading_deg: f64,
+}
+
+impl RunoutCheck {
+    /// The check from the rest poses at one point simulated as the sampler does (`sampled`) and
+    /// as the case asks (`case`); NaN distances (serialised `null`) when either is missing.
+    pub fn compare(tolerance_m: f64, sampled: Option<&[RestPose]>, case: Option<&[RestPose]>) -> Self {
+        let (mut distance, mut heading) = (f64::NAN, f64::NAN);
+        if let (Some(a), Some(b)) = (sampled, case) {
+            (distance, heading) = (0.0, 0.0);
+            for (p, q) in a.iter().zip(b) {
+                distance = distance.max((p.position_m[0] - q.position_m[0]).hypot(p.position_m[1] - q.position_m[1]));
+                heading = heading.max((p.heading_deg - q.heading_deg).abs());
+            }
+        }
+        Self { tolerance_m, rest_distance_m: distance, rest_heading_deg: heading }
+    }
 }
 
 /// Split R̂ and ESS of every coordinate over the second half of the chains.
@@ -249,6 +285,7 @@ pub(super) struct Parts<'a> {
     pub evaluations: u64,
     pub fit_evaluations: u64,
     pub elapsed_s: f64,
+    pub runout_check: RunoutCheck,
 }
 
 pub(super) fn build(parts: Parts<'_>) -> UncertaintyReport {
@@ -320,6 +357,7 @@ pub(super) fn build(parts: Parts<'_>) -> UncertaintyReport {
         elapsed_s: parts.elapsed_s,
         seed,
         stopped,
+        runout_check: parts.runout_check,
     }
 }
 
@@ -347,6 +385,12 @@ pub fn summary_text(report: &UncertaintyReport) -> String {
     if !d.met {
         let _ = writeln!(out, "NOT CONVERGED: the intervals below are withheld because {}.", d.unmet.join("; "));
     }
+    let c = &report.runout_check;
+    let _ = writeln!(
+        out,
+        "sampler run-outs (adaptive, {} m) against the case's own at the best point: rest poses {:.3} m and {:.2} deg apart",
+        c.tolerance_m, c.rest_distance_m, c.rest_heading_deg
+    );
     for p in &report.params {
         let mut name = p.param.to_string();
         if let Some(v) = &p.vehicle {
