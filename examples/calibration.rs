@@ -46,6 +46,9 @@ struct Tally {
     /// Per case, the largest rest-pose distance at the truth between the sampler's run-outs and
     /// the case's own, m.
     runout_gaps: Vec<f64>,
+    /// Truths whose friction lies in the outer 5 % of its prior on either side (10 % expected):
+    /// with friction the main uncertainty, both of such a case's speeds tend to fall outside.
+    friction_tails: usize,
     failing: Vec<String>,
 }
 
@@ -102,6 +105,11 @@ impl Tally {
             median(self.runout_gaps.clone()),
             self.runout_gaps.iter().copied().fold(0.0, f64::max)
         ));
+        out.push_str(&format!(
+            "| truths whose friction lies in the outer 5 % of its prior on either side (10 % expected) | {} of {} |\n",
+            self.friction_tails,
+            self.walls.len()
+        ));
         out.push_str(&format!("| cases failing the diagnostics | {} |\n", self.failing.len()));
         out.push_str(&format!("| total wall time | {total_s:.0} s (load average: {}) |\n", load.trim()));
         for f in &self.failing {
@@ -132,6 +140,9 @@ fn main() {
             at_truth(&problem.fit.case.settings).as_deref(),
         );
         tally.runout_gaps.push(gap.rest_distance_m);
+        let (lo, hi) = (NOMINAL_FRICTION * (1.0 - FRICTION_HALF_WIDTH), NOMINAL_FRICTION * (1.0 + FRICTION_HALF_WIDTH));
+        let friction_rank = (c.true_friction - lo) / (hi - lo);
+        tally.friction_tails += usize::from(!(0.05..=0.95).contains(&friction_rank));
         let t0 = Instant::now();
         let report = problem
             .run(&mut |_: &UncertaintySnapshot| ControlFlow::Continue(()), &AtomicBool::new(false))

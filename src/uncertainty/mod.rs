@@ -27,7 +27,7 @@ use rand_xoshiro::Xoshiro256PlusPlus;
 use serde::Serialize;
 
 use crate::case::Case;
-use crate::document::{CaseSpec, InputParam, ParamKind, UncertaintySpec};
+use crate::document::{CaseSpec, InputParam, ParamKind, UncertaintySpec, VarySpec};
 use crate::fit::search::stream_rng;
 use crate::fit::space::resolve_entry;
 use crate::fit::{FitError, FitProblem, Snapshot};
@@ -87,6 +87,9 @@ pub const START_REDRAWS: u64 = 3;
 pub const LAPLACE_EIGEN_FLOOR: f64 = 1e-6;
 /// Basins whose ln posterior lies within this of the best point's get walkers of their own.
 pub const BASIN_LOG_DENSITY_MARGIN: f64 = 5.0;
+/// Half-width, in standard deviations, of the range over which the starting fit searches an
+/// uncertain input with a normal prior (within its support).
+pub const START_FIT_NORMAL_SDS: f64 = 3.0;
 /// Rows of the thinned sample table at most.
 pub const MAX_SAMPLE_ROWS: usize = 2000;
 
@@ -507,6 +510,58 @@ impl UncertaintyProblem {
         }
     }
 
+    /// The fit that finds the sampler's starting points: the case's fit with every uncertain input
+    /// the fit can vary (`friction`, `brake_factor`) added to `fit.vary` over its prior's bulk (a
+    /// uniform's support; a normal's mean ± [`START_FIT_NORMAL_SDS`] sd within its support; extra
+    /// `fit.starts` take the input's centre). The best point and the basins are then those of the
+    /// joint posterior: with the inputs held at their centres, a case whose evidence moves with
+    /// friction could start every walker in a basin that only nominal friction favours, and the
+    /// walkers would agree there (physics.md §13.3). Also returns, per input, whether it is fitted.
+    pub fn start_fit(&self) -> (FitProblem, Vec<bool>) {
+        let spec = &self.fit.case.spec;
+        let mut fit = self.fit.clone();
+        let mut fitted = Vec::with_capacity(self.inputs.len());
+        for input in &self.inputs {
+            let prior = input.prior;
+            let (lo, hi) = match prior.shape {
+                prior::Shape::Uniform => (prior.lo, prior.hi),
+                prior::Shape::Normal { mean, sd } => {
+                    ((mean - START_FIT_NORMAL_SDS * sd).max(prior.lo), (mean + START_FIT_NORMAL_SDS * sd).min(prior.hi))
+                }
+            };
+            let kind = match input.param.param {
+                StudyParam::Fit(kind) if hi > lo => kind,
+                _ => {
+                    fitted.push(false);
+                    continue;
+                }
+            };
+            fit.fit.vary.push(VarySpec {
+                param: kind,
+                vehicle: input.param.vehicle.map(|v| spec.vehicles[v].id.clone()),
+                wheel: input.param.wheel,
+                obstacle: None,
+                min: lo,
+                max: hi,
+            });
+            for start in &mut fit.fit.starts {
+                start.push(prior.centre());
+            }
+            fitted.push(true);
+        }
+        if !fitted.contains(&true) {
+            return (fit, fitted);
+        }
+        let mut problems = Problems::default();
+        match crate::fit::validate_fit(&fit.fit, spec, "/fit", &mut problems) {
+            Some(space) if problems.is_empty() => {
+                fit.space = space;
+                (fit, fitted)
+            }
+            _ => (self.fit.clone(), vec![false; self.inputs.len()]),
+        }
+    }
+
     /// The seed: `uncertainty.seed`, else `fit.seed`, else [`DEFAULT_SEED`].
     pub fn seed(&self) -> u64 {
         self.spec.seed.or(self.fit.fit.seed).unwrap_or(DEFAULT_SEED)
@@ -527,7 +582,7 @@ impl UncertaintyProblem {
     /// The posterior: uniform priors on the `fit.vary` bounds, the inputs' priors, and the fit's
     /// adaptive run-outs (10⁻⁴ m, or the case's own tolerance when that is looser). A tolerance
     /// tied to the evidence σ (1.5 mm at σ 0.15 m) moved rest poses by up to metres from the
-    /// case's own run-outs where the step sequence decides a re-contact (physics.md §13.2).
+    /// case's own run-outs in calibration truths (physics.md §13.3).
     pub fn posterior(&self) -> Posterior<'_> {
         let params = self.parameters();
         let pointers: Vec<String> = (0..params.len()).map(|i| format!("/{i}")).collect();
@@ -591,8 +646,10 @@ impl UncertaintyProblem {
             self.spec.time_limit_s.min(d.saturating_duration_since(started).as_secs_f64())
         });
         let seed = self.seed();
-        // 1. The fit, on a share of the limits.
-        let mut settings = self.fit.settings();
+        // 1. The fit, on a share of the limits, over the fit.vary parameters and the inputs it can
+        // vary.
+        let (start_fit, fitted) = self.start_fit();
+        let mut settings = start_fit.settings();
         settings.seed = seed;
         settings.time_limit_s = settings.time_limit_s.min(FIT_SHARE * time_limit_s);
         settings.max_evaluations =
@@ -612,7 +669,7 @@ impl UncertaintyProblem {
                 smallest_ess: None,
             })
         };
-        let best = self.fit.run_with(&settings, &mut FitPhase { forward, cancel })?;
+        let best = start_fit.run_with(&settings, &mut FitPhase { forward, cancel })?;
         // Once cancelled, no phase below evaluates another point: each returns what it has, and
         // the sampling loop stops before its first step.
         let cancelled = || cancel.load(Ordering::Relaxed);
@@ -625,8 +682,22 @@ impl UncertaintyProblem {
         let ensembles = self.spec.ensembles.max(1);
         // Every walker of every ensemble starts as walker k of one population would.
         let all_walkers = walkers * ensembles;
-        let centre: Vec<f64> = self.inputs.iter().map(|i| i.prior.centre()).collect();
-        let best_theta: Vec<f64> = best.params.iter().map(|p| p.value).chain(centre.iter().copied()).collect();
+        // A point of the starting fit (the fit.vary values, then the fitted inputs) as a point of
+        // the posterior: the inputs not fitted at their prior's centre.
+        let fit_dim = self.fit.space.dim();
+        let to_theta = |values: &[f64]| -> Vec<f64> {
+            let mut fitted_values = values[fit_dim..].iter();
+            let inputs = self.inputs.iter().zip(&fitted).map(|(input, &is_fitted)| {
+                if is_fitted {
+                    fitted_values.next().copied().unwrap_or_else(|| input.prior.centre())
+                } else {
+                    input.prior.centre()
+                }
+            });
+            values[..fit_dim].iter().copied().chain(inputs).collect()
+        };
+        let best_values: Vec<f64> = best.params.iter().map(|p| p.value).collect();
+        let best_theta = to_theta(&best_values);
         let best_log_density = posterior.log_density(&best_theta);
         // The report's residuals at the best point (simulated as the case asks), computed before
         // sampling rather than after it. The run ends with the rest poses of up to MAX_REST_DRAWS
@@ -650,7 +721,7 @@ impl UncertaintyProblem {
         let epilogue_s = EPILOGUE_MARGIN * rounds as f64 * draw_s + REPORT_ALLOWANCE_S;
         let mut anchors = vec![best_theta.clone()];
         for basin in best.near_optimal.basins.iter().skip(1) {
-            let theta: Vec<f64> = basin.values.iter().copied().chain(centre.iter().copied()).collect();
+            let theta = to_theta(&basin.values);
             let lp = posterior.log_density(&theta);
             if lp.is_finite() && lp >= best_log_density - BASIN_LOG_DENSITY_MARGIN {
                 anchors.push(theta);

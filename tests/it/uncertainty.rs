@@ -462,3 +462,32 @@ fn ensembles_outside_one_to_sixteen_are_named() {
         assert_eq!(pointers, ["/uncertainty/ensembles"], "{bad} ensembles");
     }
 }
+
+/// The starting fit searches the uncertain friction with the fit.vary parameters. Calibration
+/// case 27 (seed 2026) states µ 0.75 where its truth has 0.711, and its evidence moves with
+/// friction: the fit at the stated friction ends with vehicle 2 more than 2 mph slow, in a basin
+/// every walker would then start in (and agree in: the sampler converged there and missed both
+/// speeds). Fitting friction too, the best point lies within 1 mph of both true speeds and within
+/// 0.015 of the true friction.
+#[test]
+fn the_starting_fit_searches_the_uncertain_friction() {
+    let c = calibration_case(2026, 27).expect("a usable truth");
+    let problem = UncertaintyProblem::new(Case::try_from(c.submitted.clone()).unwrap()).unwrap();
+    let at_stated = problem.fit.run(&mut ()).unwrap();
+    let (start_fit, fitted) = problem.start_fit();
+    assert_eq!(fitted, [true], "friction is fitted");
+    let joint = start_fit.run(&mut ()).unwrap();
+    assert_eq!(joint.params.len(), at_stated.params.len() + 1);
+    let off_mph =
+        |report: &crashfit::fit::FitReport, v: usize| mps_to_mph(report.params[v].value - c.true_speeds_mps[v]);
+    assert!(
+        off_mph(&at_stated, 1).abs() > 2.0,
+        "at the stated friction v2 is off by {:.2} mph",
+        off_mph(&at_stated, 1)
+    );
+    for v in 0..2 {
+        assert!(off_mph(&joint, v).abs() < 1.0, "v{}: {:.2} mph off", v + 1, off_mph(&joint, v));
+    }
+    let friction = joint.params.last().unwrap().value;
+    assert!((friction - c.true_friction).abs() < 0.015, "friction {friction} against {}", c.true_friction);
+}
