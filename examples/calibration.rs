@@ -13,7 +13,9 @@ use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 use crashfit::case::Case;
-use crashfit::uncertainty::calibration::{calibration_case, wilson_interval, FRICTION_HALF_WIDTH, NOMINAL_FRICTION};
+use crashfit::uncertainty::calibration::{
+    calibration_case, friction_range, wilson_interval, FRICTION_HALF_WIDTH, NOMINAL_FRICTION,
+};
 use crashfit::uncertainty::diagnostics::quantile;
 use crashfit::uncertainty::{RunoutCheck, UncertaintyProblem, UncertaintySnapshot};
 use crashfit::units::mps_to_mph;
@@ -140,7 +142,7 @@ fn main() {
             at_truth(&problem.fit.case.settings).as_deref(),
         );
         tally.runout_gaps.push(gap.rest_distance_m);
-        let (lo, hi) = (NOMINAL_FRICTION * (1.0 - FRICTION_HALF_WIDTH), NOMINAL_FRICTION * (1.0 + FRICTION_HALF_WIDTH));
+        let (lo, hi) = friction_range();
         let friction_rank = (c.true_friction - lo) / (hi - lo);
         tally.friction_tails += usize::from(!(0.05..=0.95).contains(&friction_rank));
         let t0 = Instant::now();

@@ -35,6 +35,11 @@ const INSET_M: f64 = 0.15;
 /// Draws of a truth before giving up on a case index.
 const MAX_ATTEMPTS: u64 = 50;
 
+/// The support of the uniform friction distribution: the nominal ± [`FRICTION_HALF_WIDTH`].
+pub fn friction_range() -> (f64, f64) {
+    (NOMINAL_FRICTION * (1.0 - FRICTION_HALF_WIDTH), NOMINAL_FRICTION * (1.0 + FRICTION_HALF_WIDTH))
+}
+
 /// Brake patterns [front_left, front_right, rear_left, rear_right].
 const BRAKES: [[f64; 4]; 6] = [
     [1.0, 1.0, 1.0, 1.0],
@@ -226,7 +231,7 @@ pub fn calibration_case(seed: u64, index: u64) -> Option<CalibrationCase> {
     for attempt in 0..MAX_ATTEMPTS {
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(stream_rng(seed, CALIBRATION_STREAM, index, attempt));
         let (name, sides, normal_deg, restitution, impulse_ratio) = draw_truth(&mut rng);
-        let (lo, hi) = (NOMINAL_FRICTION * (1.0 - FRICTION_HALF_WIDTH), NOMINAL_FRICTION * (1.0 + FRICTION_HALF_WIDTH));
+        let (lo, hi) = friction_range();
         let friction = uniform(&mut rng, lo, hi);
         let truth = truth_spec(&sides, friction, normal_deg, restitution, impulse_ratio);
         let Ok(case) = Case::try_from(truth.clone()) else { continue };

@@ -703,7 +703,11 @@ impl UncertaintyProblem {
         // sampling rather than after it. The run ends with the rest poses of up to MAX_REST_DRAWS
         // draws (simulated as the sampler does), timed here on the best point: sampling stops
         // early enough that those draws and the report fit in the time limit.
-        let best_residuals = posterior.standard_residuals(&best_theta, &self.fit.case.settings);
+        let (own_poses, best_residuals) = match posterior.rest_poses_and_residuals(&best_theta, &self.fit.case.settings)
+        {
+            Some((poses, residuals)) => (Some(poses), residuals),
+            None => (None, Vec::new()),
+        };
         let tolerance_m = match posterior.settings.integrator {
             Integrator::Adaptive { tolerance_m } => tolerance_m,
             Integrator::Rk4 => 0.0,
@@ -714,8 +718,7 @@ impl UncertaintyProblem {
             let timer = Instant::now();
             let sampled = posterior.rest_poses(&best_theta, &posterior.settings);
             let draw_s = timer.elapsed().as_secs_f64();
-            let own = posterior.rest_poses(&best_theta, &self.fit.case.settings);
-            (draw_s, RunoutCheck::compare(tolerance_m, sampled.as_deref(), own.as_deref()))
+            (draw_s, RunoutCheck::compare(tolerance_m, sampled.as_deref(), own_poses.as_deref()))
         };
         let rounds = report::MAX_REST_DRAWS.div_ceil(rayon::current_num_threads().max(1));
         let epilogue_s = EPILOGUE_MARGIN * rounds as f64 * draw_s + REPORT_ALLOWANCE_S;

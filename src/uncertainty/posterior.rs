@@ -12,9 +12,9 @@ use std::ops::ControlFlow;
 
 use crate::case::Case;
 use crate::collision::Regime;
-use crate::evidence::{Evidence, EvidenceScratch, StandardResidual, POI_OUTSIDE_TOLERANCE_M};
+use crate::evidence::{Evidence, EvidenceScratch, SimulatedVehicle, StandardResidual, POI_OUTSIDE_TOLERANCE_M};
 use crate::motion::RunoutSettings;
-use crate::pipeline::{poi_outside_outlines_m, simulate_trial, simulate_trial_observed, TrialBuffers};
+use crate::pipeline::{poi_outside_outlines_m, simulate_trial, simulate_trial_observed, Trial, TrialBuffers};
 use crate::study::params::Applier;
 use crate::uncertainty::prior::Prior;
 
@@ -138,35 +138,47 @@ impl Posterior<'_> {
     /// Every vehicle's rest pose at θ, simulated with `settings`, in vehicle order; `None` when the
     /// case cannot be simulated there.
     pub fn rest_poses(&self, theta: &[f64], settings: &RunoutSettings) -> Option<Vec<RestPose>> {
+        self.with_trial(theta, settings, rest_poses_of)
+    }
+
+    /// The rest poses of [`Self::rest_poses`] and every evidence term's residual in σ units at θ,
+    /// from one simulation with `settings`; `None` when the case cannot be simulated there.
+    pub fn rest_poses_and_residuals(
+        &self,
+        theta: &[f64],
+        settings: &RunoutSettings,
+    ) -> Option<(Vec<RestPose>, Vec<StandardResidual>)> {
+        self.with_trial(theta, settings, |case, trial, sims| {
+            (rest_poses_of(case, trial, sims), self.evidence.standard_residuals(sims, &mut EvidenceScratch::default()))
+        })
+    }
+
+    /// `read` applied to the trial at θ simulated with `settings`; `None` when the case cannot be
+    /// simulated there.
+    fn with_trial<R>(
+        &self,
+        theta: &[f64],
+        settings: &RunoutSettings,
+        read: impl FnOnce(&Case, &Trial, &[SimulatedVehicle<'_>]) -> R,
+    ) -> Option<R> {
         let case = self.applier.apply(self.base, theta);
         let mut buffers = TrialBuffers::default();
         let trial = simulate_trial(&case, settings, &mut buffers).ok()?;
         let sims = trial.simulated_vehicles(&case, &buffers);
-        let poses = sims
-            .iter()
-            .zip(&case.spec.vehicles)
-            .enumerate()
-            .map(|(i, (sim, vehicle))| RestPose {
-                vehicle: vehicle.id.clone(),
-                position_m: [sim.rest_position_m.x, sim.rest_position_m.y],
-                heading_deg: sim.rest_heading_rad.to_degrees(),
-                rest_reached: trial.runouts.get(i).is_some_and(|r| r.rest_reached),
-            })
-            .collect();
-        Some(poses)
+        Some(read(&case, &trial, &sims))
     }
+}
 
-    /// Every evidence term's residual in σ units at θ, simulated with `settings`; empty when the
-    /// case cannot be simulated there.
-    pub fn standard_residuals(&self, theta: &[f64], settings: &RunoutSettings) -> Vec<StandardResidual> {
-        let case = self.applier.apply(self.base, theta);
-        let mut buffers = TrialBuffers::default();
-        match simulate_trial(&case, settings, &mut buffers) {
-            Ok(trial) => {
-                let sims = trial.simulated_vehicles(&case, &buffers);
-                self.evidence.standard_residuals(&sims, &mut EvidenceScratch::default())
-            }
-            Err(_) => Vec::new(),
-        }
-    }
+/// Every vehicle's rest pose in a simulated trial, in vehicle order.
+fn rest_poses_of(case: &Case, trial: &Trial, sims: &[SimulatedVehicle<'_>]) -> Vec<RestPose> {
+    sims.iter()
+        .zip(&case.spec.vehicles)
+        .enumerate()
+        .map(|(i, (sim, vehicle))| RestPose {
+            vehicle: vehicle.id.clone(),
+            position_m: [sim.rest_position_m.x, sim.rest_position_m.y],
+            heading_deg: sim.rest_heading_rad.to_degrees(),
+            rest_reached: trial.runouts.get(i).is_some_and(|r| r.rest_reached),
+        })
+        .collect()
 }
